@@ -1,0 +1,65 @@
+"""Cardinal-move grid worlds from an ASCII map, Four Rooms among them.
+
+Four Rooms is the MiniGrid 19×19 layout (packaged as ``fourrooms``), fully observable,
+agent position only. Actions: 0 up, 1 right, 2 down, 3 left; a move into a wall stays
+put. With probability ``slip`` the action is replaced by one drawn uniformly from all
+four (so the intended move keeps ``1 − slip + slip/4``). The goal is absorbing by
+default: every action there stays there and each step pays the goal reward, the
+fixed-horizon form of MiniGrid ending the episode at the goal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+from advirl.envs.grid import grid_mdp, load_layout
+from advirl.mdp import TabularMDP
+
+#: Cardinal moves as (drow, dcol): up, right, down, left.
+CARDINAL_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+FOURROOMS_REWARDS = {".": -1.0, "S": -1.0, "G": 1.0, "B": -3.0, "C": -10.0}
+
+
+def gridworld(
+    layout: str = "fourrooms",
+    horizon: int = 50,
+    slip: float = 0.0,
+    rewards: Mapping[str, float] | None = None,
+    absorbing: Sequence[str] = ("G",),
+    discount: float = 1.0,
+    name: str | None = None,
+) -> TabularMDP:
+    """Build a cardinal-move grid world.
+
+    Args:
+        layout: an inline ASCII map, a packaged layout name, or a path to a map file.
+        horizon: episode length ``T`` (Four Rooms: 50).
+        slip: probability that the action is replaced by a uniformly random one.
+        rewards: reward per cell character; defaults to Four Rooms' −1 floor,
+            +1 goal, −3 hazard (and −10 cliff).
+        absorbing: cell characters that trap the agent.
+        discount: ``γ``.
+        name: label; defaults to the layout name.
+    """
+    if not 0.0 <= slip <= 1.0:
+        raise ValueError(f"gridworld: slip must lie in [0, 1], got {slip}")
+    n = len(CARDINAL_MOVES)
+    actions = [
+        [((1.0 - slip) * (k == a) + slip / n, move) for k, move in enumerate(CARDINAL_MOVES)]
+        for a in range(n)
+    ]
+    return grid_mdp(
+        load_layout(layout),
+        actions,
+        dict(rewards) if rewards is not None else FOURROOMS_REWARDS,
+        horizon,
+        absorbing=absorbing,
+        discount=discount,
+        name=name or (layout if "\n" not in layout else "gridworld"),
+    )
+
+
+def fourrooms(horizon: int = 50, slip: float = 0.0, discount: float = 1.0) -> TabularMDP:
+    """MiniGrid Four Rooms (19×19, 260 free cells, T=50, absorbing goal)."""
+    return gridworld("fourrooms", horizon=horizon, slip=slip, discount=discount, name="fourrooms")

@@ -1,0 +1,165 @@
+"""The finite-horizon tabular MDP that every stage of advirl works on.
+
+Conventions (shared by the planner, the attacker, the learner and the evaluator):
+
+* Horizon ``T``: a trajectory is states ``s_0..s_T`` and actions ``a_0..a_{T-1}``.
+* Rewards are state rewards ``r(s) = φ(s)ᵀw*``; a return sums the reward of the state
+  acted in, ``G = Σ_{t=0}^{T-1} γ^t r(s_t)``, and feature counts likewise
+  ``φ(τ) = Σ_{t=0}^{T-1} γ^t φ(s_t)``.
+* Transitions ``P[s, a, s'] = P(s' | s, a)``; every row sums to one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+#: Tolerance on probability rows summing to one.
+PROB_ATOL = 1e-8
+
+#: Cell kinds a grid world may hold, as they are written in an ASCII layout.
+CELL_KINDS = {
+    "#": "wall",
+    ".": "floor",
+    "S": "start",
+    "G": "goal",
+    "C": "cliff",
+    "B": "hazard",
+}
+
+
+@dataclass(frozen=True)
+class GridInfo:
+    """What a plot needs to draw a grid world.
+
+    Attributes:
+        layout: the ASCII map, one string per row, with the characters of
+            :data:`CELL_KINDS`.
+        cells: ``(S, 2)`` int array, the ``(row, col)`` of each state.
+    """
+
+    layout: tuple[str, ...]
+    cells: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.layout), len(self.layout[0])
+
+    def to_grid(self, values: np.ndarray, fill: float = np.nan) -> np.ndarray:
+        """Scatter a per-state vector onto the ``(rows, cols)`` grid; walls get ``fill``."""
+        grid = np.full(self.shape, fill, dtype=float)
+        grid[self.cells[:, 0], self.cells[:, 1]] = values
+        return grid
+
+
+def _first_bad_index(mask: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.argwhere(mask)[0])
+
+
+@dataclass(frozen=True, eq=False)
+class TabularMDP:
+    """A finite-horizon MDP with state features and a linear true reward.
+
+    Attributes:
+        transitions: ``(S, A, S)`` array, ``P[s, a, s'] = P(s' | s, a)``.
+        initial: ``(S,)`` start distribution ``p0``.
+        horizon: ``T >= 1``, the number of actions in an episode.
+        features: ``(S, d)`` state features ``φ``.
+        reward_weights: ``(d,)`` true weights ``w*``; the true reward is ``φ w*``.
+        discount: ``γ`` in ``(0, 1]``; ``1`` (undiscounted) by default.
+        grid: drawing information, or ``None`` for a non-grid MDP.
+        name: a label for logs and figures.
+
+    Raises:
+        ValueError: on any malformed field; the message names the field and the
+            first offending index.
+    """
+
+    transitions: np.ndarray
+    initial: np.ndarray
+    horizon: int
+    features: np.ndarray
+    reward_weights: np.ndarray
+    discount: float = 1.0
+    grid: GridInfo | None = None
+    name: str = "mdp"
+    _transitions_sparse: sp.csr_matrix = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        P = np.asarray(self.transitions, dtype=float)
+        if P.ndim != 3 or P.shape[0] != P.shape[2] or P.shape[0] == 0 or P.shape[1] == 0:
+            raise ValueError(f"transitions: expected shape (S, A, S), got {P.shape}")
+        S, A, _ = P.shape
+        if not np.all(np.isfinite(P)):
+            raise ValueError(f"transitions: non-finite entry at (s, a, s')={_first_bad_index(~np.isfinite(P))}")
+        if np.any(P < 0):
+            raise ValueError(f"transitions: negative probability at (s, a, s')={_first_bad_index(P < 0)}")
+        row_err = np.abs(P.sum(axis=2) - 1.0)
+        if np.any(row_err > PROB_ATOL):
+            s, a = _first_bad_index(row_err > PROB_ATOL)
+            raise ValueError(
+                f"transitions: row (s={s}, a={a}) sums to {P[s, a].sum():.10g}, not 1 (tolerance {PROB_ATOL:g})"
+            )
+
+        p0 = np.asarray(self.initial, dtype=float)
+        if p0.shape != (S,):
+            raise ValueError(f"initial: expected shape ({S},), got {p0.shape}")
+        if not np.all(np.isfinite(p0)) or np.any(p0 < 0):
+            raise ValueError(f"initial: negative or non-finite probability at s={_first_bad_index(~(p0 >= 0))[0]}")
+        if abs(p0.sum() - 1.0) > PROB_ATOL:
+            raise ValueError(f"initial: sums to {p0.sum():.10g}, not 1")
+
+        if isinstance(self.horizon, bool) or not float(self.horizon).is_integer() or self.horizon < 1:
+            raise ValueError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
+        if not (0.0 < float(self.discount) <= 1.0):
+            raise ValueError(f"discount: must lie in (0, 1], got {self.discount!r}")
+
+        phi = np.asarray(self.features, dtype=float)
+        if phi.ndim != 2 or phi.shape[0] != S or phi.shape[1] == 0:
+            raise ValueError(f"features: expected shape ({S}, d), got {phi.shape}")
+        if not np.all(np.isfinite(phi)):
+            raise ValueError(f"features: non-finite entry at (s, k)={_first_bad_index(~np.isfinite(phi))}")
+        w = np.asarray(self.reward_weights, dtype=float)
+        if w.shape != (phi.shape[1],):
+            raise ValueError(f"reward_weights: expected shape ({phi.shape[1]},), got {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise ValueError(f"reward_weights: non-finite entry at k={_first_bad_index(~np.isfinite(w))[0]}")
+
+        if self.grid is not None and self.grid.cells.shape != (S, 2):
+            raise ValueError(f"grid.cells: expected shape ({S}, 2), got {self.grid.cells.shape}")
+
+        for name, value in [("transitions", P), ("initial", p0), ("features", phi), ("reward_weights", w)]:
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "horizon", int(self.horizon))
+        object.__setattr__(self, "discount", float(self.discount))
+        object.__setattr__(self, "_transitions_sparse", sp.csr_matrix(P.reshape(S * A, S)))
+
+    @property
+    def n_states(self) -> int:
+        return self.transitions.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        return self.transitions.shape[1]
+
+    @property
+    def n_features(self) -> int:
+        return self.features.shape[1]
+
+    @property
+    def reward(self) -> np.ndarray:
+        """True state reward ``r(s) = φ(s)ᵀw*``, shape ``(S,)``."""
+        return self.features @ self.reward_weights
+
+    @property
+    def transitions_sparse(self) -> sp.csr_matrix:
+        """Transitions as a sparse ``(S·A, S)`` matrix, row ``s·A + a``."""
+        return self._transitions_sparse
+
+    @property
+    def discounts(self) -> np.ndarray:
+        """``γ^t`` for ``t = 0..T-1``."""
+        return self.discount ** np.arange(self.horizon)

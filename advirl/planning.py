@@ -1,0 +1,131 @@
+"""Finite-horizon planning on a :class:`~advirl.mdp.TabularMDP`.
+
+All functions work on time-indexed policies ``π`` of shape ``(T, S, A)`` with
+``π[t, s, a] = π_t(a | s)``, and on state rewards ``r`` of shape ``(S,)``. The horizon
+convention is the one of :mod:`advirl.mdp`: ``V_T = 0`` and
+
+    Q_t(s, a) = r(s) + γ Σ_s' P(s' | s, a) V_{t+1}(s'),   t = T-1, …, 0.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.special import logsumexp
+
+from advirl.mdp import TabularMDP
+
+#: Two Q-values closer than this (relative to their scale) count as a tie.
+TIE_RTOL = 1e-10
+
+
+class Plan(NamedTuple):
+    """A time-indexed policy ``(T, S, A)`` and its values ``V`` of shape ``(T+1, S)``."""
+
+    policy: np.ndarray
+    values: np.ndarray
+
+
+def _reward(mdp: TabularMDP, reward: np.ndarray | None) -> np.ndarray:
+    r = mdp.reward if reward is None else np.asarray(reward, dtype=float)
+    if r.shape != (mdp.n_states,):
+        raise ValueError(f"reward: expected shape ({mdp.n_states},), got {r.shape}")
+    return r
+
+
+def _q_values(mdp: TabularMDP, r: np.ndarray, v_next: np.ndarray) -> np.ndarray:
+    """``Q(s, a) = r(s) + γ Σ_s' P(s'|s,a) v_next(s')`` as an ``(S, A)`` array."""
+    expected = (mdp.transitions_sparse @ v_next).reshape(mdp.n_states, mdp.n_actions)
+    return r[:, None] + mdp.discount * expected
+
+
+def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
+    """Optimal finite-horizon planning: ``V_t = max_a Q_t``.
+
+    The policy is deterministic, one-hot over actions; ties (within ``TIE_RTOL``)
+    go to the lowest action index. ``reward`` defaults to the true reward.
+    """
+    r = _reward(mdp, reward)
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    values = np.zeros((T + 1, S))
+    policy = np.zeros((T, S, A))
+    for t in range(T - 1, -1, -1):
+        q = _q_values(mdp, r, values[t + 1])
+        best = q.max(axis=1, keepdims=True)
+        tol = TIE_RTOL * np.maximum(1.0, np.abs(best))
+        action = np.argmax(q >= best - tol, axis=1)
+        policy[t, np.arange(S), action] = 1.0
+        values[t] = q[np.arange(S), action]
+    return Plan(policy, values)
+
+
+def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
+    """Soft (maximum causal entropy) planning at temperature ``α > 0``.
+
+    ``V_t = α logsumexp(Q_t / α)`` and ``π_t(a|s) = exp((Q_t(s,a) − V_t(s)) / α)``.
+    As ``α → 0`` this tends to :func:`value_iteration`. ``Σ_s p0(s) V_0(s)`` is the
+    log-partition function ``log Z`` of MaxEnt IRL when ``α = 1``.
+    """
+    if not alpha > 0:
+        raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
+    r = _reward(mdp, reward)
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    values = np.zeros((T + 1, S))
+    policy = np.empty((T, S, A))
+    for t in range(T - 1, -1, -1):
+        q = _q_values(mdp, r, values[t + 1])
+        values[t] = alpha * logsumexp(q / alpha, axis=1)
+        policy[t] = np.exp((q - values[t][:, None]) / alpha)
+    return Plan(policy, values)
+
+
+def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> np.ndarray:
+    """Validate a time-indexed policy: shape ``(T, S, A)``, finite, rows summing to one."""
+    pi = np.asarray(policy, dtype=float)
+    expected = (mdp.horizon, mdp.n_states, mdp.n_actions)
+    if pi.shape != expected:
+        raise ValueError(f"{name}: expected shape {expected}, got {pi.shape}")
+    if not np.all(np.isfinite(pi)) or np.any(pi < 0):
+        t, s, a = np.argwhere(~(pi >= 0) | ~np.isfinite(pi))[0]
+        raise ValueError(f"{name}: negative or non-finite probability at (t, s, a)=({t}, {s}, {a})")
+    err = np.abs(pi.sum(axis=2) - 1.0)
+    if np.any(err > 1e-6):
+        t, s = np.argwhere(err > 1e-6)[0]
+        raise ValueError(f"{name}: row (t={t}, s={s}) sums to {pi[t, s].sum():.10g}, not 1")
+    return pi
+
+
+def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """State and state-action occupancies of a time-indexed policy.
+
+    ``D_0 = p0``, ``x_t(s,a) = D_t(s) π_t(a|s)``, ``D_{t+1}(s') = Σ_{s,a} x_t(s,a) P(s'|s,a)``.
+
+    Returns:
+        ``D`` of shape ``(T, S)`` and ``x`` of shape ``(T, S, A)``; each ``D_t`` sums to one.
+    """
+    pi = check_policy(mdp, policy)
+    T, S = mdp.horizon, mdp.n_states
+    D = np.empty((T, S))
+    D[0] = mdp.initial
+    for t in range(T - 1):
+        D[t + 1] = (D[t][:, None] * pi[t]).reshape(-1) @ mdp.transitions_sparse
+    return D, D[:, :, None] * pi
+
+
+def feature_expectation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
+    """``μ(π) = Σ_t γ^t Σ_s D_t(s) φ(s)``, shape ``(d,)``."""
+    D, _ = occupancy(mdp, policy)
+    return (mdp.discounts @ D) @ mdp.features
+
+
+def policy_return(mdp: TabularMDP, policy: np.ndarray, reward: np.ndarray | None = None) -> float:
+    """Exact expected return ``E[Σ_t γ^t r(s_t)]`` of ``policy`` (true reward by default)."""
+    r = _reward(mdp, reward)
+    D, _ = occupancy(mdp, policy)
+    return float(mdp.discounts @ D @ r)
+
+
+def uniform_policy(mdp: TabularMDP) -> np.ndarray:
+    """The uniformly random policy, shape ``(T, S, A)``."""
+    return np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)

@@ -1,0 +1,20 @@
+import numpy as np
+import pytest
+
+from advirl.mdp import TabularMDP
+
+
+def random_mdp(seed: int, n_states: int = 6, n_actions: int = 3, horizon: int = 5,
+               n_features: int | None = None, discount: float = 1.0) -> TabularMDP:
+    """A small dense random MDP; one-hot features unless ``n_features`` is given."""
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.full(n_states, 0.5), size=(n_states, n_actions))
+    p0 = rng.dirichlet(np.ones(n_states))
+    phi = np.eye(n_states) if n_features is None else rng.normal(size=(n_states, n_features))
+    w = rng.normal(size=phi.shape[1])
+    return TabularMDP(P, p0, horizon, phi, w, discount=discount, name=f"random{seed}")
+
+
+@pytest.fixture(params=[0, 1, 2])
+def small_mdp(request) -> TabularMDP:
+    return random_mdp(request.param, discount=[1.0, 0.9, 0.95][request.param])

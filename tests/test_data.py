@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from advirl.data import (Trajectories, feature_counts, mean_feature_counts, mix, n_contaminated,
+                         sample_trajectories, trajectory_returns)
+from advirl.envs import cliffworld, fourrooms
+from advirl.planning import feature_expectation, policy_return, soft_value_iteration, uniform_policy
+from tests.conftest import random_mdp
+
+N = 5000
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms, lambda: random_mdp(4, discount=0.9)])
+def test_monte_carlo_return_matches_exact_return(make):
+    mdp = make()
+    pi = soft_value_iteration(mdp).policy
+    traj = sample_trajectories(mdp, pi, N, np.random.default_rng(1))
+    returns = trajectory_returns(mdp, traj)
+    stderr = returns.std(ddof=1) / np.sqrt(N)
+    # 4 standard errors: a false alarm about once in 16000 runs at a fixed seed.
+    assert abs(returns.mean() - policy_return(mdp, pi)) <= 4 * stderr + 1e-12
+
+
+@pytest.mark.parametrize("make", [cliffworld, lambda: random_mdp(5, n_features=3, discount=0.95)])
+def test_sampled_feature_counts_match_feature_expectation(make):
+    mdp = make()
+    pi = soft_value_iteration(mdp).policy
+    traj = sample_trajectories(mdp, pi, N, np.random.default_rng(2))
+    counts = feature_counts(mdp, traj)
+    stderr = counts.std(axis=0, ddof=1) / np.sqrt(N)
+    mu = feature_expectation(mdp, pi)
+    # 4 standard errors, plus a 4/N term for features so rare that the sample never saw them.
+    scale = mdp.discounts.sum() * np.abs(mdp.features).max()
+    assert np.all(np.abs(counts.mean(axis=0) - mu) <= 4 * stderr + 4 * scale / N)
+    np.testing.assert_allclose(mean_feature_counts(mdp, traj), counts.mean(axis=0))
+    np.testing.assert_allclose(counts @ mdp.reward_weights, trajectory_returns(mdp, traj))
+
+
+def test_samples_follow_the_dynamics_and_are_seeded():
+    mdp = cliffworld()
+    pi = uniform_policy(mdp)
+    a = sample_trajectories(mdp, pi, 200, np.random.default_rng(3))
+    b = sample_trajectories(mdp, pi, 200, np.random.default_rng(3))
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert a.states.shape == (200, 11) and a.actions.shape == (200, 10)
+    assert np.all(a.states[:, 0] == 0)
+    # Every sampled step has positive probability under P.
+    assert np.all(mdp.transitions[a.states[:, :-1], a.actions, a.states[:, 1:]] > 0)
+
+
+def test_deterministic_policy_is_followed():
+    mdp = fourrooms()
+    pi = np.zeros((mdp.horizon, mdp.n_states, mdp.n_actions))
+    pi[..., 2] = 1.0  # always down
+    traj = sample_trajectories(mdp, pi, 10, np.random.default_rng(0))
+    assert np.all(traj.actions == 2)
+
+
+@pytest.mark.parametrize("delta, expected", [(0.0, 0), (0.1, 100), (0.25, 250), (1.0, 1000), (0.0005, 1)])
+def test_mix_counts(delta, expected):
+    assert n_contaminated(1000, delta) == expected
+
+
+def test_mix_takes_the_right_trajectories():
+    mdp = cliffworld()
+    expert = sample_trajectories(mdp, uniform_policy(mdp), 20, np.random.default_rng(0))
+    other = Trajectories(np.full((30, 11), 27), np.full((30, 10), 3))
+    mixed, is_other = mix(expert, other, 0.25, np.random.default_rng(1))
+    assert len(mixed) == 20 and is_other.sum() == 5
+    assert np.all(mixed.states[is_other] == 27)
+    expert_rows = {tuple(r) for r in expert.states}
+    assert all(tuple(r) in expert_rows for r in mixed.states[~is_other])
+    assert len({tuple(r) for r in mixed.states[~is_other]}) == len(expert_rows & {tuple(r) for r in mixed.states[~is_other]})
+
+
+@pytest.mark.parametrize("delta", [-0.1, 1.5])
+def test_mix_rejects_bad_delta(delta):
+    mdp = cliffworld()
+    t = sample_trajectories(mdp, uniform_policy(mdp), 5, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="delta"):
+        mix(t, t, delta, np.random.default_rng(0))
+
+
+def test_trajectories_validate_shapes():
+    with pytest.raises(ValueError, match=r"\(N, T\+1\)"):
+        Trajectories(np.zeros((3, 4), dtype=int), np.zeros((3, 4), dtype=int))
+    with pytest.raises(ValueError, match="integer"):
+        Trajectories(np.zeros((3, 4)), np.zeros((3, 3)))

@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+from advirl.mdp import TabularMDP
+
+
+def _valid():
+    P = np.full((3, 2, 3), 1 / 3)
+    return dict(transitions=P, initial=np.array([1.0, 0, 0]), horizon=4,
+                features=np.eye(3), reward_weights=np.array([1.0, 0, -1]))
+
+
+def test_valid_mdp_builds_and_exposes_sparse_rows():
+    mdp = TabularMDP(**_valid())
+    assert mdp.n_states == 3 and mdp.n_actions == 2 and mdp.n_features == 3
+    np.testing.assert_allclose(mdp.transitions_sparse.toarray().sum(axis=1), 1.0)
+    np.testing.assert_allclose(mdp.reward, [1.0, 0, -1])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("transitions", np.full((3, 2), 0.5), r"transitions: expected shape \(S, A, S\)"),
+    ("transitions", np.full((3, 2, 4), 0.25), r"transitions: expected shape"),
+    ("initial", np.array([0.5, 0.5]), r"initial: expected shape \(3,\)"),
+    ("initial", np.array([0.5, 0.6, -0.1]), r"initial: negative .* s=2"),
+    ("initial", np.array([0.5, 0.4, 0.0]), r"initial: sums to 0.9"),
+    ("horizon", 0, r"horizon: must be an integer >= 1"),
+    ("horizon", 2.5, r"horizon: must be an integer >= 1"),
+    ("features", np.eye(2), r"features: expected shape \(3, d\)"),
+    ("reward_weights", np.ones(2), r"reward_weights: expected shape \(3,\)"),
+    ("discount", 0.0, r"discount: must lie in \(0, 1\]"),
+])
+def test_bad_fields_raise_naming_the_field(field, value, message):
+    kwargs = _valid() | {field: value}
+    with pytest.raises(ValueError, match=message):
+        TabularMDP(**kwargs)
+
+
+def test_negative_probability_names_its_index():
+    kwargs = _valid()
+    P = kwargs["transitions"].copy()
+    P[1, 1] = [1.2, -0.2, 0.0]
+    with pytest.raises(ValueError, match=r"negative probability at \(s, a, s'\)=\(1, 1, 1\)"):
+        TabularMDP(**kwargs | {"transitions": P})
+
+
+def test_row_not_summing_to_one_names_its_index():
+    kwargs = _valid()
+    P = kwargs["transitions"].copy()
+    P[2, 0, 0] += 1e-6
+    with pytest.raises(ValueError, match=r"row \(s=2, a=0\) sums to"):
+        TabularMDP(**kwargs | {"transitions": P})
+    P[2, 0, 0] -= 1e-6 - 1e-10  # within tolerance
+    TabularMDP(**kwargs | {"transitions": P})
+
+
+def test_fields_are_read_only():
+    mdp = TabularMDP(**_valid())
+    with pytest.raises(ValueError):
+        mdp.transitions[0, 0, 0] = 1.0

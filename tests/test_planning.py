@@ -1,0 +1,93 @@
+import itertools
+
+import numpy as np
+import pytest
+
+from advirl.envs import cliffworld, fourrooms
+from advirl.planning import (check_policy, feature_expectation, occupancy, policy_return,
+                             soft_value_iteration, uniform_policy, value_iteration)
+from tests.conftest import random_mdp
+
+
+def _brute_force_optimum(mdp):
+    """Best return over all deterministic time-indexed policies (tiny MDPs only)."""
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    best = -np.inf
+    for choice in itertools.product(range(A), repeat=T * S):
+        pi = np.zeros((T, S, A))
+        pi[np.repeat(np.arange(T), S), np.tile(np.arange(S), T), choice] = 1.0
+        best = max(best, policy_return(mdp, pi))
+    return best
+
+
+def test_value_iteration_matches_brute_force():
+    mdp = random_mdp(7, n_states=3, n_actions=2, horizon=3)
+    plan = value_iteration(mdp)
+    assert plan.values[0] @ mdp.initial == pytest.approx(_brute_force_optimum(mdp))
+    assert policy_return(mdp, plan.policy) == pytest.approx(plan.values[0] @ mdp.initial)
+
+
+def test_value_iteration_breaks_ties_to_lowest_action():
+    mdp = random_mdp(0)
+    plan = value_iteration(mdp, reward=np.zeros(mdp.n_states))
+    assert np.all(plan.policy[..., 0] == 1.0)
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms, lambda: random_mdp(3, discount=0.9)])
+def test_soft_value_iteration_tends_to_value_iteration(make):
+    mdp = make()
+    hard = value_iteration(mdp)
+    gaps = []
+    for alpha in [1.0, 0.1, 0.01]:
+        soft = soft_value_iteration(mdp, alpha=alpha)
+        gap = soft.values - hard.values
+        # 0 <= V_soft - V_hard <= α log(A) Σ_t γ^t.
+        assert gap.min() >= -1e-9
+        assert gap.max() <= alpha * np.log(mdp.n_actions) * mdp.discounts.sum() + 1e-9
+        gaps.append(gap.max())
+    assert gaps[0] > gaps[1] > gaps[2]
+    near_hard = soft_value_iteration(mdp, alpha=1e-3).policy
+    assert policy_return(mdp, near_hard) == pytest.approx(policy_return(mdp, hard.policy), abs=0.05)
+
+
+def test_soft_policy_is_a_distribution_with_logsumexp_values(small_mdp):
+    soft = soft_value_iteration(small_mdp, alpha=0.7)
+    check_policy(small_mdp, soft.policy)
+    np.testing.assert_allclose(soft.policy.sum(axis=2), 1.0, atol=1e-12)
+    assert np.all(soft.values[-1] == 0)
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms])
+def test_occupancy_conserves_flow(make):
+    mdp = make()
+    pi = soft_value_iteration(mdp).policy
+    D, x = occupancy(mdp, pi)
+    np.testing.assert_allclose(D.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(x.sum(axis=2), D)
+    np.testing.assert_allclose(D[0], mdp.initial)
+    # Bellman flow, written with the dense tensor rather than the sparse matrix.
+    np.testing.assert_allclose(D[1:], np.einsum("tsa,sap->tp", x[:-1], mdp.transitions), atol=1e-12)
+
+
+def test_return_and_features_agree_with_the_value_function(small_mdp):
+    soft = soft_value_iteration(small_mdp)
+    pi = soft.policy
+    mu = feature_expectation(small_mdp, pi)
+    assert mu @ small_mdp.reward_weights == pytest.approx(policy_return(small_mdp, pi))
+    # For the optimal deterministic policy the return is p0 · V_0.
+    hard = value_iteration(small_mdp)
+    assert policy_return(small_mdp, hard.policy) == pytest.approx(small_mdp.initial @ hard.values[0])
+    # With one-hot features the discounted visit counts sum to Σ_t γ^t.
+    assert mu.sum() == pytest.approx(small_mdp.discounts.sum())
+
+
+def test_check_policy_rejects_bad_rows():
+    mdp = random_mdp(0)
+    pi = uniform_policy(mdp)
+    pi[2, 1, 0] += 0.1
+    with pytest.raises(ValueError, match=r"row \(t=2, s=1\)"):
+        check_policy(mdp, pi)
+    with pytest.raises(ValueError, match="expected shape"):
+        check_policy(mdp, pi[:-1])
+    with pytest.raises(ValueError, match="alpha"):
+        soft_value_iteration(mdp, alpha=0.0)
