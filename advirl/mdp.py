@@ -163,3 +163,10 @@ class TabularMDP:
     def discounts(self) -> np.ndarray:
         """``γ^t`` for ``t = 0..T-1``."""
         return self.discount ** np.arange(self.horizon)
+
+    def without_reward(self) -> TabularMDP:
+        """The same dynamics and features with ``w* = 0``: what a learner may see."""
+        return TabularMDP(
+            self.transitions, self.initial, self.horizon, self.features,
+            np.zeros_like(self.reward_weights), self.discount, self.grid, self.name,
+        )

@@ -9,6 +9,7 @@ convention is the one of :mod:`advirl.mdp`: ``V_T = 0`` and
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -129,3 +130,18 @@ def policy_return(mdp: TabularMDP, policy: np.ndarray, reward: np.ndarray | None
 def uniform_policy(mdp: TabularMDP) -> np.ndarray:
     """The uniformly random policy, shape ``(T, S, A)``."""
     return np.full((mdp.horizon, mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions)
+
+
+@dataclass(frozen=True)
+class SoftModel:
+    """Soft planning on ``r̂ = φŵ``: ``log Z``, the feature expectation and the policy."""
+
+    log_partition: float
+    features: np.ndarray
+    policy: np.ndarray
+
+
+def soft_model(mdp: TabularMDP, weights: np.ndarray) -> SoftModel:
+    """``log Z(ŵ) = p0·V_0`` and ``μ(ŵ) = ∂ log Z / ∂ŵ`` under soft value iteration at α = 1."""
+    plan = soft_value_iteration(mdp, mdp.features @ weights, alpha=1.0)
+    return SoftModel(float(mdp.initial @ plan.values[0]), feature_expectation(mdp, plan.policy), plan.policy)

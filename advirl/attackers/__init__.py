@@ -1,0 +1,8 @@
+"""Attackers: each maps the expert's empirical features and a budget ε to a demonstrator policy."""
+
+from advirl.attackers.base import Attacker, AttackResult
+from advirl.attackers.none import NoAttacker
+from advirl.attackers.qclp import QCLPAttacker
+from advirl.attackers.random import RandomAttacker
+
+__all__ = ["AttackResult", "Attacker", "NoAttacker", "QCLPAttacker", "RandomAttacker"]

@@ -1,0 +1,206 @@
+"""What every attacker returns, and the shared machinery of occupancy-measure programs."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.errors import InfeasibleBudgetError, SolverError
+from advirl.mdp import TabularMDP
+from advirl.planning import feature_expectation, occupancy, policy_return
+
+
+@dataclass(frozen=True)
+class AttackResult:
+    """The adversary's answer at one ``(μ̂_E, ε)``.
+
+    Attributes:
+        attacker: the attacker's name.
+        policy: the adversary's time-indexed policy ``(T, S, A)``.
+        occupancy: the program's occupancy ``x`` ``(T, S, A)``.
+        status: the solver status (``"optimal"``), or ``"expert"`` for no attack.
+        objective: the program's optimal value.
+        solve_time: seconds spent in the solver (compilation excluded).
+        distance: ``‖μ(π) − μ̂_E‖_p``, from the exact occupancy of ``policy``.
+        true_return: the exact true return of ``policy``.
+        epsilon: the budget ``ε``.
+        norm: ``p``.
+    """
+
+    attacker: str
+    policy: np.ndarray
+    occupancy: np.ndarray
+    status: str
+    objective: float
+    solve_time: float
+    distance: float
+    true_return: float
+    epsilon: float
+    norm: float
+
+
+def parse_norm(norm: float | int | str) -> float:
+    """``p`` of the stealth constraint: 1, 2 or ∞ (``"inf"``)."""
+    p = float(norm)
+    if p not in (1.0, 2.0, np.inf):
+        raise ValueError(f"norm: must be 1, 2 or inf, got {norm!r}")
+    return p
+
+
+def feature_distance(mu: np.ndarray, mu_ref: np.ndarray, norm: float) -> float:
+    return float(np.linalg.norm(np.asarray(mu) - np.asarray(mu_ref), ord=norm))
+
+
+def make_result(attacker: str, mdp: TabularMDP, policy: np.ndarray, x: np.ndarray, mu_expert: np.ndarray,
+                epsilon: float, norm: float, status: str, objective: float, solve_time: float) -> AttackResult:
+    """Build an :class:`AttackResult`, measuring distance and return on the exact occupancy of ``policy``."""
+    return AttackResult(
+        attacker=attacker, policy=policy, occupancy=x, status=status, objective=float(objective),
+        solve_time=solve_time,
+        distance=feature_distance(feature_expectation(mdp, policy), mu_expert, norm),
+        true_return=policy_return(mdp, policy), epsilon=float(epsilon), norm=norm,
+    )
+
+
+class Attacker(ABC):
+    """Produces a demonstrator policy given the expert's empirical features ``μ̂_E`` and a budget ``ε``."""
+
+    name: str = "attacker"
+
+    @abstractmethod
+    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+               expert_policy: np.ndarray, rng: np.random.Generator) -> AttackResult:
+        """Return the adversary's policy; ``expert_policy`` and ``rng`` serve attackers that need them."""
+
+
+def mdp_fingerprint(mdp: TabularMDP) -> str:
+    """A content hash of the dynamics, features and reward: equal worlds share compiled programs."""
+    h = hashlib.sha1()
+    for arr in (mdp.transitions, mdp.initial, mdp.features, mdp.reward_weights):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(f"{mdp.horizon}/{mdp.discount}".encode())
+    return h.hexdigest()
+
+
+@dataclass
+class OccupancyProgram:
+    """A compiled cvxpy problem over the pruned occupancy polytope, re-solved with new parameters."""
+
+    polytope: FlowPolytope
+    x: cp.Variable
+    mu_expert: cp.Parameter
+    epsilon: cp.Parameter
+    problem: cp.Problem
+    extra: dict[str, cp.Parameter]
+
+
+# Compiled programs, per process: a sweep re-solves each (world, program) with new parameters.
+_PROGRAMS: dict[tuple, OccupancyProgram] = {}
+_POLYTOPES: dict[str, FlowPolytope] = {}
+_MAX_CACHED = 8
+
+
+def polytope(mdp: TabularMDP) -> FlowPolytope:
+    key = mdp_fingerprint(mdp)
+    if key not in _POLYTOPES:
+        if len(_POLYTOPES) >= _MAX_CACHED:
+            _POLYTOPES.pop(next(iter(_POLYTOPES)))
+        _POLYTOPES[key] = FlowPolytope(mdp)
+    return _POLYTOPES[key]
+
+
+class OccupancyAttacker(Attacker):
+    """An attacker that optimises over occupancies within ``ε`` of ``μ̂_E`` (thesis eq. 4.4).
+
+    Feasible set: ``x ≥ 0``, Bellman flow from ``p0``, and ``‖F x − μ̂_E‖_p ≤ ε``.
+    Subclasses supply the objective.
+
+    Args:
+        norm: ``p`` of the stealth constraint (1, 2 or ``"inf"``).
+        solver: a cvxpy solver name; Clarabel by default.
+        solver_options: keyword options passed to the solver.
+    """
+
+    def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
+        self.norm = parse_norm(norm)
+        self.solver = str(solver).upper()
+        if self.solver not in cp.installed_solvers():
+            raise ValueError(f"solver: {solver!r} is not installed; installed are {cp.installed_solvers()}")
+        self.solver_options = dict(solver_options or {})
+
+    @abstractmethod
+    def _objective(self, poly: FlowPolytope, x: cp.Variable) -> tuple[cp.Minimize | cp.Maximize, dict[str, cp.Parameter]]:
+        """The objective over ``x`` and any parameters it uses."""
+
+    def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
+        """Give the objective's parameters their values for one solve."""
+
+    def _cache_key(self) -> tuple:
+        return (type(self).__name__, self.norm)
+
+    def _program(self, mdp: TabularMDP) -> OccupancyProgram:
+        key = (mdp_fingerprint(mdp), *self._cache_key())
+        if key not in _PROGRAMS:
+            poly = polytope(mdp)
+            x = cp.Variable(poly.n_vars, nonneg=True)
+            mu = cp.Parameter(mdp.n_features, name="mu_expert")
+            eps = cp.Parameter(nonneg=True, name="epsilon")
+            objective, extra = self._objective(poly, x)
+            constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, self.norm) <= eps]
+            if len(_PROGRAMS) >= _MAX_CACHED:
+                _PROGRAMS.pop(next(iter(_PROGRAMS)))
+            _PROGRAMS[key] = OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
+        return _PROGRAMS[key]
+
+    def _solve(self, problem: cp.Problem) -> tuple[str, float]:
+        start = time.perf_counter()
+        try:
+            problem.solve(solver=self.solver, **self.solver_options)
+        except cp.SolverError as err:
+            raise SolverError(f"solver {self.solver} failed: {err}; try another `attacker.solver`") from err
+        return problem.status, time.perf_counter() - start
+
+    def epsilon_min(self, mdp: TabularMDP, mu_expert: np.ndarray) -> float:
+        """``min ‖F x − μ̂_E‖_p`` over the flow polytope: the smallest feasible ``ε``."""
+        poly = polytope(mdp)
+        x = cp.Variable(poly.n_vars, nonneg=True)
+        problem = cp.Problem(cp.Minimize(cp.norm(poly.F @ x - mu_expert, self.norm)), [poly.A @ x == poly.b])
+        status, _ = self._solve(problem)
+        if status != cp.OPTIMAL:
+            raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
+        return float(problem.value)
+
+    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+               expert_policy: np.ndarray | None = None, rng: np.random.Generator | None = None) -> AttackResult:
+        mu_expert = np.asarray(mu_expert, dtype=float)
+        if mu_expert.shape != (mdp.n_features,):
+            raise ValueError(f"mu_expert: expected shape ({mdp.n_features},), got {mu_expert.shape}")
+        if not epsilon >= 0:
+            raise ValueError(f"epsilon: the stealth budget must be >= 0, got {epsilon}")
+        program = self._program(mdp)
+        program.mu_expert.value = mu_expert
+        program.epsilon.value = float(epsilon)
+        self._set_parameters(program, rng if rng is not None else np.random.default_rng(0))
+        status, solve_time = self._solve(program.problem)
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            raise InfeasibleBudgetError(epsilon, self.epsilon_min(mdp, mu_expert), self.norm)
+        if status != cp.OPTIMAL:
+            raise SolverError(
+                f"solver {self.solver} returned status {status!r} at epsilon={epsilon:g}; "
+                "try another `attacker.solver` or tighter `attacker.solver_options`"
+            )
+        x = program.polytope.to_full(program.x.value)
+        return make_result(self.name, mdp, policy_from_occupancy(x), x, mu_expert, epsilon, self.norm,
+                           status, program.problem.value, solve_time)
+
+
+def exact_occupancy(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
+    """The ``(T, S, A)`` state-action occupancy of ``policy``."""
+    return occupancy(mdp, policy)[1]

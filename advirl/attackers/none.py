@@ -1,0 +1,23 @@
+"""No attack: the "adversary" is the expert itself, for δ = 0 and for controls."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from advirl.attackers.base import Attacker, AttackResult, exact_occupancy, make_result, parse_norm
+from advirl.mdp import TabularMDP
+from advirl.planning import policy_return
+
+
+class NoAttacker(Attacker):
+    """Returns the expert's own policy; ``ε`` is recorded but does not constrain anything."""
+
+    name = "none"
+
+    def __init__(self, norm: float | str = 2):
+        self.norm = parse_norm(norm)
+
+    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+               expert_policy: np.ndarray, rng: np.random.Generator | None = None) -> AttackResult:
+        return make_result(self.name, mdp, expert_policy, exact_occupancy(mdp, expert_policy), mu_expert,
+                           epsilon, self.norm, "expert", policy_return(mdp, expert_policy), 0.0)

@@ -1,0 +1,114 @@
+"""The constrained random baseline (thesis 4.3.5): the same feasible set, no harmful objective.
+
+Modes:
+
+* ``max_entropy`` (default): maximise the causal entropy of the occupancy,
+
+      H(x) = −Σ_t Σ_{s,a} x_t(s,a) log(x_t(s,a) / Σ_a' x_t(s,a')),
+
+  the most random policy whose features stay within ``ε`` of ``μ̂_E``. Where the
+  stealth constraint does not bind, this is the uniform policy. It is an exponential-
+  cone program (cvxpy ``rel_entr``), so the solver must support exponential cones.
+* ``random_objective``: minimise a random linear objective ``c·x`` over the same set,
+  with ``c_t(s,a)`` drawn i.i.d. standard normal from the adversary's random stream —
+  a random vertex-like point of the feasible set, different for every seed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import time
+
+import cvxpy as cp
+import numpy as np
+from scipy.optimize import minimize
+
+from advirl.attackers.base import AttackResult, OccupancyAttacker, OccupancyProgram, feature_distance, make_result
+from advirl.attackers.flow import FlowPolytope
+from advirl.errors import SolverError
+from advirl.mdp import TabularMDP
+from advirl.planning import SoftModel, occupancy, soft_model
+
+MODES = ("max_entropy", "random_objective")
+METHODS = ("auto", "dual", "conic")
+
+
+class RandomAttacker(OccupancyAttacker):
+    """Constrained random demonstrations within ``ε`` of the expert's features."""
+
+    name = "random"
+
+    def __init__(self, mode: str = "max_entropy", method: str = "auto", norm: float | str = 2,
+                 solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None, dual_gtol: float = 1e-9):
+        if mode not in MODES:
+            raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
+        if method not in METHODS:
+            raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
+        super().__init__(norm=norm, solver=solver, solver_options=solver_options)
+        if method == "dual" and (mode != "max_entropy" or self.norm != 2.0):
+            raise ValueError("method: 'dual' solves only mode=max_entropy with norm=2; use method=conic")
+        self.mode = mode
+        self.use_dual = mode == "max_entropy" and self.norm == 2.0 and method != "conic"
+        self.dual_gtol = float(dual_gtol)
+
+    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+               expert_policy: np.ndarray | None = None, rng: np.random.Generator | None = None) -> AttackResult:
+        if not self.use_dual:
+            return super().attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
+        mu_expert = np.asarray(mu_expert, dtype=float)
+        if not epsilon >= 0:
+            raise ValueError(f"epsilon: the stealth budget must be >= 0, got {epsilon}")
+        start = time.perf_counter()
+        model, status = self._solve_dual(mdp.without_reward(), mu_expert, float(epsilon))
+        x = occupancy(mdp, model.policy)[1]
+        entropy = model.log_partition - model.weights @ model.features
+        return make_result(self.name, mdp, model.policy, x, mu_expert, epsilon, self.norm, status, entropy,
+                           time.perf_counter() - start)
+
+    def _solve_dual(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float):
+        """Minimise ``log Z(y) − yᵀμ̂_E + ε‖y‖_2``; return the soft model at ``y*``."""
+        uniform = _Model(np.zeros(mdp.n_features), soft_model(mdp, np.zeros(mdp.n_features)))
+        if feature_distance(uniform.features, mu_expert, 2) <= epsilon:
+            return uniform, "optimal"
+        if epsilon == 0:
+            raise SolverError("method dual needs epsilon > 0; use attacker.method=conic for epsilon=0")
+
+        def dual(y):
+            model = soft_model(mdp, y)
+            norm = np.linalg.norm(y)
+            grad = model.features - mu_expert + (epsilon * y / norm if norm > 0 else 0.0)
+            return model.log_partition - y @ mu_expert + epsilon * norm, grad
+
+        # Start along the direction that pulls the uniform features towards μ̂_E.
+        y0 = mu_expert - uniform.features
+        res = minimize(dual, y0 / np.linalg.norm(y0), jac=True, method="L-BFGS-B",
+                       options=dict(maxiter=20000, maxfun=40000, ftol=0.0, gtol=self.dual_gtol))
+        model = _Model(res.x, soft_model(mdp, res.x))
+        if not np.all(np.isfinite(res.x)) or np.abs(res.jac).max() > 1e-5:
+            raise SolverError(
+                f"the max-entropy dual (L-BFGS) stopped with gradient {np.abs(res.jac).max():.2e} "
+                f"at epsilon={epsilon:g}: {res.message}; use attacker.method=conic"
+            )
+        return model, "optimal"
+
+    def _cache_key(self) -> tuple:
+        return (*super()._cache_key(), self.mode)
+
+    def _objective(self, poly: FlowPolytope, x: cp.Variable):
+        if self.mode == "max_entropy":
+            return cp.Maximize(-cp.sum(cp.rel_entr(x, poly.state_sum @ x))), {}
+        cost = cp.Parameter(poly.n_vars, name="random_cost")
+        return cp.Minimize(cost @ x), {"cost": cost}
+
+    def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
+        if self.mode == "random_objective":
+            program.extra["cost"].value = rng.standard_normal(program.polytope.n_vars)
+
+
+class _Model(SoftModel):
+    """A soft model together with the dual weights ``y`` that produced it."""
+
+    def __init__(self, weights: np.ndarray, model: SoftModel):
+        super().__init__(model.log_partition, model.features, model.policy)
+        object.__setattr__(self, "weights", weights)

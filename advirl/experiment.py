@@ -1,0 +1,127 @@
+"""One experiment point, from an environment to metrics, with no Hydra or MLflow involved.
+
+    expert  = soft value iteration (α)      → N expert demonstrations → μ̂_E
+    attack  = attacker(μ̂_E, ε)              → adversary policy → N adversary demonstrations
+    mix     = (1−δ)N expert + δN adversary  → μ̂_mix
+    learner = MaxEnt IRL on μ̂_mix           → r̂ = φŵ
+    deploy  = value iteration on r̂          → scored under the true reward
+
+Randomness: one integer seed; ``SeedSequence(seed).spawn(4)`` gives independent streams
+for the expert data, the adversary (its data and any random objective), the mixing and
+the evaluation. The expert data and the attack depend on ``(world, seed, ε, attacker,
+N, α)`` but not on ``δ``; :func:`demonstrations` computes them so a caller may cache it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from advirl.attackers import Attacker, AttackResult
+from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
+from advirl.errors import ConfigError
+from advirl.evaluation import Evaluator, normalised_score
+from advirl.learners import LearnerResult, MaxEntIRL
+from advirl.mdp import TabularMDP
+from advirl.planning import policy_return, soft_value_iteration
+
+STREAMS = ("expert", "adversary", "mixing", "evaluation")
+
+
+def streams(seed: int) -> dict[str, np.random.Generator]:
+    """Independent generators for each stage, derived from one seed."""
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children)}
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """The δ-independent part of a point: the expert, its data, the attack and its data."""
+
+    expert_policy: np.ndarray
+    expert: Trajectories
+    attack: AttackResult
+    adversary: Trajectories
+
+
+def demonstrations(mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int,
+                   expert_alpha: float = 1.0) -> Demonstrations:
+    """Sample the expert's demonstrations, run the attack on their features, sample the adversary's."""
+    rngs = streams(seed)
+    expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
+    expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
+    attack = attacker.attack(mdp, mean_feature_counts(mdp, expert), epsilon,
+                             expert_policy=expert_policy, rng=rngs["adversary"])
+    adversary = sample_trajectories(mdp, attack.policy, n_demos, rngs["adversary"])
+    return Demonstrations(expert_policy, expert, attack, adversary)
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """Metrics of one point and the arrays behind them (for figures)."""
+
+    metrics: dict[str, float]
+    demos: Demonstrations
+    mixed: Trajectories
+    is_adversarial: np.ndarray
+    learned: LearnerResult
+    deployed_policy: np.ndarray
+
+
+def check_point(delta: float, epsilon: float, n_demos: int, expert_alpha: float) -> None:
+    """Range checks that run before any work; each error names its key."""
+    if not 0.0 <= delta <= 1.0:
+        raise ConfigError(f"delta={delta}: the contamination ratio must lie in [0, 1]")
+    if not epsilon >= 0.0:
+        raise ConfigError(f"epsilon={epsilon}: the stealth budget must be >= 0")
+    if not n_demos >= 1:
+        raise ConfigError(f"n_demos={n_demos}: needs at least 1 demonstration")
+    if not expert_alpha > 0:
+        raise ConfigError(f"expert.alpha={expert_alpha}: the soft expert's temperature must be > 0")
+
+
+def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator: Evaluator, *,
+              delta: float, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0,
+              demos: Demonstrations | None = None) -> PointResult:
+    """Run one experiment point; ``demos`` may be passed in from a cache of :func:`demonstrations`."""
+    check_point(delta, epsilon, n_demos, expert_alpha)
+    if demos is None:
+        demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
+    rngs = streams(seed)
+    mixed, is_adv = mix(demos.expert, demos.adversary, delta, rngs["mixing"])
+    mu_expert = mean_feature_counts(mdp, demos.expert)
+    mu_mix = mean_feature_counts(mdp, mixed)
+    learned = learner.fit(mdp, mu_mix)
+    deployed, metrics = evaluator.evaluate(mdp, learned.reward, rngs["evaluation"])
+
+    # Theorem 1: the relearned soft policy's return is the mix's empirical return,
+    # (1−δ')·V̂_E + δ'·V̂_adv with δ' = k/N the realised fraction and V̂ the empirical
+    # mean return of each part of the mix.
+    part_returns = trajectory_returns(mdp, mixed)
+    share = is_adv.mean()
+    v_expert = part_returns[~is_adv].mean() if share < 1 else 0.0
+    v_adv = part_returns[is_adv].mean() if share > 0 else 0.0
+    prediction = (1 - share) * v_expert + share * v_adv
+    relearned = policy_return(mdp, learned.policy)
+    norm = demos.attack.norm
+    metrics |= {
+        "return_expert": policy_return(mdp, demos.expert_policy),
+        "return_expert_empirical": float(trajectory_returns(mdp, demos.expert).mean()),
+        "return_adversary": demos.attack.true_return,
+        "return_relearned": relearned,
+        "score_relearned": normalised_score(relearned, metrics["return_optimal"], metrics["return_uniform"]),
+        "theorem1_prediction": float(prediction),
+        "theorem1_error": float(relearned - prediction),
+        "delta_realised": float(share),
+        "feature_distance_adversary": float(np.linalg.norm(mean_feature_counts(mdp, demos.adversary) - mu_expert, ord=norm)),
+        "feature_distance_mix": float(np.linalg.norm(mu_mix - mu_expert, ord=norm)),
+        "attack_distance": demos.attack.distance,
+        "attack_objective": demos.attack.objective,
+        "attack_solve_time": demos.attack.solve_time,
+        "learner_iterations": float(learned.iterations),
+        "learner_gap": learned.gap,
+        "learner_converged": float(learned.converged),
+        "learner_seconds": learned.seconds,
+    }
+    return PointResult(metrics, demos, mixed, is_adv, learned, deployed)

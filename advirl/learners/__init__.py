@@ -1,0 +1,5 @@
+"""IRL learners: each maps demonstrations' feature expectations and dynamics to a reward."""
+
+from advirl.learners.maxent import LearnerResult, MaxEntIRL
+
+__all__ = ["LearnerResult", "MaxEntIRL"]

@@ -1,0 +1,192 @@
+"""Finite-horizon maximum causal entropy IRL (thesis Algorithm 1), linear reward ``r̂ = φŵ``.
+
+The learner maximises the log-likelihood of the demonstrations under the soft-optimal
+policy of ``r̂`` at temperature 1,
+
+    L(ŵ) = ŵᵀμ̂ − log Z(ŵ) − (λ/2)‖ŵ‖²,    log Z(ŵ) = Σ_s p0(s) V_0(s),
+
+with ``V`` from soft value iteration on ``r̂``. ``L`` is concave and
+
+    ∇L(ŵ) = μ̂ − μ(ŵ) − λŵ,
+
+where ``μ(ŵ)`` is the feature expectation of the soft policy. At the optimum (λ = 0)
+the relearned policy matches the demonstrations' features exactly.
+
+Well-posedness: with one-hot features, a state the demonstrations never visit has its
+optimum at ``ŵ(s) = −∞``. The weights are therefore kept in a box ``|ŵ_k| ≤ B``
+(``weight_bound``): at ``B = 50`` the soft policy's visits to such a state are below
+``e^{-50}``-scale, far inside ``tol``. Non-finite weights or policies raise
+:class:`~advirl.errors.LearnerDivergedError`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from advirl.errors import LearnerDivergedError
+from advirl.mdp import TabularMDP
+from advirl.planning import check_policy, soft_model
+
+OPTIMIZERS = ("lbfgs", "gradient")
+#: Weights beyond this magnitude make soft value iteration meaningless in float64.
+EXPLODED = 1e8
+STEPS = ("adam", "plain")
+
+
+@dataclass(frozen=True)
+class LearnerResult:
+    """What the learner hands back.
+
+    Attributes:
+        weights: ``ŵ``, shape ``(d,)``.
+        reward: ``r̂ = φŵ``, shape ``(S,)``.
+        policy: the relearned soft policy ``(T, S, A)``.
+        iterations: optimiser iterations.
+        gap: ``‖μ̂ − μ(ŵ)‖_∞`` at the end.
+        converged: whether the stopping rule was met.
+        trace: the objective ``L(ŵ)`` per iteration.
+        seconds: wall time.
+    """
+
+    weights: np.ndarray
+    reward: np.ndarray
+    policy: np.ndarray
+    iterations: int
+    gap: float
+    converged: bool
+    trace: list[float] = field(repr=False)
+    seconds: float = 0.0
+
+
+class _Converged(Exception):
+    pass
+
+
+class MaxEntIRL:
+    """MaxEnt IRL on feature expectations.
+
+    Args:
+        optimizer: ``"lbfgs"`` (scipy L-BFGS-B on the exact objective and gradient)
+            or ``"gradient"`` (Algorithm 1: ascent along ``μ̂ − μ(ŵ)``).
+        step: for ``"gradient"``: ``"adam"`` or ``"plain"`` steps.
+        lr: learning rate of ``"gradient"``.
+        l2: ``λ``, the L2 penalty.
+        tol: stop when ``‖∇L(ŵ)‖_∞ ≤ tol`` (with ``λ = 0``: ``‖μ̂ − μ(ŵ)‖_∞ ≤ tol``).
+        max_iter: iteration cap.
+        weight_bound: ``B`` in ``|ŵ_k| ≤ B`` (clipping for ``"gradient"``).
+    """
+
+    def __init__(self, optimizer: str = "lbfgs", step: str = "adam", lr: float = 0.01, l2: float = 0.0,
+                 tol: float = 1e-3, max_iter: int = 1000, weight_bound: float = 50.0):
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer: must be one of {OPTIMIZERS}, got {optimizer!r}")
+        if step not in STEPS:
+            raise ValueError(f"step: must be one of {STEPS}, got {step!r}")
+        for key, value in [("lr", lr), ("tol", tol), ("max_iter", max_iter), ("weight_bound", weight_bound)]:
+            if not value > 0:
+                raise ValueError(f"learner.{key}: must be > 0, got {value}")
+        if not l2 >= 0:
+            raise ValueError(f"learner.l2: must be >= 0, got {l2}")
+        self.optimizer, self.step, self.lr, self.l2 = optimizer, step, float(lr), float(l2)
+        self.tol, self.max_iter, self.weight_bound = float(tol), int(max_iter), float(weight_bound)
+
+    def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
+        """Learn ``ŵ`` from the demonstrations' feature expectation ``μ̂``.
+
+        Only the dynamics and features of ``mdp`` are used; its true reward is dropped
+        before anything else happens.
+        """
+        mdp = mdp.without_reward()
+        mu_hat = np.asarray(mu_hat, dtype=float)
+        if mu_hat.shape != (mdp.n_features,) or not np.all(np.isfinite(mu_hat)):
+            raise ValueError(f"mu_hat: expected {mdp.n_features} finite features, got shape {mu_hat.shape}")
+        start = time.perf_counter()
+        fit = self._lbfgs if self.optimizer == "lbfgs" else self._gradient
+        weights, iterations, trace = fit(mdp, mu_hat)
+        if not np.all(np.isfinite(weights)):
+            raise LearnerDivergedError(
+                "learner produced non-finite weights; lower `learner.lr` or use `learner.optimizer=lbfgs`"
+            )
+        model = soft_model(mdp, weights)
+        try:
+            check_policy(mdp, model.policy, "relearned policy")
+        except ValueError as err:
+            raise LearnerDivergedError(f"learner diverged: {err}; lower `learner.lr`") from err
+        gap = float(np.abs(mu_hat - model.features).max())
+        grad = mu_hat - model.features - self.l2 * weights
+        return LearnerResult(
+            weights=weights, reward=mdp.features @ weights, policy=model.policy, iterations=iterations,
+            gap=gap, converged=bool(self._stationary(grad, weights)), trace=trace,
+            seconds=time.perf_counter() - start,
+        )
+
+    def _objective(self, mdp: TabularMDP, mu_hat: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
+        if not np.all(np.abs(w) < EXPLODED):
+            raise LearnerDivergedError(
+                f"learner weights exploded (max |w| = {np.abs(w).max():.3g}); lower `learner.lr` "
+                "or keep `learner.weight_bound` finite"
+            )
+        model = soft_model(mdp, w)
+        value = w @ mu_hat - model.log_partition - 0.5 * self.l2 * w @ w
+        return value, mu_hat - model.features - self.l2 * w
+
+    def _stationary(self, grad: np.ndarray, w: np.ndarray) -> bool:
+        """KKT test in the box: a coordinate at its bound only needs the gradient to push outward."""
+        at_lower = w <= -self.weight_bound + 1e-9
+        at_upper = w >= self.weight_bound - 1e-9
+        projected = np.where(at_lower, np.maximum(grad, 0.0), np.where(at_upper, np.minimum(grad, 0.0), grad))
+        return np.abs(projected).max() <= self.tol
+
+    def _lbfgs(self, mdp: TabularMDP, mu_hat: np.ndarray):
+        trace: list[float] = []
+        last: dict[str, np.ndarray | float] = {}
+
+        def negative(w):
+            value, grad = self._objective(mdp, mu_hat, w)
+            if not np.isfinite(value):
+                raise LearnerDivergedError("learner objective became non-finite")
+            last.update(w=w.copy(), value=value)
+            if self._stationary(grad, w):
+                raise _Converged
+            return -value, -grad
+
+        def record(w):
+            trace.append(float(last["value"]) if np.array_equal(w, last["w"]) else self._objective(mdp, mu_hat, w)[0])
+
+        bounds = [(-self.weight_bound, self.weight_bound)] * mdp.n_features
+        try:
+            res = minimize(negative, np.zeros(mdp.n_features), jac=True, method="L-BFGS-B", bounds=bounds,
+                           callback=record, options=dict(maxiter=self.max_iter, maxfun=2 * self.max_iter,
+                                                         ftol=0.0, gtol=0.0))
+            return res.x, int(res.nit), trace
+        except _Converged:
+            trace.append(float(last["value"]))
+            return np.asarray(last["w"]), len(trace), trace
+
+    def _gradient(self, mdp: TabularMDP, mu_hat: np.ndarray):
+        w = np.zeros(mdp.n_features)
+        m = np.zeros_like(w)
+        v = np.zeros_like(w)
+        beta1, beta2, eps = 0.9, 0.999, 1e-8
+        trace: list[float] = []
+        for it in range(1, self.max_iter + 1):
+            value, grad = self._objective(mdp, mu_hat, w)
+            trace.append(float(value))
+            if not np.isfinite(value) or not np.all(np.isfinite(grad)):
+                raise LearnerDivergedError(
+                    f"learner diverged at iteration {it} (objective {value}); lower `learner.lr`"
+                )
+            if self._stationary(grad, w):
+                return w, it - 1, trace
+            if self.step == "adam":
+                m = beta1 * m + (1 - beta1) * grad
+                v = beta2 * v + (1 - beta2) * grad**2
+                update = self.lr * (m / (1 - beta1**it)) / (np.sqrt(v / (1 - beta2**it)) + eps)
+            else:
+                update = self.lr * grad
+            w = np.clip(w + update, -self.weight_bound, self.weight_bound)
+        return w, self.max_iter, trace
