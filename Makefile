@@ -18,7 +18,7 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
-	$(BIN)/python scripts/demo.py
+	$(BIN)/python -m advirl
 
 test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest

@@ -61,6 +61,7 @@ def demonstrations(mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos:
 class PointResult:
     """Metrics of one point and the arrays behind them (for figures)."""
 
+    mdp: TabularMDP
     metrics: dict[str, float]
     demos: Demonstrations
     mixed: Trajectories
@@ -124,4 +125,4 @@ def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator
         "learner_converged": float(learned.converged),
         "learner_seconds": learned.seconds,
     }
-    return PointResult(metrics, demos, mixed, is_adv, learned, deployed)
+    return PointResult(mdp, metrics, demos, mixed, is_adv, learned, deployed)

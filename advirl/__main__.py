@@ -1,0 +1,3 @@
+from advirl.app import main
+
+main()

@@ -1,0 +1,53 @@
+"""Hydra callbacks: the MLflow parent run of a multirun."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+from hydra.experimental.callback import Callback
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
+
+from advirl import tracking
+from advirl.sweep import SweepDir
+
+log = logging.getLogger(__name__)
+
+
+class ParentRun(Callback):
+    """Opens one parent run at multirun start and closes it with the job counts at the end.
+
+    The experiment is created here, once, so the workers never race to create it on
+    SQLite; the parent's id reaches them through the sweep directory.
+    """
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        launch_dir = Path(config.hydra.runtime.cwd)
+        uri = tracking.resolve_uri(config.tracking.uri, launch_dir)
+        tracking.check_reachable(uri, config.tracking.timeout)
+        client = MlflowClient(uri)
+        experiment = tracking.experiment_id(client, config.tracking.experiment, uri)
+        sweep_dir = launch_dir / config.hydra.sweep.dir
+        overrides = " ".join(config.hydra.overrides.task)
+        run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags={
+            "advirl.sweep": "true", "sweep_dir": str(sweep_dir), "overrides": overrides,
+            "git_commit": tracking.git_commit(launch_dir)})
+        SweepDir(sweep_dir).write_parent(run.info.run_id, experiment, uri)
+        log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, config.tracking.experiment)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        launch_dir = Path(config.hydra.runtime.cwd)
+        sweep = SweepDir(launch_dir / config.hydra.sweep.dir)
+        parent = sweep.parent()
+        if parent is None:
+            return
+        counts = sweep.outcomes()
+        client = MlflowClient(parent["uri"])
+        metrics = {f"n_{k}": counts.get(k, 0) for k in ("finished", "failed", "skipped")}
+        metrics["n_jobs"] = sum(counts.values())
+        tracking.log_batch(client, parent["run_id"], metrics=metrics)
+        status = "FAILED" if counts.get("failed", 0) else "FINISHED"
+        tracking.retry_locked(lambda: client.set_terminated(parent["run_id"], status=status))
+        log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))

@@ -1,0 +1,140 @@
+"""Structured-config schemas: a misspelt key or a wrong type fails when Hydra composes.
+
+Each config group mirrors a package: ``env`` → :mod:`advirl.envs`, ``attacker`` →
+:mod:`advirl.attackers`, ``learner`` → :mod:`advirl.learners`, ``evaluator`` →
+:mod:`advirl.evaluation`. Group members name their code with ``_target_``; the app only
+instantiates targets inside the ``advirl`` package unless ``trusted_targets=true``.
+
+A new stage (say a ``defence`` group) is one schema here, one YAML file per member
+under ``conf/``, and one module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+
+@dataclass
+class CliffWorldConf:
+    _target_: str = "advirl.envs.cliffworld"
+    width: int = 7
+    height: int = 4
+    horizon: int = 10
+    fail_p: float = 0.3
+    reward_default: float = -1.0
+    reward_cliff: float = -10.0
+    reward_goal: float = 10.0
+    discount: float = 1.0
+
+
+@dataclass
+class GridWorldConf:
+    _target_: str = "advirl.envs.gridworld"
+    layout: str = "fourrooms"
+    horizon: int = 50
+    slip: float = 0.0
+    rewards: dict[str, float] = field(default_factory=lambda: {".": -1.0, "S": -1.0, "G": 1.0, "B": -3.0, "C": -10.0})
+    absorbing: list[str] = field(default_factory=lambda: ["G"])
+    discount: float = 1.0
+    name: str = "fourrooms"
+
+
+@dataclass
+class QCLPConf:
+    _target_: str = "advirl.attackers.QCLPAttacker"
+    norm: str = "2"
+    solver: str = "CLARABEL"
+    solver_options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RandomConf(QCLPConf):
+    _target_: str = "advirl.attackers.RandomAttacker"
+    mode: str = "max_entropy"
+    method: str = "auto"
+
+
+@dataclass
+class NoAttackConf:
+    _target_: str = "advirl.attackers.NoAttacker"
+    norm: str = "2"
+
+
+@dataclass
+class MaxEntConf:
+    _target_: str = "advirl.learners.MaxEntIRL"
+    optimizer: str = "lbfgs"
+    step: str = "adam"
+    lr: float = 0.01
+    l2: float = 0.0
+    tol: float = 1e-3
+    max_iter: int = 1000
+    weight_bound: float = 50.0
+
+
+@dataclass
+class EvaluatorConf:
+    _target_: str = "advirl.evaluation.Evaluator"
+    deploy: str = "greedy"
+    n_eval: int = 1000
+
+
+@dataclass
+class ExpertConf:
+    alpha: float = 1.0
+
+
+@dataclass
+class CacheConf:
+    enabled: bool = True
+    dir: str = ".cache/advirl"
+
+
+@dataclass
+class TrackingConf:
+    uri: str = "sqlite:///mlruns/mlflow.db"
+    experiment: str = "advirl"
+    skip_finished: bool = True
+    timeout: float = 5.0
+
+
+@dataclass
+class Config:
+    env: Any = MISSING
+    attacker: Any = MISSING
+    learner: Any = MISSING
+    evaluator: Any = MISSING
+    delta: float = 0.1
+    epsilon: float = 1.0
+    seed: int = 0
+    n_demos: int = 1000
+    expert: ExpertConf = field(default_factory=ExpertConf)
+    figures: bool = True
+    trusted_targets: bool = False
+    cache: CacheConf = field(default_factory=CacheConf)
+    tracking: TrackingConf = field(default_factory=TrackingConf)
+
+
+SCHEMAS = {
+    "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf},
+    "attacker": {"qclp": QCLPConf, "random": RandomConf, "none": NoAttackConf},
+    "learner": {"maxent": MaxEntConf},
+    "evaluator": {"default": EvaluatorConf},
+}
+SCHEMA_PREFIX = "schema_"
+
+
+def register() -> None:
+    """Store the schemas in Hydra's ConfigStore (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name="schema_config", node=Config)
+    for group, members in SCHEMAS.items():
+        for name, node in members.items():
+            cs.store(group=group, name=SCHEMA_PREFIX + name, node=node)
+
+
+register()

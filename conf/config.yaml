@@ -1,0 +1,42 @@
+# One experiment point: python -m advirl [overrides]. Sweep: python -m advirl --multirun ...
+defaults:
+  - schema_config
+  - env: cliffworld
+  - attacker: qclp
+  - learner: maxent
+  - evaluator: default
+  - override hydra/launcher: joblib
+  - _self_
+
+delta: 0.1          # fraction of demonstrations replaced by the adversary's
+epsilon: 1.0        # stealth budget: ||mu_adv - mu_expert||_p <= epsilon
+seed: 0
+n_demos: 1000
+expert:
+  alpha: 1.0        # soft value iteration temperature of the expert
+figures: true       # per-run figures; turn off for very large sweeps
+trusted_targets: false  # allow _target_ outside the advirl package (runs that code)
+
+cache:
+  enabled: true
+  dir: .cache/advirl   # relative to the launch directory
+
+tracking:
+  uri: sqlite:///mlruns/mlflow.db   # relative paths resolve against the launch directory
+  experiment: advirl
+  skip_finished: true  # in a multirun, skip points already FINISHED in the experiment
+  timeout: 5.0         # seconds to wait for a tracking server at start-up
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  launcher:
+    n_jobs: 2
+  callbacks:
+    mlflow_parent:
+      _target_: advirl.callbacks.ParentRun

@@ -1,0 +1,8 @@
+# seals CliffWorld: diagonal moves, upward wind, T=10.
+defaults:
+  - schema_cliffworld
+
+width: 7
+height: 4
+horizon: 10
+fail_p: 0.3

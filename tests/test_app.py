@@ -1,0 +1,146 @@
+"""The Hydra app end to end: composition, single runs, multiruns and their MLflow records."""
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import mlflow
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from advirl.app import CONF_DIR
+from advirl.attackers import Attacker
+from advirl.config import SCHEMA_PREFIX
+from advirl.evaluation import Evaluator
+from advirl.learners import MaxEntIRL
+from advirl.mdp import TabularMDP
+
+TINY = ["n_demos=60", "evaluator.n_eval=20", "figures=true"]
+
+
+def members(group):
+    return sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
+
+
+def compose_cfg(overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+@pytest.mark.parametrize("env, attacker, learner, evaluator", list(itertools.product(
+    members("env"), members("attacker"), members("learner"), members("evaluator"))))
+def test_every_config_combination_composes_and_instantiates(env, attacker, learner, evaluator):
+    cfg = compose_cfg([f"env={env}", f"attacker={attacker}", f"learner={learner}", f"evaluator={evaluator}"])
+    assert not any(name.startswith(SCHEMA_PREFIX) for name in (env, attacker, learner, evaluator))
+    assert isinstance(instantiate(cfg.env, _convert_="all"), TabularMDP)
+    assert isinstance(instantiate(cfg.attacker, _convert_="all"), Attacker)
+    assert isinstance(instantiate(cfg.learner, _convert_="all"), MaxEntIRL)
+    assert isinstance(instantiate(cfg.evaluator, _convert_="all"), Evaluator)
+
+
+def test_defaults_are_the_documented_point():
+    cfg = compose_cfg([])
+    assert (cfg.delta, cfg.epsilon, cfg.seed, cfg.n_demos, cfg.expert.alpha) == (0.1, 1.0, 0, 1000, 1.0)
+    assert cfg.env._target_ == "advirl.envs.cliffworld" and cfg.attacker._target_.endswith("QCLPAttacker")
+    assert cfg.tracking.uri == "sqlite:///mlruns/mlflow.db"
+
+
+@pytest.mark.parametrize("override, key", [("delt=0.1", "delt"), ("env.horizn=3", "horizn"),
+                                           ("attacker.nrom=1", "nrom")])
+def test_misspelt_key_fails_at_compose_time(override, key):
+    with pytest.raises(Exception, match=key):
+        compose_cfg([override])
+
+
+def test_wrong_type_fails_at_compose_time():
+    with pytest.raises(Exception, match="n_demos"):
+        compose_cfg(["n_demos=many"])
+
+
+def advirl(tmp_path, *args, env=None, check=True):
+    proc = subprocess.run([sys.executable, "-m", "advirl", *args], cwd=tmp_path, capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def runs(tmp_path, experiment="advirl"):
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}")
+    return mlflow.search_runs(experiment_names=[experiment], output_format="list")
+
+
+@pytest.mark.slow
+def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
+    proc = advirl(tmp_path, *TINY)
+    assert "return_deployed" in proc.stdout and "mlflow ui --backend-store-uri" in proc.stdout
+    (run,) = runs(tmp_path)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["delta"] == "0.1" and run.data.params["env.horizon"] == "10"
+    for key in ["return_deployed", "return_relearned", "theorem1_prediction", "return_adversary", "time_figures"]:
+        assert key in run.data.metrics
+    for tag in ["config_hash", "git_commit", "hydra_job_num"]:
+        assert tag in run.data.tags
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
+    assert artifacts == {"figures/point.png", "figures/convergence.png"}
+    assert (tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts" / "config.yaml").is_file()
+
+
+@pytest.mark.slow
+def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_path):
+    # epsilon=0.001 is below epsilon_min: those two jobs fail, the other two finish.
+    advirl(tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2")
+    all_runs = runs(tmp_path)
+    parents = [r for r in all_runs if r.data.tags.get("advirl.sweep") == "true"]
+    children = [r for r in all_runs if "mlflow.parentRunId" in r.data.tags]
+    assert len(parents) == 1 and len(children) == 4 and len(all_runs) == 5
+    assert {r.data.tags["mlflow.parentRunId"] for r in children} == {parents[0].info.run_id}
+    finished = [r for r in children if r.info.status == "FINISHED"]
+    failed = [r for r in children if r.info.status == "FAILED"]
+    assert len(finished) == 2 and len(failed) == 2
+    assert all("epsilon_min" in r.data.tags["error"] for r in failed)
+    assert sorted(r.data.params["delta"] for r in finished) == ["0.0", "0.2"]
+    for r in finished:
+        assert {"return_deployed", "return_relearned"} <= set(r.data.metrics)
+        assert len(mlflow.MlflowClient().list_artifacts(r.info.run_id, "figures")) == 2
+    parent = parents[0]
+    assert parent.data.metrics["n_finished"] == 2 and parent.data.metrics["n_failed"] == 2
+    assert parent.info.status == "FAILED"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("override, message", [
+    ("delta=1.5", "delta=1.5"),
+    ("epsilon=-1", "epsilon=-1"),
+    ("n_demos=0", "n_demos=0"),
+    ("expert.alpha=0", "expert.alpha=0"),
+    ("env.horizon=0", "env.horizon=0"),
+])
+def test_out_of_range_values_exit_non_zero_naming_the_key(tmp_path, override, message):
+    proc = advirl(tmp_path, *TINY, override, check=False)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+TIMING = {"time_point", "time_logging", "time_figures", "cache_hit", "learner_seconds", "attack_solve_time"}
+
+
+def _numbers(run):
+    return {k: v for k, v in run.data.metrics.items() if k not in TIMING}
+
+
+@pytest.mark.slow
+def test_cache_cold_warm_and_disabled_give_identical_metrics(tmp_path):
+    base = [*TINY, "figures=false", "delta=0.3"]
+    advirl(tmp_path, *base, "cache.enabled=false", "tracking.experiment=off")
+    advirl(tmp_path, *base, "tracking.experiment=cold")
+    advirl(tmp_path, *base, "tracking.experiment=warm")
+    advirl(tmp_path, *base[:-1], "delta=0.1", "tracking.experiment=other_delta")
+    (off,), (cold,), (warm,), (other,) = (runs(tmp_path, e) for e in ["off", "cold", "warm", "other_delta"])
+    assert cold.data.metrics["cache_hit"] == 0 and warm.data.metrics["cache_hit"] == 1
+    assert other.data.metrics["cache_hit"] == 1  # the attack does not depend on delta
+    assert _numbers(off) == _numbers(cold) == _numbers(warm)
