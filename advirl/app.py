@@ -31,7 +31,7 @@ import advirl.config  # noqa: F401  (registers the schemas)
 from advirl import tracking
 from advirl.errors import AdvirlError, ConfigError
 from advirl.experiment import PointResult, check_point, demonstrations, run_point
-from advirl.plots import convergence_figure, point_figure
+from advirl.plots import point_figure
 from advirl.sweep import SweepDir
 
 log = logging.getLogger(__name__)
@@ -116,7 +116,7 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], client: MlflowClien
             timing["time_logging"] = time.perf_counter() - start
             if cfg.figures:
                 start = time.perf_counter()
-                log_figures(cfg, point)
+                log_figures(point)
                 timing["time_figures"] = time.perf_counter() - start
             tracking.log_batch(client, run.info.run_id, metrics=timing)
         except BaseException as err:
@@ -147,16 +147,13 @@ def compute(cfg: DictConfig, launch_dir: Path) -> tuple[PointResult, bool]:
     return point, cache_hit
 
 
-def log_figures(cfg: DictConfig, point: PointResult) -> None:
-    mdp = point.mdp
-    if mdp.grid is not None:
-        fig = point_figure(mdp, point.learned.reward, {
-            "expert": point.demos.expert_policy, "adversary": point.demos.attack.policy,
-            "deployed": point.deployed_policy})
-        mlflow.log_figure(fig, "figures/point.png")
-        plt.close(fig)
-    fig = convergence_figure(point.learned.trace)
-    mlflow.log_figure(fig, "figures/convergence.png")
+def log_figures(point: PointResult) -> None:
+    if point.mdp.grid is None:
+        return
+    fig = point_figure(point.mdp, point.learned.reward, {
+        "expert": point.demos.expert_policy, "adversary": point.demos.attack.policy,
+        "deployed": point.deployed_policy}, point.learned.trace)
+    mlflow.log_figure(fig, "figures/point.png")
     plt.close(fig)
 
 

@@ -74,6 +74,7 @@ class MaxEntConf:
     tol: float = 1e-3
     max_iter: int = 1000
     weight_bound: float = 50.0
+    lbfgs_memory: int = 20
 
 
 @dataclass

@@ -86,6 +86,7 @@ class TabularMDP:
     grid: GridInfo | None = None
     name: str = "mdp"
     _transitions_sparse: sp.csr_matrix = field(init=False, repr=False)
+    _transitions_sparse_t: sp.csr_matrix = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         P = np.asarray(self.transitions, dtype=float)
@@ -135,7 +136,9 @@ class TabularMDP:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "discount", float(self.discount))
-        object.__setattr__(self, "_transitions_sparse", sp.csr_matrix(P.reshape(S * A, S)))
+        sparse = sp.csr_matrix(P.reshape(S * A, S))
+        object.__setattr__(self, "_transitions_sparse", sparse)
+        object.__setattr__(self, "_transitions_sparse_t", sparse.T.tocsr())
 
     @property
     def n_states(self) -> int:
@@ -158,6 +161,11 @@ class TabularMDP:
     def transitions_sparse(self) -> sp.csr_matrix:
         """Transitions as a sparse ``(S·A, S)`` matrix, row ``s·A + a``."""
         return self._transitions_sparse
+
+    @property
+    def transitions_sparse_t(self) -> sp.csr_matrix:
+        """The transpose ``(S, S·A)``, for pushing occupancies forward: ``D' = Pᵀ x``."""
+        return self._transitions_sparse_t
 
     @property
     def discounts(self) -> np.ndarray:

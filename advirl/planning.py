@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.special import logsumexp
 
 from advirl.mdp import TabularMDP
 
@@ -75,9 +74,13 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     values = np.zeros((T + 1, S))
     policy = np.empty((T, S, A))
     for t in range(T - 1, -1, -1):
+        # A stable logsumexp that reuses its exponentials for the policy.
         q = _q_values(mdp, r, values[t + 1])
-        values[t] = alpha * logsumexp(q / alpha, axis=1)
-        policy[t] = np.exp((q - values[t][:, None]) / alpha)
+        q_max = q.max(axis=1, keepdims=True)
+        e = np.exp((q - q_max) / alpha)
+        total = e.sum(axis=1, keepdims=True)
+        values[t] = (q_max + alpha * np.log(total))[:, 0]
+        policy[t] = e / total
     return Plan(policy, values)
 
 
@@ -109,8 +112,9 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
     T, S = mdp.horizon, mdp.n_states
     D = np.empty((T, S))
     D[0] = mdp.initial
+    inflow = mdp.transitions_sparse_t
     for t in range(T - 1):
-        D[t + 1] = (D[t][:, None] * pi[t]).reshape(-1) @ mdp.transitions_sparse
+        D[t + 1] = inflow @ (D[t][:, None] * pi[t]).reshape(-1)
     return D, D[:, :, None] * pi
 
 

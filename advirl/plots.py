@@ -7,7 +7,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.colors import ListedColormap, Normalize, PowerNorm  # noqa: E402
 
 from advirl.mdp import TabularMDP  # noqa: E402
 from advirl.planning import occupancy  # noqa: E402
@@ -29,11 +29,15 @@ def draw_world(ax: plt.Axes, mdp: TabularMDP, title: str | None = None) -> None:
     _finish(ax, title or f"{mdp.name}")
 
 
-def draw_values(ax: plt.Axes, mdp: TabularMDP, values: np.ndarray, title: str, cmap: str = "viridis") -> None:
-    """A per-state vector as a heatmap on the grid (walls blank)."""
-    im = ax.imshow(mdp.grid.to_grid(values), cmap=cmap)
-    plt.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
-    _finish(ax, title)
+def draw_values(ax: plt.Axes, mdp: TabularMDP, values: np.ndarray, title: str, cmap: str = "viridis",
+                norm: Normalize | None = None) -> None:
+    """A per-state vector as a heatmap on the grid (walls blank); the title gives its range.
+
+    No colour bar: its tick labels would cost more to render than the rest of the
+    panel, and a sweep draws thousands of these.
+    """
+    ax.imshow(mdp.grid.to_grid(values), cmap=cmap, norm=norm)
+    _finish(ax, f"{title}\n[{np.min(values):.3g}, {np.max(values):.3g}]")
 
 
 def visitation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
@@ -41,30 +45,37 @@ def visitation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     return occupancy(mdp, policy)[0].sum(axis=0)
 
 
-def point_figure(mdp: TabularMDP, learned_reward: np.ndarray, policies: dict[str, np.ndarray]) -> plt.Figure:
-    """World map, true and learned reward, and the visitation of each named policy."""
-    n = 3 + len(policies)
-    cols = 3
-    rows = -(-n // cols)
-    scale = 3.2 if mdp.grid.shape[0] > 8 else 2.6
-    fig, axes = plt.subplots(rows, cols, figsize=(cols * scale * 1.25, rows * scale), squeeze=False)
+def point_figure(mdp: TabularMDP, learned_reward: np.ndarray, policies: dict[str, np.ndarray],
+                 trace: list[float]) -> plt.Figure:
+    """One experiment point at a glance, in one image (one render is what a sweep can afford).
+
+    Panels: the world map; true and learned reward, centred on zero (blue negative, red
+    positive); the visitation of each named policy on one shared square-root colour
+    scale, so that paths stay visible beside an absorbing goal; the learner's objective.
+    """
+    visits = {name: visitation(mdp, policy) for name, policy in policies.items()}
+    top = max(v.max() for v in visits.values())
+    panels = 4 + len(visits)
+    cols = 4
+    rows = -(-panels // cols)
+    size = 2.4 if mdp.grid.shape[0] > 8 else 1.8
+    aspect = max(mdp.grid.shape[1] / mdp.grid.shape[0], 0.8)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * size * aspect, rows * size * 1.15),
+                             squeeze=False, layout="constrained")
     axes = axes.ravel()
     draw_world(axes[0], mdp)
-    draw_values(axes[1], mdp, mdp.reward, "true reward r", cmap="coolwarm")
-    draw_values(axes[2], mdp, learned_reward, "learned reward r̂", cmap="coolwarm")
-    for ax, (name, policy) in zip(axes[3:], policies.items()):
-        draw_values(ax, mdp, visitation(mdp, policy), f"{name} visits", cmap="magma")
-    for ax in axes[n:]:
-        ax.set_visible(False)
-    fig.tight_layout()
-    return fig
-
-
-def convergence_figure(trace: list[float]) -> plt.Figure:
-    fig, ax = plt.subplots(figsize=(4, 3))
+    for ax, values, title in [(axes[1], mdp.reward, "true reward r"), (axes[2], learned_reward, "learned reward r̂")]:
+        bound = max(np.abs(values).max(), 1e-12)
+        draw_values(ax, mdp, values, title, cmap="coolwarm", norm=Normalize(-bound, bound))
+    for ax, (name, v) in zip(axes[3:], visits.items()):
+        draw_values(ax, mdp, v, f"{name} visits", cmap="magma", norm=PowerNorm(0.5, 0.0, top))
+    ax = axes[3 + len(visits)]
     ax.plot(np.arange(len(trace)), trace)
-    ax.set(xlabel="iteration", ylabel="log-likelihood L(ŵ)", title="MaxEnt IRL convergence")
-    fig.tight_layout()
+    ax.set_title("MaxEnt IRL objective L(ŵ)", fontsize=9)
+    ax.set_xlabel("iteration", fontsize=8)
+    ax.tick_params(labelsize=7)
+    for ax in axes[panels:]:
+        ax.set_visible(False)
     return fig
 
 

@@ -85,7 +85,7 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
     for tag in ["config_hash", "git_commit", "hydra_job_num"]:
         assert tag in run.data.tags
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
-    assert artifacts == {"figures/point.png", "figures/convergence.png"}
+    assert artifacts == {"figures/point.png"}
     assert (tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts" / "config.yaml").is_file()
 
 
@@ -105,7 +105,7 @@ def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_
     assert sorted(r.data.params["delta"] for r in finished) == ["0.0", "0.2"]
     for r in finished:
         assert {"return_deployed", "return_relearned"} <= set(r.data.metrics)
-        assert len(mlflow.MlflowClient().list_artifacts(r.info.run_id, "figures")) == 2
+        assert len(mlflow.MlflowClient().list_artifacts(r.info.run_id, "figures")) == 1
     parent = parents[0]
     assert parent.data.metrics["n_finished"] == 2 and parent.data.metrics["n_failed"] == 2
     assert parent.info.status == "FAILED"

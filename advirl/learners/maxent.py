@@ -78,21 +78,25 @@ class MaxEntIRL:
         tol: stop when ``‖∇L(ŵ)‖_∞ ≤ tol`` (with ``λ = 0``: ``‖μ̂ − μ(ŵ)‖_∞ ≤ tol``).
         max_iter: iteration cap.
         weight_bound: ``B`` in ``|ŵ_k| ≤ B`` (clipping for ``"gradient"``).
+        lbfgs_memory: L-BFGS history length (scipy's ``maxcor``); 20 takes a third fewer
+            iterations than scipy's 10 on Four Rooms.
     """
 
     def __init__(self, optimizer: str = "lbfgs", step: str = "adam", lr: float = 0.01, l2: float = 0.0,
-                 tol: float = 1e-3, max_iter: int = 1000, weight_bound: float = 50.0):
+                 tol: float = 1e-3, max_iter: int = 1000, weight_bound: float = 50.0, lbfgs_memory: int = 20):
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer: must be one of {OPTIMIZERS}, got {optimizer!r}")
         if step not in STEPS:
             raise ValueError(f"step: must be one of {STEPS}, got {step!r}")
-        for key, value in [("lr", lr), ("tol", tol), ("max_iter", max_iter), ("weight_bound", weight_bound)]:
+        for key, value in [("lr", lr), ("tol", tol), ("max_iter", max_iter), ("weight_bound", weight_bound),
+                           ("lbfgs_memory", lbfgs_memory)]:
             if not value > 0:
                 raise ValueError(f"learner.{key}: must be > 0, got {value}")
         if not l2 >= 0:
             raise ValueError(f"learner.l2: must be >= 0, got {l2}")
         self.optimizer, self.step, self.lr, self.l2 = optimizer, step, float(lr), float(l2)
         self.tol, self.max_iter, self.weight_bound = float(tol), int(max_iter), float(weight_bound)
+        self.lbfgs_memory = int(lbfgs_memory)
 
     def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
         """Learn ``ŵ`` from the demonstrations' feature expectation ``μ̂``.
@@ -161,7 +165,7 @@ class MaxEntIRL:
         try:
             res = minimize(negative, np.zeros(mdp.n_features), jac=True, method="L-BFGS-B", bounds=bounds,
                            callback=record, options=dict(maxiter=self.max_iter, maxfun=2 * self.max_iter,
-                                                         ftol=0.0, gtol=0.0))
+                                                         ftol=0.0, gtol=0.0, maxcor=self.lbfgs_memory))
             return res.x, int(res.nit), trace
         except _Converged:
             trace.append(float(last["value"]))
