@@ -95,9 +95,9 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], client: MlflowClien
                   parent: dict[str, str] | None, chash: str, job: int, launch_dir: Path,
                   run_id: list[str]) -> PointResult:
     """Compute one point inside an MLflow run; the run ends FAILED, with an ``error`` tag, if it raises."""
-    tags = {"config_hash": chash, "git_commit": tracking.git_commit(launch_dir), "hydra_job_num": str(job),
-            "env": str(cfg.env.get("name", cfg.env._target_.rsplit(".", 1)[-1])),
-            "attacker": cfg.attacker._target_.rsplit(".", 1)[-1]}
+    choices = HydraConfig.get().runtime.choices
+    tags = {"config_hash": chash, "git_commit": tracking.git_commit(launch_dir), "hydra_job_num": str(job)}
+    tags |= {group: str(choices.get(group)) for group in ("env", "attacker", "learner", "evaluator")}
     if parent:
         tags["mlflow.parentRunId"] = parent["run_id"]
     name = f"{tags['env']}-{tags['attacker']}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"

@@ -48,6 +48,20 @@ class ParentRun(Callback):
         metrics = {f"n_{k}": counts.get(k, 0) for k in ("finished", "failed", "skipped")}
         metrics["n_jobs"] = sum(counts.values())
         tracking.log_batch(client, parent["run_id"], metrics=metrics)
+        if config.tracking.report and counts.get("finished", 0) + counts.get("skipped", 0):
+            self._report(client, parent, config.tracking.experiment, sweep.root.parent / "report")
         status = "FAILED" if counts.get("failed", 0) else "FINISHED"
         tracking.retry_locked(lambda: client.set_terminated(parent["run_id"], status=status))
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
+
+    @staticmethod
+    def _report(client: MlflowClient, parent: dict[str, str], experiment: str, out: Path) -> None:
+        """Sweep figures and claims, logged to the parent run; a report failure does not fail the sweep."""
+        from advirl.report import build_report  # seaborn and pandas only when a sweep ends
+
+        try:
+            build_report([experiment], parent["uri"], out)
+            client.log_artifacts(parent["run_id"], str(out), artifact_path="report")
+        except Exception as err:  # noqa: BLE001 - the runs are safe; say what went wrong and go on
+            log.warning("sweep report failed: %s", err)
+            tracking.retry_locked(lambda: client.set_tag(parent["run_id"], "report_error", str(err)[:500]))

@@ -101,6 +101,7 @@ class TrackingConf:
     experiment: str = "advirl"
     skip_finished: bool = True
     timeout: float = 5.0
+    report: bool = True
 
 
 @dataclass

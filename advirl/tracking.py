@@ -14,6 +14,7 @@ import json
 import sqlite3
 import subprocess
 import time
+from functools import lru_cache
 import urllib.error
 import urllib.request
 from collections.abc import Callable, Mapping
@@ -112,6 +113,7 @@ def config_hash(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+@lru_cache(maxsize=8)
 def git_commit(cwd: Path) -> str:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=5)

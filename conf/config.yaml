@@ -26,6 +26,7 @@ tracking:
   experiment: advirl
   skip_finished: true  # in a multirun, skip points already FINISHED in the experiment
   timeout: 5.0         # seconds to wait for a tracking server at start-up
+  report: true         # at multirun end, log sweep figures and claims to the parent run
 
 hydra:
   job:

@@ -144,3 +144,12 @@ def test_cache_cold_warm_and_disabled_give_identical_metrics(tmp_path):
     assert cold.data.metrics["cache_hit"] == 0 and warm.data.metrics["cache_hit"] == 1
     assert other.data.metrics["cache_hit"] == 1  # the attack does not depend on delta
     assert _numbers(off) == _numbers(cold) == _numbers(warm)
+
+
+@pytest.mark.parametrize("preset", members("experiment"))
+def test_every_experiment_preset_composes_with_a_sweep_grid(preset):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[f"+experiment={preset}"], return_hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    assert {"delta", "epsilon", "attacker", "seed"} <= set(params)
+    assert cfg.tracking.experiment == preset

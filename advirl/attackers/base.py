@@ -125,7 +125,8 @@ class OccupancyAttacker(Attacker):
     Args:
         norm: ``p`` of the stealth constraint (1, 2 or ``"inf"``).
         solver: a cvxpy solver name; Clarabel by default.
-        solver_options: keyword options passed to the solver.
+        solver_options: keyword options passed to the solver (for Clarabel, these are
+            its settings; ``direct_solve_method`` defaults to ``"qdldl"``).
     """
 
     def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
@@ -133,7 +134,11 @@ class OccupancyAttacker(Attacker):
         self.solver = str(solver).upper()
         if self.solver not in cp.installed_solvers():
             raise ValueError(f"solver: {solver!r} is not installed; installed are {cp.installed_solvers()}")
-        self.solver_options = dict(solver_options or {})
+        # Clarabel's default KKT solver (faer) runs two threads; single-threaded QDLDL is
+        # faster here (2.6 s against 4.6 s on Four Rooms) and leaves the second core to
+        # the other joblib worker.
+        defaults = {"direct_solve_method": "qdldl"} if self.solver == "CLARABEL" else {}
+        self.solver_options = defaults | dict(solver_options or {})
 
     @abstractmethod
     def _objective(self, poly: FlowPolytope, x: cp.Variable) -> tuple[cp.Minimize | cp.Maximize, dict[str, cp.Parameter]]:

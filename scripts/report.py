@@ -1,0 +1,24 @@
+"""Sweep figures and the claims report from MLflow runs.
+
+    python scripts/report.py --experiment thesis_cliffworld --experiment thesis_fourrooms --out docs/report
+"""
+
+import argparse
+from pathlib import Path
+
+from advirl.report import build_report
+from advirl.tracking import resolve_uri
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--experiment", action="append", required=True, help="MLflow experiment (repeatable)")
+    parser.add_argument("--out", type=Path, default=Path("report"), help="output directory (default: report/)")
+    parser.add_argument("--tracking-uri", default="sqlite:///mlruns/mlflow.db")
+    args = parser.parse_args()
+    for path in build_report(args.experiment, resolve_uri(args.tracking_uri, Path.cwd()), args.out):
+        print(path)
+
+
+if __name__ == "__main__":
+    main()
