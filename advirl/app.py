@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -67,8 +68,8 @@ def run(cfg: DictConfig) -> float | None:
         mlflow.set_tracking_uri(uri)
         experiment = parent["experiment_id"] if parent else tracking.experiment_id(client, cfg.tracking.experiment, uri)
         chash = tracking.config_hash(resolved)
-        if multirun and cfg.tracking.skip_finished:
-            done = tracking.find_finished(client, experiment, chash)
+        if parent and cfg.tracking.skip_finished:
+            done = parent["finished"].get(chash)
             if done is not None:
                 sweep.record_job(job, "skipped", done)
                 log.info("skipped: run %s already FINISHED with config hash %s", done, chash)
@@ -118,6 +119,11 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], client: MlflowClien
                 start = time.perf_counter()
                 log_figures(point)
                 timing["time_figures"] = time.perf_counter() - start
+            if cfg.detect is not None:
+                start = time.perf_counter()
+                log_detection(cfg, client, run.info.run_id, point)
+                timing["time_detection"] = time.perf_counter() - start
+            timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             tracking.log_batch(client, run.info.run_id, metrics=timing)
         except BaseException as err:
             tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", one_line(err)))
@@ -155,6 +161,20 @@ def log_figures(point: PointResult) -> None:
         "deployed": point.deployed_policy}, point.learned.trace)
     mlflow.log_figure(fig, "figures/point.png")
     plt.close(fig)
+
+
+def log_detection(cfg: DictConfig, client: MlflowClient, run_id: str, point: PointResult) -> None:
+    """Score the point's mixed demonstrations with each detector; log AUROC and TPR at 5% FPR."""
+    from advirl.detection.run import detect_point  # the advirl[detect] extra
+
+    if not 0 < point.is_adversarial.mean() < 1:
+        raise ConfigError(f"+detect needs both kinds of demonstrations: use 0 < delta < 1 (got delta={cfg.delta})")
+    options = OmegaConf.to_container(cfg.detect.vae)
+    found, figure = detect_point(point, list(cfg.detect.detectors), options, figures=bool(cfg.figures))
+    tracking.log_batch(client, run_id, metrics=found)
+    if figure is not None:
+        mlflow.log_figure(figure, "figures/detection.png")
+        plt.close(figure)
 
 
 def check_targets(tree: Any, trusted: bool, path: str = "") -> None:

@@ -34,7 +34,8 @@ class ParentRun(Callback):
         run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags={
             "advirl.sweep": "true", "sweep_dir": str(sweep_dir), "overrides": overrides,
             "git_commit": tracking.git_commit(launch_dir)})
-        SweepDir(sweep_dir).write_parent(run.info.run_id, experiment, uri)
+        finished = tracking.finished_runs(client, experiment) if config.tracking.skip_finished else {}
+        SweepDir(sweep_dir).write_parent(run.info.run_id, experiment, uri, finished)
         log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, config.tracking.experiment)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:

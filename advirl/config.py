@@ -12,7 +12,7 @@ under ``conf/``, and one module.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -85,6 +85,26 @@ class EvaluatorConf:
 
 
 @dataclass
+class VAEConf:
+    hidden: int = 128
+    latent: Optional[int] = None  # None: the thesis's 64 for fourrooms, 128 otherwise
+    epochs: Optional[int] = None  # None: the thesis's 1000 for fourrooms, 100 otherwise
+    beta: float = 0.1
+    lr: float = 1e-3
+    batch_size: int = 256
+    embed: int = 32
+    seed: int = 0
+    threads: int = 1
+
+
+@dataclass
+class DetectConf:
+    detectors: list[str] = field(default_factory=lambda: [
+        "likelihood_expert", "likelihood_relearned", "mahalanobis", "vae_latent", "vae_reconstruction"])
+    vae: VAEConf = field(default_factory=VAEConf)
+
+
+@dataclass
 class ExpertConf:
     alpha: float = 1.0
 
@@ -119,6 +139,7 @@ class Config:
     trusted_targets: bool = False
     cache: CacheConf = field(default_factory=CacheConf)
     tracking: TrackingConf = field(default_factory=TrackingConf)
+    detect: Any = None  # +detect=default adds detection (needs advirl[detect])
 
 
 SCHEMAS = {
@@ -126,6 +147,7 @@ SCHEMAS = {
     "attacker": {"qclp": QCLPConf, "random": RandomConf, "none": NoAttackConf},
     "learner": {"maxent": MaxEntConf},
     "evaluator": {"default": EvaluatorConf},
+    "detect": {"default": DetectConf},
 }
 SCHEMA_PREFIX = "schema_"
 

@@ -1,6 +1,8 @@
 """State shared by a multirun's parent process and its joblib workers, kept in the sweep dir.
 
-The parent-run callback writes ``<sweep dir>/.advirl/parent.json``; every job writes
+The parent-run callback writes ``<sweep dir>/.advirl/parent.json`` (the parent run, and
+the config hashes already FINISHED in the experiment, so that resuming costs one query
+per sweep rather than one per job); every job writes
 ``jobs/<num>.json`` with its outcome (finished, failed or skipped), which the callback
 counts at multirun end. Files, unlike globals, cross process boundaries and survive a
 reused loky worker.
@@ -19,10 +21,11 @@ class SweepDir:
     def __init__(self, sweep_dir: str | Path):
         self.root = Path(sweep_dir) / ".advirl"
 
-    def write_parent(self, run_id: str, experiment_id: str, uri: str) -> None:
+    def write_parent(self, run_id: str, experiment_id: str, uri: str, finished: dict[str, str]) -> None:
+        """Record the parent run and the experiment's FINISHED runs by config hash (read once, here)."""
         self.root.mkdir(parents=True, exist_ok=True)
         (self.root / "parent.json").write_text(
-            json.dumps({"run_id": run_id, "experiment_id": experiment_id, "uri": uri})
+            json.dumps({"run_id": run_id, "experiment_id": experiment_id, "uri": uri, "finished": finished})
         )
 
     def parent(self) -> dict[str, str] | None:

@@ -122,13 +122,17 @@ def git_commit(cwd: Path) -> str:
         return "unknown"
 
 
-def find_finished(client: MlflowClient, experiment: str, chash: str) -> str | None:
-    """The id of a FINISHED run with this config hash, if any."""
-    runs = retry_locked(lambda: client.search_runs(
-        [experiment], filter_string=f"tags.config_hash = '{chash}' and attributes.status = 'FINISHED'",
-        max_results=1,
-    ))
-    return runs[0].info.run_id if runs else None
+def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
+    """``{config hash: run id}`` of every FINISHED run in the experiment."""
+    found: dict[str, str] = {}
+    token = None
+    while True:
+        page = retry_locked(lambda: client.search_runs(
+            [experiment], filter_string="attributes.status = 'FINISHED'", max_results=5000, page_token=token))
+        found |= {r.data.tags["config_hash"]: r.info.run_id for r in page if "config_hash" in r.data.tags}
+        token = page.token
+        if not token:
+            return found
 
 
 def log_batch(client: MlflowClient, run_id: str, metrics: Mapping[str, float] = {},

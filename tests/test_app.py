@@ -126,7 +126,8 @@ def test_out_of_range_values_exit_non_zero_naming_the_key(tmp_path, override, me
     assert "Traceback" not in proc.stderr
 
 
-TIMING = {"time_point", "time_logging", "time_figures", "cache_hit", "learner_seconds", "attack_solve_time"}
+TIMING = {"time_point", "time_logging", "time_figures", "cache_hit", "learner_seconds", "attack_solve_time",
+          "peak_rss_mb"}
 
 
 def _numbers(run):

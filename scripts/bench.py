@@ -1,0 +1,206 @@
+"""Benchmarks, each side by side in one process on the same data: medians and ratios.
+
+    python scripts/bench.py            # full: Four Rooms T=50 attack, both learners, both worlds
+    python scripts/bench.py --quick    # a short version (CI smoke test: checks agreement only)
+    python scripts/bench.py --sweep    # also the end-to-end thesis grids (about half an hour)
+
+(a) learner: L-BFGS vs thesis Algorithm 1 with Adam (lr 0.01), both to ‖μ̂ − μ‖∞ ≤ 1e-3.
+(b) attack: the compiled, pruned, parametric QCLP vs a naive cvxpy build (one flow
+    constraint per (t, s), no pruning, default Clarabel, rebuilt per solve).
+(c) baseline: the max-entropy random baseline by its L-BFGS dual vs the exponential-cone
+    program in cvxpy.
+(d) sweep: wall time of a preset grid on 2 cores, with the per-job breakdown from MLflow.
+(e) memory: peak resident memory per worker, from the sweep's runs.
+
+Writes ``docs/bench/<name>.json``. Every comparison checks that both sides agree and
+prints the check; the exit status is non-zero if any check fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cvxpy as cp
+import numpy as np
+
+from advirl.attackers import QCLPAttacker, RandomAttacker
+from advirl.data import mean_feature_counts, sample_trajectories
+from advirl.envs import cliffworld, fourrooms
+from advirl.learners import MaxEntIRL
+from advirl.mdp import TabularMDP
+from advirl.planning import policy_return, soft_value_iteration
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def expert_features(mdp: TabularMDP, n: int = 1000, seed: int = 0) -> np.ndarray:
+    expert = soft_value_iteration(mdp).policy
+    return mean_feature_counts(mdp, sample_trajectories(mdp, expert, n, np.random.default_rng(seed)))
+
+
+def timed(fn, repeats: int):
+    """Median wall time over ``repeats`` calls, and the last result."""
+    times, result = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), result
+
+
+def naive_qclp(mdp: TabularMDP, mu_hat: np.ndarray, epsilon: float) -> float:
+    """The straightforward cvxpy build: a constraint per (t, s), every (t, s, a), default Clarabel."""
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    P = mdp.transitions.reshape(S * A, S)
+    x = cp.Variable((T, S * A), nonneg=True)
+    constraints = []
+    for s in range(S):
+        constraints.append(cp.sum(x[0, s * A:(s + 1) * A]) == mdp.initial[s])
+    for t in range(1, T):
+        for s in range(S):
+            constraints.append(cp.sum(x[t, s * A:(s + 1) * A]) == x[t - 1] @ P[:, s])
+    weights = mdp.discounts[:, None] * np.repeat(mdp.features, A, axis=0)[None]  # (T, S·A, d)
+    mu = sum(x[t] @ weights[t] for t in range(T))
+    constraints.append(cp.norm(mu - mu_hat, 2) <= epsilon)
+    cost = mdp.discounts[:, None] * np.repeat(mdp.reward, A)[None]
+    problem = cp.Problem(cp.Minimize(cp.sum(cp.multiply(cost, x))), constraints)
+    problem.solve(solver="CLARABEL")
+    return float(problem.value)
+
+
+def bench_learner(worlds, quick: bool) -> list[dict]:
+    rows = []
+    for mdp in worlds:
+        mu = expert_features(mdp)
+        fast_t, fast = timed(lambda: MaxEntIRL().fit(mdp, mu), 1 if quick else 5)
+        ref_t, ref = timed(lambda: MaxEntIRL(optimizer="gradient", step="adam", lr=0.01, max_iter=100_000).fit(mdp, mu),
+                           1)
+        r_fast, r_ref = policy_return(mdp, fast.policy), policy_return(mdp, ref.policy)
+        bound = np.abs(mdp.reward_weights).sum() * (fast.gap + ref.gap)
+        rows.append(dict(bench="learner", world=mdp.name, ours_s=fast_t, reference_s=ref_t, ratio=ref_t / fast_t,
+                         ours_iterations=fast.iterations, reference_iterations=ref.iterations,
+                         agree=bool(fast.converged and ref.converged and abs(r_fast - r_ref) <= bound),
+                         check=f"relearned return {r_fast:.4f} vs {r_ref:.4f} (bound {bound:.3f}), "
+                               f"gaps {fast.gap:.1e} / {ref.gap:.1e}"))
+    return rows
+
+
+def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
+    mu = expert_features(mdp)
+    attacker = QCLPAttacker()
+    start = time.perf_counter()
+    attacker.attack(mdp, mu, epsilons[0])  # compiles the program once, as a sweep worker does
+    compile_and_first = time.perf_counter() - start
+    rows = []
+    for eps in epsilons:
+        ours_t, ours = timed(lambda: attacker.attack(mdp, mu, eps), 1 if quick else 3)
+        ref_t, ref = timed(lambda: naive_qclp(mdp, mu, eps), 1)
+        rel = abs(ours.objective - ref) / max(abs(ref), 1e-12)
+        rows.append(dict(bench="attack", world=mdp.name, epsilon=eps, ours_s=ours_t, reference_s=ref_t,
+                         ratio=ref_t / ours_t, first_solve_with_compile_s=compile_and_first, agree=bool(rel <= 1e-4),
+                         check=f"optimum {ours.objective:.6f} vs {ref:.6f} (relative difference {rel:.1e})"))
+    return rows
+
+
+def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
+    rows = []
+    for mdp in worlds:
+        mu = expert_features(mdp)
+        dual, conic = RandomAttacker(method="dual"), RandomAttacker(method="conic")
+        for eps in epsilons_by_world[mdp.name]:
+            ours_t, ours = timed(lambda: dual.attack(mdp, mu, eps), 1 if quick else 3)
+            ref_t, ref = timed(lambda: conic.attack(mdp, mu, eps), 1)
+            rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
+            rows.append(dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t, reference_s=ref_t,
+                             ratio=ref_t / ours_t, agree=bool(rel <= 1e-4),
+                             check=f"causal entropy {ours.objective:.6f} vs {ref.objective:.6f} (rel. diff {rel:.1e})"))
+    return rows
+
+
+def bench_sweep(preset: str) -> list[dict]:
+    """Run a preset grid in a scratch directory; read the per-job breakdown back from MLflow."""
+    import mlflow
+
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"],
+                              cwd=tmp, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-2000:])
+        mlflow.set_tracking_uri(f"sqlite:///{tmp}/mlruns/mlflow.db")
+        df = mlflow.search_runs(experiment_names=[preset])
+        jobs = df[df["tags.mlflow.parentRunId"].notna()]
+        duration = (jobs.end_time - jobs.start_time).dt.total_seconds()
+        row = dict(bench="sweep", preset=preset, jobs=len(jobs), wall_s=wall,
+                   finished=int((jobs.status == "FINISHED").sum()),
+                   median_job_s=float(duration.median()),
+                   median_point_s=float(jobs["metrics.time_point"].median()),
+                   median_logging_s=float(jobs["metrics.time_logging"].median()),
+                   median_figures_s=float(jobs["metrics.time_figures"].median()),
+                   cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
+                   peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()))
+        row["agree"] = row["finished"] == row["jobs"]
+        row["check"] = f"{row['finished']}/{row['jobs']} jobs FINISHED"
+    return [row]
+
+
+def bench_compose(n: int = 50) -> list[dict]:
+    """Hydra's per-job composition cost (the basic sweeper composes every job twice, in the main process)."""
+    from hydra import compose, initialize_config_dir
+
+    from advirl.app import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        compose("config", return_hydra_config=True)
+        start = time.perf_counter()
+        for i in range(n):
+            compose("config", overrides=[f"seed={i}", "attacker=random"], return_hydra_config=True)
+        per = (time.perf_counter() - start) / n
+    return [dict(bench="compose", per_job_s=per, agree=True, check=f"{n} compositions")]
+
+
+def print_table(rows: list[dict]) -> None:
+    for row in rows:
+        head = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                        for k, v in row.items() if k not in ("check", "agree"))
+        print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
+    parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
+    parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
+    args = parser.parse_args()
+
+    cliff = cliffworld()
+    rooms = fourrooms(horizon=10) if args.quick else fourrooms()
+    rows = bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
+    rows += bench_attack(cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick)
+    rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [1.0, 5.0]}, args.quick)
+    rows += bench_compose(10 if args.quick else 50)
+    if args.sweep or args.quick:
+        for preset in (["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]):
+            rows += bench_sweep(preset)
+    print_table(rows)
+    out = args.out or ROOT / "docs" / "bench" / ("quick.json" if args.quick else "full.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    machine = dict(cpus=os.cpu_count(), python=platform.python_version(), platform=platform.platform(),
+                   cvxpy=cp.__version__, numpy=np.__version__)
+    out.write_text(json.dumps(dict(machine=machine, quick=args.quick, rows=rows), indent=2))
+    print(f"wrote {out}")
+    sys.exit(0 if all(r["agree"] for r in rows) else 1)
+
+
+if __name__ == "__main__":
+    main()
