@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import advirl.config  # noqa: F401  (registers the schemas)
 from advirl import tracking
+from advirl.detection.settings import VAEConfig
 from advirl.errors import AdvirlError, ConfigError
 from advirl.experiment import PointResult, check_point, demonstrations, run_point
 from advirl.plots import point_figure
@@ -167,10 +168,11 @@ def log_detection(cfg: DictConfig, client: MlflowClient, run_id: str, point: Poi
     """Score the point's mixed demonstrations with each detector; log AUROC and TPR at 5% FPR."""
     from advirl.detection.run import detect_point  # the advirl[detect] extra
 
-    if not 0 < point.is_adversarial.mean() < 1:
-        raise ConfigError(f"+detect needs both kinds of demonstrations: use 0 < delta < 1 (got delta={cfg.delta})")
-    options = OmegaConf.to_container(cfg.detect.vae)
-    found, figure = detect_point(point, list(cfg.detect.detectors), options, figures=bool(cfg.figures))
+    if not 0 < point.is_adversarial.mean() < 1:  # e.g. the delta=0 points of a sweep
+        tracking.log_batch(client, run_id, tags={"detection": "skipped: needs 0 < delta < 1"})
+        return
+    vae = VAEConfig(**OmegaConf.to_container(cfg.detect.vae))
+    found, figure = detect_point(point, list(cfg.detect.detectors), vae, figures=bool(cfg.figures))
     tracking.log_batch(client, run_id, metrics=found)
     if figure is not None:
         mlflow.log_figure(figure, "figures/detection.png")

@@ -12,10 +12,12 @@ under ``conf/``, and one module.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
+
+from advirl.detection.settings import VAEConfig
 
 
 @dataclass
@@ -85,23 +87,10 @@ class EvaluatorConf:
 
 
 @dataclass
-class VAEConf:
-    hidden: int = 128
-    latent: Optional[int] = None  # None: the thesis's 64 for fourrooms, 128 otherwise
-    epochs: Optional[int] = None  # None: the thesis's 1000 for fourrooms, 100 otherwise
-    beta: float = 0.1
-    lr: float = 1e-3
-    batch_size: int = 256
-    embed: int = 32
-    seed: int = 0
-    threads: int = 1
-
-
-@dataclass
 class DetectConf:
     detectors: list[str] = field(default_factory=lambda: [
         "likelihood_expert", "likelihood_relearned", "mahalanobis", "vae_latent", "vae_reconstruction"])
-    vae: VAEConf = field(default_factory=VAEConf)
+    vae: VAEConfig = field(default_factory=VAEConfig)
 
 
 @dataclass

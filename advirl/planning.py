@@ -40,24 +40,28 @@ def _q_values(mdp: TabularMDP, r: np.ndarray, v_next: np.ndarray) -> np.ndarray:
     return r[:, None] + mdp.discount * expected
 
 
+def _backward_induction(mdp: TabularMDP, r: np.ndarray, backup) -> Plan:
+    """``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``."""
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    values = np.zeros((T + 1, S))
+    policy = np.empty((T, S, A))
+    for t in range(T - 1, -1, -1):
+        values[t], policy[t] = backup(_q_values(mdp, r, values[t + 1]))
+    return Plan(policy, values)
+
+
 def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
     """Optimal finite-horizon planning: ``V_t = max_a Q_t``.
 
     The policy is deterministic, one-hot over actions; ties (within ``TIE_RTOL``)
     go to the lowest action index. ``reward`` defaults to the true reward.
     """
-    r = _reward(mdp, reward)
-    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-    values = np.zeros((T + 1, S))
-    policy = np.zeros((T, S, A))
-    for t in range(T - 1, -1, -1):
-        q = _q_values(mdp, r, values[t + 1])
+    def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         best = q.max(axis=1, keepdims=True)
-        tol = TIE_RTOL * np.maximum(1.0, np.abs(best))
-        action = np.argmax(q >= best - tol, axis=1)
-        policy[t, np.arange(S), action] = 1.0
-        values[t] = q[np.arange(S), action]
-    return Plan(policy, values)
+        action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=1)
+        return q[np.arange(len(q)), action], np.eye(q.shape[1])[action]
+
+    return _backward_induction(mdp, _reward(mdp, reward), greedy)
 
 
 def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
@@ -69,19 +73,15 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     """
     if not alpha > 0:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
-    r = _reward(mdp, reward)
-    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-    values = np.zeros((T + 1, S))
-    policy = np.empty((T, S, A))
-    for t in range(T - 1, -1, -1):
+
+    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # A stable logsumexp that reuses its exponentials for the policy.
-        q = _q_values(mdp, r, values[t + 1])
         q_max = q.max(axis=1, keepdims=True)
         e = np.exp((q - q_max) / alpha)
         total = e.sum(axis=1, keepdims=True)
-        values[t] = (q_max + alpha * np.log(total))[:, 0]
-        policy[t] = e / total
-    return Plan(policy, values)
+        return (q_max + alpha * np.log(total))[:, 0], e / total
+
+    return _backward_induction(mdp, _reward(mdp, reward), soft)
 
 
 def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> np.ndarray:

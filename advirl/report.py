@@ -165,19 +165,22 @@ def claims(cells: pd.DataFrame, stats: dict) -> list[Claim]:
     for metric in METRICS:
         # 1. CliffWorld: 10% malicious hurts about as much as 50% random, or more.
         if "cliffworld" in stats:
-            clean = stats["cliffworld"][metric]
-            rows, holds = [], []
+            clean, span = stats["cliffworld"][metric], stats["cliffworld"]["span"]
+            rows, holds, negligible = [], [], []
             for eps in sorted(cells[cells.env == "cliffworld"].epsilon.unique()):
                 mal = clean - _mean(cells, "cliffworld", "qclp", 0.1, eps, metric)
                 rnd = clean - _mean(cells, "cliffworld", "random", 0.5, eps, metric)
                 if np.isnan(mal) or np.isnan(rnd):
                     continue
                 holds.append(mal >= ABOUT * rnd)
-                rows.append(f"ε={eps:g}: {mal:.2f} vs {rnd:.2f}")
-            numbers = (f"clean {clean:.2f}; drop at 10% malicious vs 50% random — " + "; ".join(rows)) if rows \
-                else "not measured (needs δ=0.1 and δ=0.5)"
-            out.append(Claim(1, "10% malicious ≥ about 50% random (drop)", "cliffworld", metric, numbers,
-                             _verdict(holds)))
+                negligible.append(rnd < MIN_DROP * span)
+                rows.append(f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%})")
+            numbers = (f"clean {clean:.2f}; drop at 10% malicious vs 50% random (share of optimal − uniform) — "
+                       + "; ".join(rows)) if rows else "not measured (needs δ=0.1 and δ=0.5)"
+            verdict = _verdict(holds)
+            if rows and all(negligible):
+                verdict += f" (trivially: 50% random data lowers it by under {MIN_DROP:.0%} of the span)"
+            out.append(Claim(1, "10% malicious ≥ about 50% random (drop)", "cliffworld", metric, numbers, verdict))
         for env in envs:
             paired = _paired(cells, env, metric)
             span, clean = stats[env]["span"], stats[env][metric]
@@ -234,7 +237,7 @@ def theorem1_claim(df: pd.DataFrame, stats: dict) -> list[Claim]:
         err = (part.return_relearned - part.theorem1_prediction).abs()
         span = stats[env]["span"]
         out.append(Claim(6, "Theorem 1: relearned return = prediction", env, "return_relearned",
-                         f"|error| mean {err.mean():.4f}, max {err.max():.4f} over {len(part)} converged runs "
+                         f"absolute error mean {err.mean():.4f}, max {err.max():.4f} over {len(part)} converged runs "
                          f"({err.mean() / span:.3%} of optimal − uniform)",
                          "holds" if err.mean() <= 0.01 * span else "does not hold"))
     return out

@@ -6,6 +6,7 @@ defaults:
   - learner: maxent
   - evaluator: default
   - override hydra/launcher: joblib
+  - override hydra/sweeper: advirl   # the basic sweeper, composing each job once (hydra_plugins/advirl_sweeper)
   - _self_
 
 delta: 0.1          # fraction of demonstrations replaced by the adversary's

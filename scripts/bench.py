@@ -65,10 +65,12 @@ def naive_qclp(mdp: TabularMDP, mu_hat: np.ndarray, epsilon: float) -> float:
     constraints = []
     for s in range(S):
         constraints.append(cp.sum(x[0, s * A:(s + 1) * A]) == mdp.initial[s])
+    sources = [np.flatnonzero(P[:, s]) for s in range(S)]  # (s', a') pairs that can reach s
     for t in range(1, T):
         for s in range(S):
-            constraints.append(cp.sum(x[t, s * A:(s + 1) * A]) == x[t - 1] @ P[:, s])
-    weights = mdp.discounts[:, None] * np.repeat(mdp.features, A, axis=0)[None]  # (T, S·A, d)
+            inflow = x[t - 1, sources[s]] @ P[sources[s], s] if len(sources[s]) else 0
+            constraints.append(cp.sum(x[t, s * A:(s + 1) * A]) == inflow)
+    weights = mdp.discounts[:, None, None] * np.repeat(mdp.features, A, axis=0)[None]  # (T, S·A, d)
     mu = sum(x[t] @ weights[t] for t in range(T))
     constraints.append(cp.norm(mu - mu_hat, 2) <= epsilon)
     cost = mdp.discounts[:, None] * np.repeat(mdp.reward, A)[None]

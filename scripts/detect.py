@@ -23,7 +23,8 @@ import seaborn as sns
 
 from advirl.attackers import QCLPAttacker, RandomAttacker
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories
-from advirl.detection.run import DETECTORS, embedding_figure, metrics, scores, thesis_vae_config
+from advirl.detection.run import DETECTORS, embedding_figure, metrics, scores
+from advirl.detection.settings import VAEConfig
 from advirl.detection.vae import fit_vae
 from advirl.envs import cliffworld, fourrooms
 from advirl.experiment import streams
@@ -50,7 +51,7 @@ def study(env: str, attacker: str, epsilons: list[float], delta: float, n_demos:
         relearned = MaxEntIRL().fit(mdp, mean_feature_counts(mdp, mixed)).policy
         parts.append((eps, mixed, is_adv, relearned))
     union = Trajectories.concatenate(*(p[1] for p in parts))
-    vae = fit_vae(union, mdp.n_states, mdp.n_actions, thesis_vae_config(env, epochs=epochs, seed=seed))
+    vae = fit_vae(union, mdp.n_states, mdp.n_actions, VAEConfig(epochs=epochs, seed=seed).for_world(env))
     rows = []
     for eps, mixed, is_adv, relearned in parts:
         found = metrics(is_adv, scores(mdp, mixed, DETECTORS, expert_policy=expert, relearned_policy=relearned, vae=vae))

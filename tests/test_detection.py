@@ -1,18 +1,20 @@
 """Detectors on constructed cases with a known answer, and a tiny β-VAE end to end."""
 
+import mlflow
 import numpy as np
 import pytest
 
 pytest.importorskip("torch")
 
-from advirl.data import Trajectories, sample_trajectories  # noqa: E402
-from advirl.detection import DETECTORS, auroc, metrics, scores, tpr_at_fpr  # noqa: E402
-from advirl.detection.run import embedding_figure, thesis_vae_config  # noqa: E402
-from advirl.detection.vae import VAEConfig, fit_vae  # noqa: E402
+from advirl.data import Trajectories, mean_feature_counts, sample_trajectories  # noqa: E402
+from advirl.detection.run import DETECTORS, embedding_figure, metrics, scores  # noqa: E402
+from advirl.detection.scores import auroc, tpr_at_fpr  # noqa: E402
+from advirl.detection.settings import VAEConfig  # noqa: E402
+from advirl.detection.vae import fit_vae  # noqa: E402
 from advirl.envs import cliffworld  # noqa: E402
 from advirl.learners import MaxEntIRL  # noqa: E402
-from advirl.data import mean_feature_counts  # noqa: E402
 from advirl.planning import soft_value_iteration  # noqa: E402
+from tests.test_app import advirl, runs  # noqa: E402
 
 N = 300
 TINY = VAEConfig(hidden=16, latent=4, epochs=25, embed=8, batch_size=64, lr=3e-3)
@@ -82,9 +84,11 @@ def test_auroc_and_tpr_on_known_scores():
 
 
 def test_thesis_vae_sizes_by_world():
-    assert (thesis_vae_config("fourrooms").latent, thesis_vae_config("fourrooms").epochs) == (64, 1000)
-    assert (thesis_vae_config("cliffworld").latent, thesis_vae_config("cliffworld").epochs) == (128, 100)
-    assert thesis_vae_config("cliffworld", epochs=3).epochs == 3
+    assert (VAEConfig().for_world("fourrooms").latent, VAEConfig().for_world("fourrooms").epochs) == (64, 1000)
+    assert (VAEConfig().for_world("cliffworld").latent, VAEConfig().for_world("cliffworld").epochs) == (128, 100)
+    assert VAEConfig(epochs=3).for_world("cliffworld").epochs == 3
+    with pytest.raises(ValueError, match="for_world"):
+        fit_vae(Trajectories(np.zeros((2, 3), int), np.zeros((2, 2), int)), 3, 2, VAEConfig())
 
 
 def test_embedding_figure_draws(world):
@@ -94,3 +98,15 @@ def test_embedding_figure_draws(world):
     groups = np.array(["expert"] * 30 + ["1"] * 15 + ["5"] * 15)
     fig = embedding_figure(vae.history, vae.embed(traj), groups)
     assert len(fig.axes) == 3
+
+
+@pytest.mark.slow
+def test_detection_from_the_app(tmp_path):
+    advirl(tmp_path, "n_demos=80", "evaluator.n_eval=10", "delta=0.25", "+detect=default", "detect.vae.epochs=3",
+           "detect.vae.hidden=8", "detect.vae.latent=2")
+    (run,) = runs(tmp_path)
+    for name in DETECTORS:
+        assert 0.0 <= run.data.metrics[f"auroc_{name}"] <= 1.0
+        assert f"tpr5_{name}" in run.data.metrics
+    artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
+    assert "figures/detection.png" in artifacts

@@ -1,10 +1,7 @@
-"""Detecting adversarial demonstrations: per-trajectory anomaly scores and their AUROC.
+"""Detecting adversarial demonstrations (needs the ``advirl[detect]`` extra).
 
-The score-based detectors are numpy and scikit-learn; the LSTM β-VAE (thesis 6.3) lives
-in :mod:`advirl.detection.vae` and needs the ``advirl[detect]`` extra (PyTorch).
+* :mod:`advirl.detection.scores` — per-trajectory anomaly scores, AUROC and TPR at a fixed FPR;
+* :mod:`advirl.detection.vae` — the LSTM β-VAE of thesis 6.3 (PyTorch);
+* :mod:`advirl.detection.run` — all detectors on one data set, and the embedding figure;
+* :mod:`advirl.detection.settings` — the VAE's settings (importable without the extra).
 """
-
-from advirl.detection.run import DETECTORS, metrics, scores
-from advirl.detection.scores import auroc, likelihood_score, mahalanobis_score, tpr_at_fpr
-
-__all__ = ["DETECTORS", "auroc", "likelihood_score", "mahalanobis_score", "metrics", "scores", "tpr_at_fpr"]

@@ -14,7 +14,6 @@ Metrics: ``auroc_<detector>`` and ``tpr5_<detector>`` (TPR at 5% FPR), adversari
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 
 import matplotlib
 
@@ -24,20 +23,10 @@ import numpy as np  # noqa: E402
 
 from advirl.data import Trajectories  # noqa: E402
 from advirl.detection.scores import auroc, likelihood_score, mahalanobis_score, tpr_at_fpr  # noqa: E402
+from advirl.detection.settings import VAEConfig  # noqa: E402
 from advirl.mdp import TabularMDP  # noqa: E402
 
 DETECTORS = ("likelihood_expert", "likelihood_relearned", "mahalanobis", "vae_latent", "vae_reconstruction")
-#: Thesis 6.3: latent size and epochs of the β-VAE by world.
-THESIS_VAE = {"fourrooms": (64, 1000)}
-THESIS_VAE_OTHER = (128, 100)
-
-
-def thesis_vae_config(world: str, latent: int | None = None, epochs: int | None = None, **options):
-    """A :class:`~advirl.detection.vae.VAEConfig` with the thesis's per-world defaults where unset."""
-    from advirl.detection.vae import VAEConfig
-
-    default_latent, default_epochs = THESIS_VAE.get(world, THESIS_VAE_OTHER)
-    return replace(VAEConfig(**options), latent=latent or default_latent, epochs=epochs or default_epochs)
 
 
 def check_detectors(detectors: Sequence[str]) -> None:
@@ -106,19 +95,20 @@ def embedding_figure(history: dict[str, list[float]], embeddings: np.ndarray, gr
     return fig
 
 
-def detect_point(point, detectors: Sequence[str], vae_options: dict, figures: bool = True):
+def detect_point(point, detectors: Sequence[str], vae: VAEConfig, figures: bool = True):
     """Score the mixed demonstrations of one experiment point; returns metrics and a figure (or None)."""
     check_detectors(detectors)
     mdp, mixed = point.mdp, point.mixed
-    vae = None
+    fitted = None
     if any(name.startswith("vae_") for name in detectors):
-        from advirl.detection.vae import fit_vae
+        from advirl.detection.vae import fit_vae  # PyTorch only when a VAE detector is asked for
 
-        vae = fit_vae(mixed, mdp.n_states, mdp.n_actions, thesis_vae_config(mdp.name, **vae_options))
+        fitted = fit_vae(mixed, mdp.n_states, mdp.n_actions, vae.for_world(mdp.name))
     found = metrics(point.is_adversarial, scores(
-        mdp, mixed, detectors, expert_policy=point.demos.expert_policy, relearned_policy=point.learned.policy, vae=vae))
+        mdp, mixed, detectors, expert_policy=point.demos.expert_policy, relearned_policy=point.learned.policy,
+        vae=fitted))
     figure = None
-    if figures and vae is not None:
+    if figures and fitted is not None:
         groups = np.where(point.is_adversarial, f"{point.demos.attack.epsilon:g}", "expert")
-        figure = embedding_figure(vae.history, vae.embed(mixed), groups, seed=vae.cfg.seed)
+        figure = embedding_figure(fitted.history, fitted.embed(mixed), groups, seed=fitted.cfg.seed)
     return found, figure

@@ -21,19 +21,7 @@ import torch
 from torch import nn
 
 from advirl.data import Trajectories
-
-
-@dataclass(frozen=True)
-class VAEConfig:
-    hidden: int = 128
-    latent: int = 64
-    epochs: int = 1000
-    beta: float = 0.1
-    lr: float = 1e-3
-    batch_size: int = 256
-    embed: int = 32
-    seed: int = 0
-    threads: int = 1
+from advirl.detection.settings import VAEConfig
 
 
 class TrajectoryVAE(nn.Module):
@@ -98,8 +86,10 @@ class FittedVAE:
         return np.linalg.norm(z - np.median(z, axis=0), axis=1)
 
 
-def fit_vae(traj: Trajectories, n_states: int, n_actions: int, cfg: VAEConfig = VAEConfig()) -> FittedVAE:
+def fit_vae(traj: Trajectories, n_states: int, n_actions: int, cfg: VAEConfig) -> FittedVAE:
     """Train the β-VAE on ``traj``; the history holds the mean total, reconstruction and KL per epoch."""
+    if cfg.latent is None or cfg.epochs is None:
+        raise ValueError("detect.vae: latent and epochs must be set; VAEConfig.for_world(name) fills them in")
     torch.manual_seed(cfg.seed)
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)

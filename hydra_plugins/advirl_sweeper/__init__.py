@@ -1,0 +1,1 @@
+"""advirl's Hydra plugins: see :mod:`hydra_plugins.advirl_sweeper.sweeper`."""
