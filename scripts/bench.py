@@ -35,6 +35,7 @@ import numpy as np
 from advirl.attackers import QCLPAttacker, RandomAttacker
 from advirl.data import mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld, fourrooms
+from advirl.errors import SolverError
 from advirl.learners import MaxEntIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import policy_return, soft_value_iteration
@@ -117,10 +118,21 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
     rows = []
     for mdp in worlds:
         mu = expert_features(mdp)
-        dual, conic = RandomAttacker(method="dual"), RandomAttacker(method="conic")
+        # The reference keeps Clarabel's default KKT solver: with QDLDL the Four Rooms
+        # exponential-cone program ends "optimal_inaccurate" already at ε = 1.
+        dual = RandomAttacker(method="dual")
+        conic = RandomAttacker(method="conic", solver_options={"direct_solve_method": "faer"})
         for eps in epsilons_by_world[mdp.name]:
             ours_t, ours = timed(lambda: dual.attack(mdp, mu, eps), 1 if quick else 3)
-            ref_t, ref = timed(lambda: conic.attack(mdp, mu, eps), 1)
+            start = time.perf_counter()
+            try:
+                ref = conic.attack(mdp, mu, eps)
+            except SolverError as err:
+                rows.append(dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t,
+                                 reference_s=time.perf_counter() - start, ratio=float("nan"), agree=False,
+                                 check=f"the conic reference failed: {err}"))
+                continue
+            ref_t = time.perf_counter() - start
             rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
             rows.append(dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t, reference_s=ref_t,
                              ratio=ref_t / ours_t, agree=bool(rel <= 1e-4),
@@ -189,7 +201,7 @@ def main() -> None:
     rooms = fourrooms(horizon=10) if args.quick else fourrooms()
     rows = bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
     rows += bench_attack(cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick)
-    rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [1.0, 5.0]}, args.quick)
+    rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
     rows += bench_compose(10 if args.quick else 50)
     if args.sweep or args.quick:
         for preset in (["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]):
