@@ -41,6 +41,7 @@ class Demonstrations:
 
     expert_policy: np.ndarray
     expert: Trajectories
+    mu_expert: np.ndarray
     attack: AttackResult
     adversary: Trajectories
 
@@ -51,10 +52,10 @@ def demonstrations(mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos:
     rngs = streams(seed)
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
-    attack = attacker.attack(mdp, mean_feature_counts(mdp, expert), epsilon,
-                             expert_policy=expert_policy, rng=rngs["adversary"])
+    mu_expert = mean_feature_counts(mdp, expert)
+    attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rngs["adversary"])
     adversary = sample_trajectories(mdp, attack.policy, n_demos, rngs["adversary"])
-    return Demonstrations(expert_policy, expert, attack, adversary)
+    return Demonstrations(expert_policy, expert, mu_expert, attack, adversary)
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,7 @@ def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator
         demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
     rngs = streams(seed)
     mixed, is_adv = mix(demos.expert, demos.adversary, delta, rngs["mixing"])
-    mu_expert = mean_feature_counts(mdp, demos.expert)
+    mu_expert = demos.mu_expert
     mu_mix = mean_feature_counts(mdp, mixed)
     learned = learner.fit(mdp, mu_mix)
     deployed, metrics = evaluator.evaluate(mdp, learned.reward, rngs["evaluation"])

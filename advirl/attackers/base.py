@@ -14,7 +14,7 @@ import numpy as np
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
-from advirl.planning import feature_expectation, occupancy, policy_return
+from advirl.planning import feature_expectation, policy_return
 
 
 @dataclass(frozen=True)
@@ -205,7 +205,3 @@ class OccupancyAttacker(Attacker):
         return make_result(self.name, mdp, policy_from_occupancy(x), x, mu_expert, epsilon, self.norm,
                            status, program.problem.value, solve_time)
 
-
-def exact_occupancy(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
-    """The ``(T, S, A)`` state-action occupancy of ``policy``."""
-    return occupancy(mdp, policy)[1]

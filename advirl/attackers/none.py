@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from advirl.attackers.base import Attacker, AttackResult, exact_occupancy, make_result, parse_norm
+from advirl.attackers.base import Attacker, AttackResult, make_result, parse_norm
 from advirl.mdp import TabularMDP
-from advirl.planning import policy_return
+from advirl.planning import occupancy, policy_return
 
 
 class NoAttacker(Attacker):
@@ -19,5 +19,5 @@ class NoAttacker(Attacker):
 
     def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
                expert_policy: np.ndarray, rng: np.random.Generator | None = None) -> AttackResult:
-        return make_result(self.name, mdp, expert_policy, exact_occupancy(mdp, expert_policy), mu_expert,
+        return make_result(self.name, mdp, expert_policy, occupancy(mdp, expert_policy)[1], mu_expert,
                            epsilon, self.norm, "expert", policy_return(mdp, expert_policy), 0.0)
