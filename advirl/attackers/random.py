@@ -60,17 +60,18 @@ class RandomAttacker(OccupancyAttacker):
         if not epsilon >= 0:
             raise ValueError(f"epsilon: the stealth budget must be >= 0, got {epsilon}")
         start = time.perf_counter()
-        model, status = self._solve_dual(mdp.without_reward(), mu_expert, float(epsilon))
+        y, model = self._solve_dual(mdp.without_reward(), mu_expert, float(epsilon))
         x = occupancy(mdp, model.policy)[1]
-        entropy = model.log_partition - model.weights @ model.features
-        return make_result(self.name, mdp, model.policy, x, mu_expert, epsilon, self.norm, status, entropy,
+        entropy = model.log_partition - y @ model.features  # soft value minus expected reward
+        return make_result(self.name, mdp, model.policy, x, mu_expert, epsilon, self.norm, "optimal", entropy,
                            time.perf_counter() - start)
 
-    def _solve_dual(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float):
-        """Minimise ``log Z(y) − yᵀμ̂_E + ε‖y‖_2``; return the soft model at ``y*``."""
-        uniform = _Model(np.zeros(mdp.n_features), soft_model(mdp, np.zeros(mdp.n_features)))
+    def _solve_dual(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float) -> tuple[np.ndarray, SoftModel]:
+        """Minimise ``log Z(y) − yᵀμ̂_E + ε‖y‖_2``; return ``y*`` and the soft model there."""
+        zero = np.zeros(mdp.n_features)
+        uniform = soft_model(mdp, zero)
         if feature_distance(uniform.features, mu_expert, 2) <= epsilon:
-            return uniform, "optimal"
+            return zero, uniform
         if epsilon == 0:
             raise SolverError("method dual needs epsilon > 0; use attacker.method=conic for epsilon=0")
 
@@ -84,13 +85,12 @@ class RandomAttacker(OccupancyAttacker):
         y0 = mu_expert - uniform.features
         res = minimize(dual, y0 / np.linalg.norm(y0), jac=True, method="L-BFGS-B",
                        options=dict(maxiter=20000, maxfun=40000, ftol=0.0, gtol=self.dual_gtol))
-        model = _Model(res.x, soft_model(mdp, res.x))
         if not np.all(np.isfinite(res.x)) or np.abs(res.jac).max() > 1e-5:
             raise SolverError(
                 f"the max-entropy dual (L-BFGS) stopped with gradient {np.abs(res.jac).max():.2e} "
                 f"at epsilon={epsilon:g}: {res.message}; use attacker.method=conic"
             )
-        return model, "optimal"
+        return res.x, soft_model(mdp, res.x)
 
     def _cache_key(self) -> tuple:
         return (*super()._cache_key(), self.mode)
@@ -105,10 +105,3 @@ class RandomAttacker(OccupancyAttacker):
         if self.mode == "random_objective":
             program.extra["cost"].value = rng.standard_normal(program.polytope.n_vars)
 
-
-class _Model(SoftModel):
-    """A soft model together with the dual weights ``y`` that produced it."""
-
-    def __init__(self, weights: np.ndarray, model: SoftModel):
-        super().__init__(model.log_partition, model.features, model.policy)
-        object.__setattr__(self, "weights", weights)
