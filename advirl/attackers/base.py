@@ -107,13 +107,17 @@ _POLYTOPES: dict[str, FlowPolytope] = {}
 _MAX_CACHED = 8
 
 
+def _cached(store: dict, key, build):
+    """``store[key]``, built on a miss; the oldest entry goes once ``_MAX_CACHED`` are held."""
+    if key not in store:
+        if len(store) >= _MAX_CACHED:
+            store.pop(next(iter(store)))
+        store[key] = build()
+    return store[key]
+
+
 def polytope(mdp: TabularMDP) -> FlowPolytope:
-    key = mdp_fingerprint(mdp)
-    if key not in _POLYTOPES:
-        if len(_POLYTOPES) >= _MAX_CACHED:
-            _POLYTOPES.pop(next(iter(_POLYTOPES)))
-        _POLYTOPES[key] = FlowPolytope(mdp)
-    return _POLYTOPES[key]
+    return _cached(_POLYTOPES, mdp_fingerprint(mdp), lambda: FlowPolytope(mdp))
 
 
 class OccupancyAttacker(Attacker):
@@ -151,18 +155,16 @@ class OccupancyAttacker(Attacker):
         return (type(self).__name__, self.norm)
 
     def _program(self, mdp: TabularMDP) -> OccupancyProgram:
-        key = (mdp_fingerprint(mdp), *self._cache_key())
-        if key not in _PROGRAMS:
+        def build() -> OccupancyProgram:
             poly = polytope(mdp)
             x = cp.Variable(poly.n_vars, nonneg=True)
             mu = cp.Parameter(mdp.n_features, name="mu_expert")
             eps = cp.Parameter(nonneg=True, name="epsilon")
             objective, extra = self._objective(poly, x)
             constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, self.norm) <= eps]
-            if len(_PROGRAMS) >= _MAX_CACHED:
-                _PROGRAMS.pop(next(iter(_PROGRAMS)))
-            _PROGRAMS[key] = OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
-        return _PROGRAMS[key]
+            return OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
+
+        return _cached(_PROGRAMS, (mdp_fingerprint(mdp), *self._cache_key()), build)
 
     def _solve(self, problem: cp.Problem) -> tuple[str, float]:
         start = time.perf_counter()
