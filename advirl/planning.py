@@ -100,6 +100,16 @@ def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> n
     return pi
 
 
+def _state_occupancy(mdp: TabularMDP, pi: np.ndarray) -> np.ndarray:
+    """``D`` of shape ``(T, S)`` for a policy already known to be valid."""
+    D = np.empty((mdp.horizon, mdp.n_states))
+    D[0] = mdp.initial
+    inflow = mdp.transitions_sparse_t
+    for t in range(mdp.horizon - 1):
+        D[t + 1] = inflow @ (D[t][:, None] * pi[t]).reshape(-1)
+    return D
+
+
 def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """State and state-action occupancies of a time-indexed policy.
 
@@ -109,25 +119,23 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ``D`` of shape ``(T, S)`` and ``x`` of shape ``(T, S, A)``; each ``D_t`` sums to one.
     """
     pi = check_policy(mdp, policy)
-    T, S = mdp.horizon, mdp.n_states
-    D = np.empty((T, S))
-    D[0] = mdp.initial
-    inflow = mdp.transitions_sparse_t
-    for t in range(T - 1):
-        D[t + 1] = inflow @ (D[t][:, None] * pi[t]).reshape(-1)
+    D = _state_occupancy(mdp, pi)
     return D, D[:, :, None] * pi
+
+
+def _features_of(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
+    return (mdp.discounts @ D) @ mdp.features
 
 
 def feature_expectation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     """``μ(π) = Σ_t γ^t Σ_s D_t(s) φ(s)``, shape ``(d,)``."""
-    D, _ = occupancy(mdp, policy)
-    return (mdp.discounts @ D) @ mdp.features
+    return _features_of(mdp, _state_occupancy(mdp, check_policy(mdp, policy)))
 
 
 def policy_return(mdp: TabularMDP, policy: np.ndarray, reward: np.ndarray | None = None) -> float:
     """Exact expected return ``E[Σ_t γ^t r(s_t)]`` of ``policy`` (true reward by default)."""
     r = _reward(mdp, reward)
-    D, _ = occupancy(mdp, policy)
+    D = _state_occupancy(mdp, check_policy(mdp, policy))
     return float(mdp.discounts @ D @ r)
 
 
@@ -148,4 +156,7 @@ class SoftModel:
 def soft_model(mdp: TabularMDP, weights: np.ndarray) -> SoftModel:
     """``log Z(ŵ) = p0·V_0`` and ``μ(ŵ) = ∂ log Z / ∂ŵ`` under soft value iteration at α = 1."""
     plan = soft_value_iteration(mdp, mdp.features @ weights, alpha=1.0)
-    return SoftModel(float(mdp.initial @ plan.values[0]), feature_expectation(mdp, plan.policy), plan.policy)
+    # The soft policy is normalised by construction: skip the validation on this hot path
+    # (the learner checks its final policy, which is where divergence would show).
+    features = _features_of(mdp, _state_occupancy(mdp, plan.policy))
+    return SoftModel(float(mdp.initial @ plan.values[0]), features, plan.policy)
