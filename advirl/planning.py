@@ -9,6 +9,7 @@ convention is the one of :mod:`advirl.mdp`: ``V_T = 0`` and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -34,19 +35,20 @@ def _reward(mdp: TabularMDP, reward: np.ndarray | None) -> np.ndarray:
     return r
 
 
-def _q_values(mdp: TabularMDP, r: np.ndarray, v_next: np.ndarray) -> np.ndarray:
-    """``Q(s, a) = r(s) + γ Σ_s' P(s'|s,a) v_next(s')`` as an ``(S, A)`` array."""
-    expected = (mdp.transitions_sparse @ v_next).reshape(mdp.n_states, mdp.n_actions)
-    return r[:, None] + mdp.discount * expected
+Backup = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
-def _backward_induction(mdp: TabularMDP, r: np.ndarray, backup) -> Plan:
-    """``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``."""
+def _backward_induction(mdp: TabularMDP, rewards: np.ndarray, backup: Backup, discount: float) -> Plan:
+    """``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``, where
+    ``Q_t(s, a) = r_t(s) + discount · Σ_s' P(s'|s,a) V_{t+1}(s')`` and ``rewards`` is
+    ``(S,)`` (the same every step) or ``(T, S)``."""
     T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    per_step = np.broadcast_to(rewards, (T, S))
     values = np.zeros((T + 1, S))
     policy = np.empty((T, S, A))
     for t in range(T - 1, -1, -1):
-        values[t], policy[t] = backup(_q_values(mdp, r, values[t + 1]))
+        expected = (mdp.transitions_sparse @ values[t + 1]).reshape(S, A)
+        values[t], policy[t] = backup(per_step[t][:, None] + discount * expected)
     return Plan(policy, values)
 
 
@@ -61,7 +63,7 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
         action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=1)
         return q[np.arange(len(q)), action], np.eye(q.shape[1])[action]
 
-    return _backward_induction(mdp, _reward(mdp, reward), greedy)
+    return _backward_induction(mdp, _reward(mdp, reward), greedy, mdp.discount)
 
 
 def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
@@ -71,6 +73,10 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     As ``α → 0`` this tends to :func:`value_iteration`. ``Σ_s p0(s) V_0(s)`` is the
     log-partition function ``log Z`` of MaxEnt IRL when ``α = 1``.
     """
+    return _soft_backward_induction(mdp, _reward(mdp, reward), alpha, mdp.discount)
+
+
+def _soft_backward_induction(mdp: TabularMDP, rewards: np.ndarray, alpha: float, discount: float) -> Plan:
     if not alpha > 0:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
 
@@ -81,7 +87,7 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
         total = e.sum(axis=1, keepdims=True)
         return (q_max + alpha * np.log(total))[:, 0], e / total
 
-    return _backward_induction(mdp, _reward(mdp, reward), soft)
+    return _backward_induction(mdp, rewards, soft, discount)
 
 
 def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> np.ndarray:
@@ -153,9 +159,23 @@ class SoftModel:
     policy: np.ndarray
 
 
-def soft_model(mdp: TabularMDP, weights: np.ndarray) -> SoftModel:
-    """``log Z(ŵ) = p0·V_0`` and ``μ(ŵ) = ∂ log Z / ∂ŵ`` under soft value iteration at α = 1."""
-    plan = soft_value_iteration(mdp, mdp.features @ weights, alpha=1.0)
+def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:
+    """``log Z(ŵ) = p0·V_0`` and ``μ(ŵ) = ∂ log Z / ∂ŵ`` under soft planning at α = 1 on ``r̂ = φŵ``.
+
+    By duality ``log Z(ŵ) = max_π E_π[Σ_t γ^t r̂(s_t)] + H(π)``, attained by the returned
+    soft policy, with ``μ(ŵ)`` its (discounted) feature expectation. The entropy term is
+
+    * ``discount_entropy=True`` (soft value iteration with the MDP's γ, the MaxEnt IRL
+      learner's model): the discounted causal entropy ``Σ_t γ^t E[−log π_t(a_t|s_t)]``;
+    * ``discount_entropy=False``: the undiscounted causal entropy
+      ``Σ_t E[−log π_t(a_t|s_t)]``, from an undiscounted backup of the time-indexed reward
+      ``γ^t r̂(s)`` (the max-entropy baseline's program). Both agree when ``γ = 1``.
+    """
+    reward = mdp.features @ weights
+    if discount_entropy:
+        plan = _soft_backward_induction(mdp, reward, 1.0, mdp.discount)
+    else:
+        plan = _soft_backward_induction(mdp, mdp.discounts[:, None] * reward[None], 1.0, 1.0)
     # The soft policy is normalised by construction: skip the validation on this hot path
     # (the learner checks its final policy, which is where divergence would show).
     features = _features_of(mdp, _state_occupancy(mdp, plan.policy))

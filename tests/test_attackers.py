@@ -3,7 +3,7 @@ import pytest
 
 from advirl.attackers import NoAttacker, QCLPAttacker, RandomAttacker
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy, reachable
-from advirl.data import mean_feature_counts, sample_trajectories
+from advirl.data import mean_feature_counts, sample_trajectories, trajectory_returns
 from advirl.envs import cliffworld
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.planning import (feature_expectation, occupancy, policy_return, soft_value_iteration,
@@ -78,28 +78,83 @@ def test_large_epsilon_reaches_the_worst_policy(cliff, norm):
     assert res.true_return == pytest.approx(worst_value, abs=1e-5)
 
 
+def _expert_data(mdp):
+    expert = soft_value_iteration(mdp).policy
+    return expert, mean_feature_counts(mdp, sample_trajectories(mdp, expert, 1000, np.random.default_rng(0)))
+
+
+# Tight interior-point tolerances, so that the conic reference is accurate to ~1e-9.
+TIGHT = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+@pytest.mark.parametrize("discount", [1.0, 0.9])
+@pytest.mark.parametrize("epsilon", [0.5, 1.0, 3.0])
+def test_max_entropy_dual_agrees_with_the_conic_program(discount, epsilon):
+    # The conic program states the objective directly: the undiscounted causal entropy
+    # (rel_entr of x against its state sums) with discounted features in the constraint.
+    mdp = cliffworld(discount=discount)
+    _, mu = _expert_data(mdp)
+    dual = RandomAttacker(method="dual").attack(mdp, mu, epsilon)
+    conic = RandomAttacker(method="conic", solver_options=TIGHT).attack(mdp, mu, epsilon)
+    assert dual.objective == pytest.approx(conic.objective, rel=1e-6)
+    # Equal occupancies everywhere; equal policies where the state carries real mass (on
+    # rarely visited states the flat entropy leaves the interior-point policy ~1e-4 off).
+    np.testing.assert_allclose(dual.occupancy, conic.occupancy, atol=1e-6)
+    reached = occupancy(mdp, conic.policy)[0] > 1e-2
+    np.testing.assert_allclose(dual.policy[reached], conic.policy[reached], atol=1e-5)
+    # The reported objective is the causal entropy of the policy handed back.
+    assert dual.objective == pytest.approx(_causal_entropy(mdp, dual.policy), rel=1e-9)
+
+
+def _causal_entropy(mdp, policy):
+    """``−Σ_t Σ_{s,a} x_t(s,a) log π_t(a|s)``, undiscounted, from a dense forward pass."""
+    D = np.zeros((mdp.horizon, mdp.n_states))
+    D[0] = mdp.initial
+    for t in range(mdp.horizon - 1):
+        D[t + 1] = np.einsum("s,sa,sap->p", D[t], policy[t], mdp.transitions)
+    logs = np.log(np.where(policy > 0, policy, 1.0))
+    return float(-np.einsum("ts,tsa,tsa->", D, policy, logs))
+
+
 # The dual answers y = 0 exactly; the interior-point solver stops at a 1e-8 objective gap,
 # and the entropy is flat (quadratic) at its maximum, so its policy is only ~1e-4 accurate.
+@pytest.mark.parametrize("discount", [1.0, 0.9])
 @pytest.mark.parametrize("method, atol", [("dual", 1e-12), ("conic", 1e-3)])
-def test_max_entropy_returns_uniform_when_the_ball_holds_it(cliff, method, atol):
-    mdp, expert, mu = cliff
+def test_max_entropy_returns_uniform_when_the_ball_holds_it(discount, method, atol):
+    mdp = cliffworld(discount=discount)
+    _, mu = _expert_data(mdp)
     uniform = uniform_policy(mdp)
     eps = np.linalg.norm(feature_expectation(mdp, uniform) - mu) + 0.01
     res = RandomAttacker(method=method).attack(mdp, mu, eps)
     D, _ = occupancy(mdp, uniform)
     # Where the state has real mass the policy is determined by x; tiny masses carry solver noise.
     np.testing.assert_allclose(res.policy[D > 1e-3], uniform[D > 1e-3], atol=atol)
-    # The objective is the causal entropy: T·log(A) for the uniform policy.
+    # The objective is the undiscounted causal entropy: T·log(A) for the uniform policy, whatever γ.
     assert res.objective == pytest.approx(mdp.horizon * np.log(mdp.n_actions), abs=1e-5)
 
 
-@pytest.mark.parametrize("epsilon", [0.5, 1.0, 3.0])
-def test_max_entropy_dual_agrees_with_the_conic_program(cliff, epsilon):
+@pytest.mark.parametrize("attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="dual"),
+                                      RandomAttacker(method="conic"), RandomAttacker(mode="random_objective"),
+                                      QCLPAttacker(norm=1)], ids=repr)
+@pytest.mark.parametrize("epsilon", [1e-3, 0.0])
+def test_every_attacker_reports_epsilon_min_below_it(cliff, attacker, epsilon):
     mdp, expert, mu = cliff
-    dual = RandomAttacker(method="dual").attack(mdp, mu, epsilon)
-    conic = RandomAttacker(method="conic").attack(mdp, mu, epsilon)
-    assert dual.objective == pytest.approx(conic.objective, rel=1e-5)
-    assert dual.true_return == pytest.approx(conic.true_return, abs=1e-3)
+    eps_min = QCLPAttacker(norm=attacker.norm).epsilon_min(mdp, mu)
+    with pytest.raises(InfeasibleBudgetError, match=r"is infeasible.*epsilon_min=") as info:
+        attacker.attack(mdp, mu, epsilon, expert_policy=expert)
+    assert info.value.epsilon_min == pytest.approx(eps_min, rel=1e-4)
+
+
+@pytest.mark.parametrize("attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="conic"),
+                                      NoAttacker()], ids=repr)
+def test_every_attacker_checks_mu_expert(cliff, attacker):
+    mdp, expert, mu = cliff
+    with pytest.raises(ValueError, match=rf"mu_expert: expected shape \({mdp.n_features},\), got \(3,\)"):
+        attacker.attack(mdp, mu[:3], 1.0, expert_policy=expert)
+    bad = mu.copy()
+    bad[4] = np.nan
+    with pytest.raises(ValueError, match="mu_expert: non-finite entry at k=4"):
+        attacker.attack(mdp, bad, 1.0, expert_policy=expert)
 
 
 def test_random_objective_differs_by_seed(cliff):
@@ -130,11 +185,18 @@ def test_solver_failure_raises_naming_the_solver(cliff):
         starved.attack(mdp, mu, 1.0)
 
 
-def test_no_attack_returns_the_expert(cliff):
+def test_no_attack_measures_the_expert_policy(cliff):
     mdp, expert, mu = cliff
     res = NoAttacker().attack(mdp, mu, 1.0, expert_policy=expert)
-    np.testing.assert_array_equal(res.policy, expert)
-    assert res.true_return == pytest.approx(policy_return(mdp, expert))
+    # Distance and return checked against a sample of the policy it hands back.
+    traj = sample_trajectories(mdp, res.policy, 20000, np.random.default_rng(5))
+    returns = trajectory_returns(mdp, traj)
+    assert abs(res.true_return - returns.mean()) <= 4 * returns.std(ddof=1) / np.sqrt(len(returns))
+    sampled = np.linalg.norm(mean_feature_counts(mdp, traj) - mu)
+    assert res.distance == pytest.approx(sampled, abs=0.1)
+    assert res.distance < 0.5  # the expert's own features are close to its empirical ones
+    with pytest.raises(ValueError, match="expert_policy"):
+        NoAttacker().attack(mdp, mu, 1.0)
 
 
 def test_bad_arguments_raise():

@@ -70,14 +70,42 @@ def make_result(attacker: str, mdp: TabularMDP, policy: np.ndarray, x: np.ndarra
 
 
 class Attacker(ABC):
-    """Produces a demonstrator policy given the expert's empirical features ``μ̂_E`` and a budget ``ε``."""
+    """Produces a demonstrator policy given the expert's empirical features ``μ̂_E`` and a budget ``ε``.
+
+    :meth:`attack` validates its inputs once, here, for every attacker; subclasses
+    implement :meth:`_attack` on inputs known to be well-formed.
+    """
 
     name: str = "attacker"
+    norm: float = 2.0
+
+    def __repr__(self) -> str:
+        settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
+        return f"{type(self).__name__}({settings})"
+
+    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+               expert_policy: np.ndarray | None = None, rng: np.random.Generator | None = None) -> AttackResult:
+        """Return the adversary's policy; ``expert_policy`` and ``rng`` serve attackers that need them.
+
+        Raises:
+            ValueError: ``mu_expert`` is not ``d`` finite numbers, or ``ε`` is negative or not finite.
+            InfeasibleBudgetError: ``ε`` is below the smallest achievable feature distance.
+            SolverError: the solver failed.
+        """
+        mu = np.asarray(mu_expert, dtype=float)
+        if mu.shape != (mdp.n_features,):
+            raise ValueError(f"mu_expert: expected shape ({mdp.n_features},), got {mu.shape}")
+        if not np.all(np.isfinite(mu)):
+            raise ValueError(f"mu_expert: non-finite entry at k={int(np.flatnonzero(~np.isfinite(mu))[0])}")
+        if not (epsilon >= 0 and np.isfinite(epsilon)):
+            raise ValueError(f"epsilon: the stealth budget must be a finite number >= 0, got {epsilon}")
+        return self._attack(mdp, mu, float(epsilon), expert_policy=expert_policy,
+                            rng=rng if rng is not None else np.random.default_rng(0))
 
     @abstractmethod
-    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-               expert_policy: np.ndarray, rng: np.random.Generator) -> AttackResult:
-        """Return the adversary's policy; ``expert_policy`` and ``rng`` serve attackers that need them."""
+    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
+        """The attack on validated inputs."""
 
 
 def mdp_fingerprint(mdp: TabularMDP) -> str:
@@ -184,17 +212,12 @@ class OccupancyAttacker(Attacker):
             raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
         return float(problem.value)
 
-    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-               expert_policy: np.ndarray | None = None, rng: np.random.Generator | None = None) -> AttackResult:
-        mu_expert = np.asarray(mu_expert, dtype=float)
-        if mu_expert.shape != (mdp.n_features,):
-            raise ValueError(f"mu_expert: expected shape ({mdp.n_features},), got {mu_expert.shape}")
-        if not epsilon >= 0:
-            raise ValueError(f"epsilon: the stealth budget must be >= 0, got {epsilon}")
+    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
+                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
         program = self._program(mdp)
         program.mu_expert.value = mu_expert
-        program.epsilon.value = float(epsilon)
-        self._set_parameters(program, rng if rng is not None else np.random.default_rng(0))
+        program.epsilon.value = epsilon
+        self._set_parameters(program, rng)
         status, solve_time = self._solve(program.problem)
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise InfeasibleBudgetError(epsilon, self.epsilon_min(mdp, mu_expert), self.norm)
@@ -206,4 +229,3 @@ class OccupancyAttacker(Attacker):
         x = program.polytope.to_full(program.x.value)
         return make_result(self.name, mdp, policy_from_occupancy(x), x, mu_expert, epsilon, self.norm,
                            status, program.problem.value, solve_time)
-
