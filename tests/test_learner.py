@@ -102,6 +102,19 @@ def test_both_optimisers_agree():
     assert b.trace[-1] >= b.trace[0]
 
 
+@pytest.mark.parametrize("optimizer", ["lbfgs", "gradient"])
+def test_iterations_count_the_steps_taken(optimizer):
+    mdp = cliffworld()
+    # At μ̂ = μ(0) the starting point is optimal: no step is taken.
+    at_start = MaxEntIRL(optimizer=optimizer).fit(mdp, soft_model(mdp, np.zeros(mdp.n_features)).features)
+    assert at_start.converged and at_start.iterations == 0
+    # A run cut off by max_iter has taken exactly max_iter steps.
+    mu = feature_expectation(mdp, soft_value_iteration(mdp).policy)
+    for cap in (1, 3):
+        cut = MaxEntIRL(optimizer=optimizer, max_iter=cap, tol=1e-12).fit(mdp, mu)
+        assert not cut.converged and cut.iterations == cap
+
+
 def test_nan_from_a_huge_learning_rate_raises():
     mdp = cliffworld()
     mu = feature_expectation(mdp, soft_value_iteration(mdp).policy)

@@ -148,8 +148,11 @@ class MaxEntIRL:
     def _lbfgs(self, mdp: TabularMDP, mu_hat: np.ndarray):
         trace: list[float] = []
         last: dict[str, np.ndarray | float] = {}
+        evaluations = 0
 
         def negative(w):
+            nonlocal evaluations
+            evaluations += 1
             value, grad = self._objective(mdp, mu_hat, w)
             if not np.isfinite(value):
                 raise LearnerDivergedError("learner objective became non-finite")
@@ -168,8 +171,11 @@ class MaxEntIRL:
                                                          ftol=0.0, gtol=0.0, maxcor=self.lbfgs_memory))
             return res.x, int(res.nit), trace
         except _Converged:
+            # The stationary point is the start (no step taken) or the trial point of the
+            # iteration after the last completed one, which the callback has not seen.
+            iterations = len(trace) + (evaluations > 1)
             trace.append(float(last["value"]))
-            return np.asarray(last["w"]), len(trace), trace
+            return np.asarray(last["w"]), iterations, trace
 
     def _gradient(self, mdp: TabularMDP, mu_hat: np.ndarray):
         w = np.zeros(mdp.n_features)
