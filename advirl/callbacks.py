@@ -1,4 +1,8 @@
-"""Hydra callbacks: the MLflow parent run of a multirun."""
+"""Hydra callbacks: the MLflow parent run of a multirun.
+
+Hydra instantiates callbacks for single runs too, so MLflow is imported only inside the
+multirun hooks.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from hydra.experimental.callback import Callback
-from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
 from advirl import tracking
+from advirl.provenance import code_version
 from advirl.sweep import SweepDir
 
 log = logging.getLogger(__name__)
@@ -24,6 +28,8 @@ class ParentRun(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from mlflow.tracking import MlflowClient
+
         launch_dir = Path(config.hydra.runtime.cwd)
         uri = tracking.resolve_uri(config.tracking.uri, launch_dir)
         tracking.check_reachable(uri, config.tracking.timeout)
@@ -33,7 +39,7 @@ class ParentRun(Callback):
         overrides = " ".join(config.hydra.overrides.task)
         run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags={
             "advirl.sweep": "true", "sweep_dir": str(sweep_dir), "overrides": overrides,
-            "git_commit": tracking.git_commit(launch_dir)})
+            "code_version": code_version()})
         finished = tracking.finished_runs(client, experiment) if config.tracking.skip_finished else {}
         SweepDir(sweep_dir).write_parent(run.info.run_id, experiment, uri, finished)
         log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, config.tracking.experiment)
@@ -44,6 +50,8 @@ class ParentRun(Callback):
         parent = sweep.parent()
         if parent is None:
             return
+        from mlflow.tracking import MlflowClient
+
         counts = sweep.outcomes()
         client = MlflowClient(parent["uri"])
         metrics = {f"n_{k}": counts.get(k, 0) for k in ("finished", "failed", "skipped")}
@@ -56,7 +64,7 @@ class ParentRun(Callback):
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
 
     @staticmethod
-    def _report(client: MlflowClient, parent: dict[str, str], experiment: str, out: Path) -> None:
+    def _report(client: Any, parent: dict[str, str], experiment: str, out: Path) -> None:
         """Sweep figures and claims, logged to the parent run; a report failure does not fail the sweep."""
         from advirl.report import build_report  # seaborn and pandas only when a sweep ends
 

@@ -12,7 +12,7 @@ under ``conf/``, and one module.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -36,13 +36,13 @@ class CliffWorldConf:
 @dataclass
 class GridWorldConf:
     _target_: str = "advirl.envs.gridworld"
-    layout: str = "fourrooms"
+    layout: str = MISSING  # a packaged layout name, a map file, or inline text
     horizon: int = 50
     slip: float = 0.0
     rewards: dict[str, float] = field(default_factory=lambda: {".": -1.0, "S": -1.0, "G": 1.0, "B": -3.0, "C": -10.0})
     absorbing: list[str] = field(default_factory=lambda: ["G"])
     discount: float = 1.0
-    name: str = "fourrooms"
+    name: Optional[str] = None  # None: the layout's name, or the map file's stem
 
 
 @dataclass

@@ -15,16 +15,19 @@ N, α)`` but not on ``δ``; :func:`demonstrations` computes them so a caller may
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from advirl.attackers import Attacker, AttackResult
+from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
-from advirl.errors import ConfigError
 from advirl.evaluation import Evaluator, normalised_score
 from advirl.learners import LearnerResult, MaxEntIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import policy_return, soft_value_iteration
+
+if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
+    from advirl.attackers import Attacker, AttackResult
 
 STREAMS = ("expert", "adversary", "mixing", "evaluation")
 
@@ -71,23 +74,11 @@ class PointResult:
     deployed_policy: np.ndarray
 
 
-def check_point(delta: float, epsilon: float, n_demos: int, expert_alpha: float) -> None:
-    """Range checks that run before any work; each error names its key."""
-    if not 0.0 <= delta <= 1.0:
-        raise ConfigError(f"delta={delta}: the contamination ratio must lie in [0, 1]")
-    if not epsilon >= 0.0:
-        raise ConfigError(f"epsilon={epsilon}: the stealth budget must be >= 0")
-    if not n_demos >= 1:
-        raise ConfigError(f"n_demos={n_demos}: needs at least 1 demonstration")
-    if not expert_alpha > 0:
-        raise ConfigError(f"expert.alpha={expert_alpha}: the soft expert's temperature must be > 0")
-
-
 def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator: Evaluator, *,
               delta: float, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0,
               demos: Demonstrations | None = None) -> PointResult:
     """Run one experiment point; ``demos`` may be passed in from a cache of :func:`demonstrations`."""
-    check_point(delta, epsilon, n_demos, expert_alpha)
+    check_point(delta, epsilon, n_demos, expert_alpha, seed)
     if demos is None:
         demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
     rngs = streams(seed)

@@ -11,6 +11,7 @@ Conventions (shared by the planner, the attacker, the learner and the evaluator)
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -171,6 +172,16 @@ class TabularMDP:
     def discounts(self) -> np.ndarray:
         """``γ^t`` for ``t = 0..T-1``."""
         return self.discount ** np.arange(self.horizon)
+
+    def fingerprint(self) -> str:
+        """A content hash of everything that determines results: dynamics, start, horizon,
+        discount, features and true reward (not the name or the drawing information)."""
+        h = hashlib.sha256()
+        for arr in (self.transitions, self.initial, self.features, self.reward_weights):
+            h.update(f"{arr.shape}".encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(f"{self.horizon}/{self.discount!r}".encode())
+        return h.hexdigest()
 
     def without_reward(self) -> TabularMDP:
         """The same dynamics and features with ``w* = 0``: what a learner may see."""

@@ -5,6 +5,9 @@ by :class:`advirl.callbacks.ParentRun` at multirun start; each job is a child li
 ``parent_run_id`` (``nested=True`` does not cross the joblib worker processes). The
 default store is SQLite at ``mlruns/mlflow.db`` with artifacts under ``mlruns/``, both
 relative to the launch directory.
+
+MLflow is imported inside the functions that talk to the store, so that a config can be
+composed and validated, and rejected, without paying for that import.
 """
 
 from __future__ import annotations
@@ -12,20 +15,17 @@ from __future__ import annotations
 import hashlib
 import json
 import sqlite3
-import subprocess
 import time
-from functools import lru_cache
 import urllib.error
 import urllib.request
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
-
-from mlflow.entities import Metric, Param, RunTag
-from mlflow.exceptions import MlflowException
-from mlflow.tracking import MlflowClient
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from advirl.errors import ConfigError
+
+if TYPE_CHECKING:
+    from mlflow.tracking import MlflowClient
 
 SQLITE = "sqlite:///"
 #: Config keys that do not change a point's numbers, left out of its hash.
@@ -71,6 +71,8 @@ def check_reachable(uri: str, timeout: float) -> None:
 
 def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
     """Run ``fn``, retrying with backoff while SQLite reports the database as locked."""
+    from mlflow.exceptions import MlflowException
+
     for attempt in range(attempts):
         try:
             return fn()
@@ -83,6 +85,8 @@ def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
 
 def experiment_id(client: MlflowClient, name: str, uri: str) -> str:
     """Get or create the experiment; safe when two processes race to create it."""
+    from mlflow.exceptions import MlflowException
+
     found = client.get_experiment_by_name(name)
     if found is not None:
         return found.experiment_id
@@ -107,19 +111,14 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return flat
 
 
-def config_hash(config: Mapping[str, Any]) -> str:
-    """SHA-256 of the resolved config without the keys that do not change results."""
+def config_hash(config: Mapping[str, Any], world: str, code: str) -> str:
+    """What determines a point's numbers, hashed: the resolved config without the keys
+    that do not change results, the world's content (``world``, e.g.
+    :meth:`~advirl.mdp.TabularMDP.fingerprint`, so that a map file edited in place counts)
+    and the code (``code``, :func:`advirl.provenance.code_fingerprint`)."""
     kept = {k: v for k, v in config.items() if k not in UNHASHED_KEYS}
-    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-@lru_cache(maxsize=8)
-def git_commit(cwd: Path) -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    payload = json.dumps({"config": kept, "world": world, "code": code}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
@@ -135,13 +134,15 @@ def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
             return found
 
 
-def log_batch(client: MlflowClient, run_id: str, metrics: Mapping[str, float] = {},
-              params: Mapping[str, str] = {}, tags: Mapping[str, str] = {}) -> None:
+def log_batch(client: MlflowClient, run_id: str, metrics: Mapping[str, float] | None = None,
+              params: Mapping[str, str] | None = None, tags: Mapping[str, str] | None = None) -> None:
     """One batched write of metrics, params and tags."""
+    from mlflow.entities import Metric, Param, RunTag
+
     now = int(time.time() * 1000)
     retry_locked(lambda: client.log_batch(
         run_id,
-        metrics=[Metric(k, float(v), now, 0) for k, v in metrics.items()],
-        params=[Param(k, v) for k, v in params.items()],
-        tags=[RunTag(k, str(v)) for k, v in tags.items()],
+        metrics=[Metric(k, float(v), now, 0) for k, v in (metrics or {}).items()],
+        params=[Param(k, v) for k, v in (params or {}).items()],
+        tags=[RunTag(k, str(v)) for k, v in (tags or {}).items()],
     ))

@@ -9,14 +9,8 @@ from pathlib import Path
 import mlflow
 import pytest
 from hydra import compose, initialize_config_dir
-from hydra.utils import instantiate
 
-from advirl.app import CONF_DIR
-from advirl.attackers import Attacker
-from advirl.config import SCHEMA_PREFIX
-from advirl.evaluation import Evaluator
-from advirl.learners import MaxEntIRL
-from advirl.mdp import TabularMDP
+from advirl.app import CONF_DIR, build_stages
 
 TINY = ["n_demos=60", "evaluator.n_eval=20", "figures=true"]
 
@@ -30,15 +24,46 @@ def compose_cfg(overrides):
         return compose("config", overrides=overrides)
 
 
+MAP = "#######\n#S...G#\n#.#B..#\n#.....#\n#######\n"
+
+
+@pytest.fixture(scope="module")
+def user_map(tmp_path_factory):
+    path = tmp_path_factory.mktemp("maps") / "tiny.txt"
+    path.write_text(MAP)
+    return path
+
+
 @pytest.mark.parametrize("env, attacker, learner, evaluator", list(itertools.product(
     members("env"), members("attacker"), members("learner"), members("evaluator"))))
-def test_every_config_combination_composes_and_instantiates(env, attacker, learner, evaluator):
-    cfg = compose_cfg([f"env={env}", f"attacker={attacker}", f"learner={learner}", f"evaluator={evaluator}"])
-    assert not any(name.startswith(SCHEMA_PREFIX) for name in (env, attacker, learner, evaluator))
-    assert isinstance(instantiate(cfg.env, _convert_="all"), TabularMDP)
-    assert isinstance(instantiate(cfg.attacker, _convert_="all"), Attacker)
-    assert isinstance(instantiate(cfg.learner, _convert_="all"), MaxEntIRL)
-    assert isinstance(instantiate(cfg.evaluator, _convert_="all"), Evaluator)
+def test_every_config_combination_composes_into_stages_with_its_values(env, attacker, learner, evaluator, user_map):
+    extra = [f"env.layout={user_map}"] if env == "grid" else []
+    cfg = compose_cfg([f"env={env}", f"attacker={attacker}", f"learner={learner}", f"evaluator={evaluator}",
+                       "env.horizon=7", "learner.tol=0.002", "evaluator.n_eval=33", *extra])
+    stages = build_stages(cfg)
+    # Each stage carries the values the config gave it, the overrides included.
+    assert stages.mdp.horizon == 7 and stages.mdp.name == {"grid": "tiny"}.get(env, env)
+    assert stages.attacker.name == attacker
+    assert stages.attacker.norm == float(cfg.attacker.norm)
+    assert stages.learner.tol == 0.002 and stages.learner.optimizer == cfg.learner.optimizer
+    assert stages.evaluator.n_eval == 33 and stages.evaluator.deploy == cfg.evaluator.deploy
+
+
+def test_the_grid_member_needs_a_map():
+    cfg = compose_cfg(["env=grid"])
+    with pytest.raises(Exception, match="layout"):
+        build_stages(cfg)
+
+
+def test_a_user_map_is_named_after_its_file_not_after_four_rooms(tmp_path):
+    (tmp_path / "fourrooms.txt").write_text(MAP)
+    (tmp_path / "office.txt").write_text(MAP)
+    assert build_stages(compose_cfg(["env=fourrooms"])).mdp.name == "fourrooms"
+    assert build_stages(compose_cfg(["env=fourrooms", f"env.layout={tmp_path / 'office.txt'}"])).mdp.name == "office"
+    clash = build_stages(compose_cfg(["env=grid", f"env.layout={tmp_path / 'fourrooms.txt'}"])).mdp.name
+    assert clash.startswith("fourrooms-") and clash != "fourrooms"
+    assert build_stages(compose_cfg(["env=grid", f"env.layout={tmp_path / 'office.txt'}",
+                                     "env.name=lab"])).mdp.name == "lab"
 
 
 def test_defaults_are_the_documented_point():
@@ -82,7 +107,7 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
     assert run.data.params["delta"] == "0.1" and run.data.params["env.horizon"] == "10"
     for key in ["return_deployed", "return_relearned", "theorem1_prediction", "return_adversary", "time_figures"]:
         assert key in run.data.metrics
-    for tag in ["config_hash", "git_commit", "hydra_job_num"]:
+    for tag in ["config_hash", "code_version", "code_fingerprint", "hydra_job_num"]:
         assert tag in run.data.tags
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
     assert artifacts == {"figures/point.png"}
@@ -141,10 +166,13 @@ def test_cache_cold_warm_and_disabled_give_identical_metrics(tmp_path):
     advirl(tmp_path, *base, "tracking.experiment=cold")
     advirl(tmp_path, *base, "tracking.experiment=warm")
     advirl(tmp_path, *base[:-1], "delta=0.1", "tracking.experiment=other_delta")
-    (off,), (cold,), (warm,), (other,) = (runs(tmp_path, e) for e in ["off", "cold", "warm", "other_delta"])
+    advirl(tmp_path, *base[:-1], "delta=0.1", "cache.enabled=false", "tracking.experiment=other_delta_off")
+    (off,), (cold,), (warm,), (other,), (other_off,) = (
+        runs(tmp_path, e) for e in ["off", "cold", "warm", "other_delta", "other_delta_off"])
     assert cold.data.metrics["cache_hit"] == 0 and warm.data.metrics["cache_hit"] == 1
     assert other.data.metrics["cache_hit"] == 1  # the attack does not depend on delta
     assert _numbers(off) == _numbers(cold) == _numbers(warm)
+    assert _numbers(other) == _numbers(other_off) and _numbers(other) != _numbers(cold)
 
 
 @pytest.mark.parametrize("preset", members("experiment"))

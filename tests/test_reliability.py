@@ -17,36 +17,42 @@ def _layout(tmp_path, text):
     return f"env.layout={path}"
 
 
+# (name, overrides, message, whether the point gets far enough to leave a FAILED run).
 CATALOGUE = [
-    ("unknown env", ["env=moon"], "Could not find 'env/moon'"),
-    ("unknown attacker", ["attacker=magic"], "Could not find 'attacker/magic'"),
-    ("unknown learner", ["learner=bc"], "Could not find 'learner/bc'"),
-    ("delta above 1", ["delta=1.5"], "delta=1.5: the contamination ratio must lie in [0, 1]"),
-    ("delta below 0", ["delta=-0.1"], "delta=-0.1"),
-    ("negative epsilon", ["epsilon=-1"], "epsilon=-1.0: the stealth budget must be >= 0"),
-    ("epsilon below epsilon_min", ["epsilon=0.001"], "use epsilon >="),
-    ("no demonstrations", ["n_demos=0"], "n_demos=0: needs at least 1 demonstration"),
-    ("horizon below 1", ["env.horizon=0"], "env.horizon=0: the horizon must be >= 1"),
-    ("non-positive alpha", ["expert.alpha=0"], "expert.alpha=0.0: the soft expert's temperature must be > 0"),
-    ("ragged map", ["env=fourrooms", "MAP:#####\n#S.G#\n####\n"], "layout: row 2 has 4 characters"),
-    ("map without S", ["env=fourrooms", "MAP:#####\n#..G#\n#####\n"], "exactly one start cell 'S'"),
-    ("map without G", ["env=fourrooms", "MAP:#####\n#S..#\n#####\n"], "at least one goal cell 'G'"),
-    ("unreachable G", ["env=fourrooms", "MAP:#####\n#S#G#\n#####\n"], "no goal cell 'G' can be reached"),
-    ("unknown map characters", ["env=fourrooms", "MAP:#####\n#S?G#\n#####\n"], "unknown characters ['?']"),
+    ("unknown env", ["env=moon"], "Could not find 'env/moon'", False),
+    ("unknown attacker", ["attacker=magic"], "Could not find 'attacker/magic'", False),
+    ("unknown learner", ["learner=bc"], "Could not find 'learner/bc'", False),
+    ("delta above 1", ["delta=1.5"], "delta=1.5: the contamination ratio must lie in [0, 1]", False),
+    ("delta below 0", ["delta=-0.1"], "delta=-0.1", False),
+    ("negative epsilon", ["epsilon=-1"], "epsilon=-1.0: the stealth budget must be >= 0", False),
+    ("negative seed", ["seed=-1"], "seed=-1: the seed must be a non-negative integer", False),
+    ("epsilon below epsilon_min", ["epsilon=0.001"], "use epsilon >=", True),
+    ("epsilon below epsilon_min, random", ["attacker=random", "epsilon=0.001"], "use epsilon >=", True),
+    ("no demonstrations", ["n_demos=0"], "n_demos=0: needs at least 1 demonstration", False),
+    ("horizon below 1", ["env.horizon=0"], "env.horizon=0: the horizon must be >= 1", False),
+    ("non-positive alpha", ["expert.alpha=0"], "expert.alpha=0.0: the soft expert's temperature must be > 0", False),
+    ("grid without a map", ["env=grid"], "env.layout: no value given", False),
+    ("ragged map", ["env=grid", "MAP:#####\n#S.G#\n####\n"], "layout: row 2 has 4 characters", False),
+    ("map without S", ["env=grid", "MAP:#####\n#..G#\n#####\n"], "exactly one start cell 'S'", False),
+    ("map without G", ["env=grid", "MAP:#####\n#S..#\n#####\n"], "at least one goal cell 'G'", False),
+    ("unreachable G", ["env=grid", "MAP:#####\n#S#G#\n#####\n"], "no goal cell 'G' can be reached", False),
+    ("unknown map characters", ["env=grid", "MAP:#####\n#S?G#\n#####\n"], "unknown characters ['?']", False),
     ("transition rows not summing to 1", ["hydra.searchpath=[file://TESTCONF]", "env=leaky", "trusted_targets=true"],
-     "transitions: row (s=1, a=0) sums to 0.9"),
+     "transitions: row (s=1, a=0) sums to 0.9", False),
     ("untrusted target", ["hydra.searchpath=[file://TESTCONF]", "env=leaky"],
-     "env._target_='tests.bad_worlds.leaky' is outside the advirl package"),
-    ("solver failure", ["+attacker.solver_options.max_iter=1"], "solver CLARABEL returned status"),
+     "env._target_='tests.bad_worlds.leaky' is outside the advirl package", False),
+    ("unknown attack norm", ["attacker.norm=3"], "norm: must be 1, 2 or inf", False),
+    ("solver failure", ["+attacker.solver_options.max_iter=1"], "solver CLARABEL returned status", True),
     ("learner NaN", ["learner.optimizer=gradient", "learner.step=plain", "learner.lr=1e300",
-                     "learner.weight_bound=inf"], "learner weights exploded"),
-    ("unreachable tracking server", ["tracking.uri=http://127.0.0.1:9"], "tracking.uri=http://127.0.0.1:9 is unreachable"),
+                     "learner.weight_bound=inf"], "learner weights exploded", True),
+    ("unreachable tracking server", ["tracking.uri=http://127.0.0.1:9"], "tracking.uri=http://127.0.0.1:9 is unreachable",
+     False),
 ]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, overrides, message", CATALOGUE, ids=[row[0] for row in CATALOGUE])
-def test_error_catalogue(tmp_path, name, overrides, message):
+@pytest.mark.parametrize("name, overrides, message, leaves_run", CATALOGUE, ids=[row[0] for row in CATALOGUE])
+def test_error_catalogue(tmp_path, name, overrides, message, leaves_run):
     args = []
     for item in overrides:
         if item.startswith("MAP:"):
@@ -56,8 +62,13 @@ def test_error_catalogue(tmp_path, name, overrides, message):
     assert proc.returncode != 0
     assert message in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
-    if name == "unreachable tracking server":
-        assert not (tmp_path / ".cache").exists()  # refused before any compute
+    store = tmp_path / "mlruns" / "mlflow.db"
+    if leaves_run:
+        (run,) = runs(tmp_path)
+        assert run.info.status == "FAILED" and message in run.data.tags["error"]
+    else:  # rejected before any run is created, and before any compute
+        assert not store.exists() or not runs(tmp_path)
+        assert not (tmp_path / ".cache").exists()
 
 
 def test_full_error_shows_the_traceback(tmp_path):
@@ -83,7 +94,6 @@ def test_forty_job_sweep_loses_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_resume_runs_only_the_missing_points(tmp_path):
-    # A first, partial sweep with one failing point (epsilon below epsilon_min at seed 2).
     advirl(tmp_path, "--multirun", *FAST, "seed=range(4)", "epsilon=1")
     advirl(tmp_path, "--multirun", *FAST, "seed=range(6)", "epsilon=1")
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
@@ -95,6 +105,24 @@ def test_resume_runs_only_the_missing_points(tmp_path):
     # skip_finished=false runs everything again.
     advirl(tmp_path, "--multirun", *FAST, "seed=range(2)", "epsilon=1", "tracking.skip_finished=false")
     assert len([r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]) == 8
+
+
+@pytest.mark.slow
+def test_resume_reruns_points_whose_map_changed_in_place(tmp_path):
+    layout = _layout(tmp_path, "#####\n#S.G#\n#...#\n#####\n")
+    sweep = ["--multirun", *FAST, "env=grid", layout, "env.horizon=6", "seed=0,1"]
+    advirl(tmp_path, *sweep)
+    advirl(tmp_path, *sweep)  # unchanged: both points are skipped
+    (tmp_path / "map.txt").write_text("######\n#S..G#\n#....#\n######\n")
+    advirl(tmp_path, *sweep)  # same path, new world: both run again
+    children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
+    assert len(children) == 4 and all(r.info.status == "FINISHED" for r in children)
+    parents = sorted((r for r in runs(tmp_path) if r.data.tags.get("advirl.sweep") == "true"),
+                     key=lambda r: r.info.start_time)
+    assert [(p.data.metrics["n_finished"], p.data.metrics["n_skipped"]) for p in parents] == [(2, 0), (0, 2), (2, 0)]
+    # The optimum of each map by hand (T=6, −1 a floor step, +1 a step at the absorbing G):
+    # G two steps away gives −2 + 4 = 2, three steps away −3 + 3 = 0.
+    assert sorted({r.data.metrics["return_optimal"] for r in children}) == [0.0, 2.0]
 
 
 @pytest.mark.slow

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -108,15 +107,6 @@ class Attacker(ABC):
         """The attack on validated inputs."""
 
 
-def mdp_fingerprint(mdp: TabularMDP) -> str:
-    """A content hash of the dynamics, features and reward: equal worlds share compiled programs."""
-    h = hashlib.sha1()
-    for arr in (mdp.transitions, mdp.initial, mdp.features, mdp.reward_weights):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(f"{mdp.horizon}/{mdp.discount}".encode())
-    return h.hexdigest()
-
-
 @dataclass
 class OccupancyProgram:
     """A compiled cvxpy problem over the pruned occupancy polytope, re-solved with new parameters."""
@@ -145,7 +135,7 @@ def _cached(store: dict, key, build):
 
 
 def polytope(mdp: TabularMDP) -> FlowPolytope:
-    return _cached(_POLYTOPES, mdp_fingerprint(mdp), lambda: FlowPolytope(mdp))
+    return _cached(_POLYTOPES, mdp.fingerprint(), lambda: FlowPolytope(mdp))
 
 
 class OccupancyAttacker(Attacker):
@@ -192,7 +182,7 @@ class OccupancyAttacker(Attacker):
             constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, self.norm) <= eps]
             return OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
 
-        return _cached(_PROGRAMS, (mdp_fingerprint(mdp), *self._cache_key()), build)
+        return _cached(_PROGRAMS, (mdp.fingerprint(), *self._cache_key()), build)
 
     def _solve(self, problem: cp.Problem) -> tuple[str, float]:
         start = time.perf_counter()

@@ -9,6 +9,7 @@ into a wall leaves the agent where it was.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterable, Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -63,6 +64,22 @@ def load_layout(spec: str) -> tuple[str, ...]:
         names = sorted(p.name.removesuffix(".txt") for p in resources.files("advirl.envs").joinpath("layouts").iterdir())
         raise ValueError(f"layout: {spec!r} is neither a packaged layout {names} nor a readable file")
     return parse_layout(path.read_text())
+
+
+def layout_name(spec: str) -> str:
+    """The world's name for a layout spec: a packaged layout keeps its name, a map file
+    takes its file's stem (with a content hash when the stem is a packaged layout's name,
+    so a user's ``fourrooms.txt`` is never taken for Four Rooms), inline text is ``gridworld``."""
+    if "\n" in spec:
+        return "gridworld"
+    layouts = resources.files("advirl.envs").joinpath("layouts")
+    if layouts.joinpath(f"{spec}.txt").is_file():
+        return spec
+    path = Path(spec).expanduser()
+    if layouts.joinpath(f"{path.stem}.txt").is_file():
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:8] if path.is_file() else "missing"
+        return f"{path.stem}-{digest}"
+    return path.stem
 
 
 def grid_mdp(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from advirl.envs.grid import grid_mdp, load_layout
+from advirl.envs.grid import grid_mdp, layout_name, load_layout
 from advirl.mdp import TabularMDP
 
 #: Cardinal moves as (drow, dcol): up, right, down, left.
@@ -40,7 +40,9 @@ def gridworld(
             +1 goal, −3 hazard (and −10 cliff).
         absorbing: cell characters that trap the agent.
         discount: ``γ``.
-        name: label; defaults to the layout name.
+        name: label (the ``env`` tag of a run, and how reports group runs); defaults to
+            :func:`~advirl.envs.grid.layout_name`: the packaged layout's name or the map
+            file's stem.
     """
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"gridworld: slip must lie in [0, 1], got {slip}")
@@ -56,7 +58,7 @@ def gridworld(
         horizon,
         absorbing=absorbing,
         discount=discount,
-        name=name or (layout if "\n" not in layout else "gridworld"),
+        name=name or layout_name(layout),
     )
 
 
