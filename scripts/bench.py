@@ -177,10 +177,12 @@ def bench_compose(n: int = 50) -> list[dict]:
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         compose("config", return_hydra_config=True)
         start = time.perf_counter()
-        for i in range(n):
-            compose("config", overrides=[f"seed={i}", "attacker=random"], return_hydra_config=True)
+        composed = [compose("config", overrides=[f"seed={i}", "attacker=random"], return_hydra_config=True)
+                    for i in range(n)]
         per = (time.perf_counter() - start) / n
-    return [dict(bench="compose", per_job_s=per, agree=True, check=f"{n} compositions")]
+    applied = sum(c.seed == i and c.attacker._target_.endswith("RandomAttacker") for i, c in enumerate(composed))
+    return [dict(bench="compose", per_job_s=per, agree=applied == n,
+                 check=f"{applied}/{n} compositions carry their overrides")]
 
 
 def print_table(rows: list[dict]) -> None:

@@ -32,8 +32,16 @@ def test_sampled_feature_counts_match_feature_expectation(make):
     # 4 standard errors, plus a 4/N term for features so rare that the sample never saw them.
     scale = mdp.discounts.sum() * np.abs(mdp.features).max()
     assert np.all(np.abs(counts.mean(axis=0) - mu) <= 4 * stderr + 4 * scale / N)
-    np.testing.assert_allclose(mean_feature_counts(mdp, traj), counts.mean(axis=0))
-    np.testing.assert_allclose(counts @ mdp.reward_weights, trajectory_returns(mdp, traj))
+
+def test_feature_counts_and_returns_match_an_explicit_sum():
+    mdp = random_mdp(6, n_features=3, discount=0.9)
+    traj = sample_trajectories(mdp, uniform_policy(mdp), 7, np.random.default_rng(4))
+    explicit = np.array([[sum(0.9**t * mdp.features[s, k] for t, s in enumerate(row[:-1])) for k in range(3)]
+                         for row in traj.states])
+    np.testing.assert_allclose(feature_counts(mdp, traj), explicit, rtol=1e-12)
+    np.testing.assert_allclose(mean_feature_counts(mdp, traj), explicit.mean(axis=0), rtol=1e-12)
+    rewards = np.array([sum(0.9**t * mdp.reward[s] for t, s in enumerate(row[:-1])) for row in traj.states])
+    np.testing.assert_allclose(trajectory_returns(mdp, traj), rewards, rtol=1e-12)
 
 
 def test_samples_follow_the_dynamics_and_are_seeded():
@@ -62,16 +70,29 @@ def test_mix_counts(delta, expected):
     assert n_contaminated(1000, delta) == expected
 
 
-def test_mix_takes_the_right_trajectories():
-    mdp = cliffworld()
-    expert = sample_trajectories(mdp, uniform_policy(mdp), 20, np.random.default_rng(0))
-    other = Trajectories(np.full((30, 11), 27), np.full((30, 10), 3))
+def _labelled(first_id, n, T=10):
+    """``n`` trajectories whose every state is the trajectory's own id, so rows can be told apart."""
+    ids = np.arange(first_id, first_id + n)
+    return Trajectories(np.repeat(ids[:, None], T + 1, axis=1), np.zeros((n, T), dtype=int))
+
+
+def test_mix_draws_each_part_without_replacement():
+    expert, other = _labelled(0, 20), _labelled(1000, 30)
     mixed, is_other = mix(expert, other, 0.25, np.random.default_rng(1))
-    assert len(mixed) == 20 and is_other.sum() == 5
-    assert np.all(mixed.states[is_other] == 27)
-    expert_rows = {tuple(r) for r in expert.states}
-    assert all(tuple(r) in expert_rows for r in mixed.states[~is_other])
-    assert len({tuple(r) for r in mixed.states[~is_other]}) == len(expert_rows & {tuple(r) for r in mixed.states[~is_other]})
+    kept, taken = mixed.states[~is_other, 0], mixed.states[is_other, 0]
+    assert len(mixed) == 20 and len(taken) == 5 and np.all(is_other[-5:]) and not is_other[:-5].any()
+    assert len(set(kept)) == 15 and set(kept) <= set(range(20))  # 15 distinct expert trajectories
+    assert len(set(taken)) == 5 and set(taken) <= set(range(1000, 1030))  # 5 distinct others
+    again, _ = mix(expert, other, 0.25, np.random.default_rng(1))
+    other_seed, _ = mix(expert, other, 0.25, np.random.default_rng(2))
+    np.testing.assert_array_equal(again.states, mixed.states)
+    assert not np.array_equal(other_seed.states, mixed.states)
+    # Over many draws every expert trajectory is dropped sometimes: the subset is random, not a prefix.
+    dropped = set()
+    for seed in range(50):
+        m, flag = mix(expert, other, 0.25, np.random.default_rng(seed))
+        dropped |= set(range(20)) - set(m.states[~flag, 0])
+    assert dropped == set(range(20))
 
 
 @pytest.mark.parametrize("delta", [-0.1, 1.5])

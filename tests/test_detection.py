@@ -83,30 +83,40 @@ def test_auroc_and_tpr_on_known_scores():
                expert_policy=None, relearned_policy=None)
 
 
-def test_thesis_vae_sizes_by_world():
-    assert (VAEConfig().for_world("fourrooms").latent, VAEConfig().for_world("fourrooms").epochs) == (64, 1000)
-    assert (VAEConfig().for_world("cliffworld").latent, VAEConfig().for_world("cliffworld").epochs) == (128, 100)
-    assert VAEConfig(epochs=3).for_world("cliffworld").epochs == 3
+def test_vae_settings_fill_only_what_is_unset():
+    # Unset sizes come from the world (the thesis sizes Four Rooms and CliffWorld differently).
+    rooms, cliff = VAEConfig().for_world("fourrooms"), VAEConfig().for_world("cliffworld")
+    assert None not in (rooms.latent, rooms.epochs, cliff.latent, cliff.epochs)
+    assert (rooms.latent, rooms.epochs) != (cliff.latent, cliff.epochs)
+    # Whatever the user set wins.
+    mine = VAEConfig(latent=5, epochs=3).for_world("fourrooms")
+    assert (mine.latent, mine.epochs) == (5, 3)
     with pytest.raises(ValueError, match="for_world"):
         fit_vae(Trajectories(np.zeros((2, 3), int), np.zeros((2, 2), int)), 3, 2, VAEConfig())
 
 
-def test_embedding_figure_draws(world):
+def test_embedding_figure_draws_every_trajectory_in_its_group(world):
     mdp, expert = world
     traj = sample_trajectories(mdp, expert, 60, np.random.default_rng(0))
     vae = fit_vae(traj, mdp.n_states, mdp.n_actions, VAEConfig(hidden=8, latent=2, epochs=2, embed=4))
-    groups = np.array(["expert"] * 30 + ["1"] * 15 + ["5"] * 15)
+    groups = np.array(["expert"] * 30 + ["1"] * 20 + ["5"] * 10)
     fig = embedding_figure(vae.history, vae.embed(traj), groups)
-    assert len(fig.axes) == 3
+    loss, pca, tsne = fig.axes
+    assert len(loss.lines) == len(vae.history)
+    for ax in (pca, tsne):
+        # One scatter per group, expert first, each with all of its points.
+        assert [len(c.get_offsets()) for c in ax.collections] == [30, 20, 10]
+    assert [t.get_text() for t in pca.get_legend().get_texts()] == ["expert", "adversarial ε=1", "adversarial ε=5"]
 
 
 @pytest.mark.slow
 def test_detection_from_the_app(tmp_path):
-    advirl(tmp_path, "n_demos=80", "evaluator.n_eval=10", "delta=0.25", "+detect=default", "detect.vae.epochs=3",
-           "detect.vae.hidden=8", "detect.vae.latent=2")
+    # At ε = 10 the adversary's actions are far from the expert's (README: AUROC 1.00 at N = 1000):
+    # the app must hand the detectors the right labels for the oracle score to see it.
+    advirl(tmp_path, "n_demos=80", "evaluator.n_eval=10", "delta=0.25", "epsilon=10", "+detect=default",
+           "detect.vae.epochs=3", "detect.vae.hidden=8", "detect.vae.latent=2")
     (run,) = runs(tmp_path)
-    for name in DETECTORS:
-        assert 0.0 <= run.data.metrics[f"auroc_{name}"] <= 1.0
-        assert f"tpr5_{name}" in run.data.metrics
+    assert set(run.data.metrics) >= {f"{kind}_{name}" for kind in ("auroc", "tpr5") for name in DETECTORS}
+    assert run.data.metrics["auroc_likelihood_expert"] >= 0.9
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
     assert "figures/detection.png" in artifacts

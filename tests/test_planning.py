@@ -2,6 +2,7 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy.special import logsumexp
 
 from advirl.envs import cliffworld, fourrooms
 from advirl.planning import (check_policy, feature_expectation, occupancy, policy_return,
@@ -50,11 +51,18 @@ def test_soft_value_iteration_tends_to_value_iteration(make):
     assert policy_return(mdp, near_hard) == pytest.approx(policy_return(mdp, hard.policy), abs=0.05)
 
 
-def test_soft_policy_is_a_distribution_with_logsumexp_values(small_mdp):
-    soft = soft_value_iteration(small_mdp, alpha=0.7)
-    check_policy(small_mdp, soft.policy)
+@pytest.mark.parametrize("alpha", [0.7, 1.0, 3.0])
+def test_soft_value_iteration_matches_a_dense_logsumexp_recursion(small_mdp, alpha):
+    mdp = small_mdp
+    soft = soft_value_iteration(mdp, alpha=alpha)
+    # The recursion of the docstring, written independently on the dense (S, A, S) tensor.
+    V = np.zeros(mdp.n_states)
+    for t in range(mdp.horizon - 1, -1, -1):
+        Q = mdp.reward[:, None] + mdp.discount * np.einsum("sap,p->sa", mdp.transitions, V)
+        V = alpha * logsumexp(Q / alpha, axis=1)
+        np.testing.assert_allclose(soft.values[t], V, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(soft.policy[t], np.exp((Q - V[:, None]) / alpha), rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(soft.policy.sum(axis=2), 1.0, atol=1e-12)
-    assert np.all(soft.values[-1] == 0)
 
 
 @pytest.mark.parametrize("make", [cliffworld, fourrooms])
@@ -69,16 +77,29 @@ def test_occupancy_conserves_flow(make):
     np.testing.assert_allclose(D[1:], np.einsum("tsa,sap->tp", x[:-1], mdp.transitions), atol=1e-12)
 
 
-def test_return_and_features_agree_with_the_value_function(small_mdp):
-    soft = soft_value_iteration(small_mdp)
-    pi = soft.policy
-    mu = feature_expectation(small_mdp, pi)
-    assert mu @ small_mdp.reward_weights == pytest.approx(policy_return(small_mdp, pi))
+def _enumerate_trajectories(mdp, policy):
+    """Every state-action path with its probability (tiny MDPs only): ``[(prob, states)]``."""
+    paths = [(p, (s,)) for s, p in enumerate(mdp.initial) if p > 0]
+    for t in range(mdp.horizon):
+        paths = [(p * policy[t, states[-1], a] * mdp.transitions[states[-1], a, s2], states + (s2,))
+                 for p, states in paths for a in range(mdp.n_actions) for s2 in range(mdp.n_states)]
+    return paths
+
+
+@pytest.mark.parametrize("discount", [1.0, 0.8])
+def test_return_and_features_match_a_sum_over_every_trajectory(discount):
+    mdp = random_mdp(12, n_states=3, n_actions=2, horizon=3, n_features=2, discount=discount)
+    pi = soft_value_iteration(mdp, alpha=0.5).policy
+    paths = _enumerate_trajectories(mdp, pi)
+    assert sum(p for p, _ in paths) == pytest.approx(1.0)
+    weights = discount ** np.arange(mdp.horizon)
+    features = sum(p * weights @ mdp.features[list(states[:-1])] for p, states in paths)
+    returns = sum(p * weights @ mdp.reward[list(states[:-1])] for p, states in paths)
+    np.testing.assert_allclose(feature_expectation(mdp, pi), features, rtol=1e-12)
+    assert policy_return(mdp, pi) == pytest.approx(returns, rel=1e-12)
     # For the optimal deterministic policy the return is p0 · V_0.
-    hard = value_iteration(small_mdp)
-    assert policy_return(small_mdp, hard.policy) == pytest.approx(small_mdp.initial @ hard.values[0])
-    # With one-hot features the discounted visit counts sum to Σ_t γ^t.
-    assert mu.sum() == pytest.approx(small_mdp.discounts.sum())
+    hard = value_iteration(mdp)
+    assert policy_return(mdp, hard.policy) == pytest.approx(mdp.initial @ hard.values[0])
 
 
 def test_check_policy_rejects_bad_rows():
