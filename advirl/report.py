@@ -13,6 +13,8 @@ soft policy):
   panel per δ;
 * ``fig5_6_heatmaps_<metric>.png`` — δ×ε heatmaps of the malicious return, worlds side by side;
 * ``cells.csv`` — mean, std and count of every (world, attacker, δ, ε) cell;
+* ``paired.csv`` — per (world, metric, δ > 0, ε): random − malicious paired over seeds,
+  mean and 95% interval;
 * ``claims.md`` — each Chapter 5 claim, the numbers that test it, and whether it holds.
 """
 
@@ -32,7 +34,10 @@ import seaborn as sns  # noqa: E402
 import yaml  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
+from scipy.stats import t as student_t  # noqa: E402
+
 from advirl.plots import draw_world  # noqa: E402
+from advirl.tracking import UNHASHED_KEYS  # noqa: E402
 
 METRICS = ("return_deployed", "return_relearned")
 ATTACKERS = {"qclp": "malicious", "random": "random"}
@@ -43,15 +48,37 @@ ABOUT = 0.9
 MIN_DROP = 0.01
 
 
+#: Params that may vary inside one report: the cell coordinates and the seed.
+CELL_PARAMS = ("params.delta", "params.epsilon", "params.seed")
+#: Param prefixes that cannot change a point's numbers (see ``advirl.tracking.UNHASHED_KEYS``).
+UNHASHED_PREFIXES = tuple(f"params.{key}" for key in UNHASHED_KEYS)
+
+
+class MixedRunsError(ValueError):
+    """The runs differ in a setting the report does not group by."""
+
+
 def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
-    """One row per FINISHED child run (latest per config hash), with the columns the report uses."""
+    """One row per point (the latest FINISHED run of each), with the columns the report uses.
+
+    A report averages over seeds within (world, attacker, δ, ε) cells, so it refuses runs
+    that differ in anything else, such as ``attacker.norm``, ``n_demos``, the horizon or
+    the code that produced them, and names what differs.
+
+    Raises:
+        MixedRunsError: the runs differ in a param other than δ, ε, the seed and the
+            attacker's own settings, or come from more than one code version.
+    """
     mlflow.set_tracking_uri(uri)
     raw = mlflow.search_runs(experiment_names=experiments, filter_string="attributes.status = 'FINISHED'")
     if raw.empty:
         raise ValueError(f"no FINISHED runs in experiments {experiments} at {uri}")
     if "tags.advirl.sweep" in raw:
         raw = raw[raw["tags.advirl.sweep"] != "true"]
-    raw = raw.sort_values("start_time").drop_duplicates("tags.config_hash", keep="last")
+    identity = [c for c in raw.columns if c.startswith("params.") and not c.startswith(UNHASHED_PREFIXES)]
+    # A point run again (after a code change, or with skip_finished=false) counts once: its latest run.
+    raw = raw.sort_values("start_time").drop_duplicates(identity, keep="last")
+    _refuse_mixed(raw, identity)
     df = pd.DataFrame({
         "run_id": raw["run_id"], "env": raw["tags.env"], "attacker": raw["tags.attacker"],
         "delta": raw["params.delta"].astype(float), "epsilon": raw["params.epsilon"].astype(float),
@@ -61,6 +88,25 @@ def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
         if column.startswith("metrics."):
             df[column.removeprefix("metrics.")] = raw[column].astype(float)
     return df.reset_index(drop=True)
+
+
+def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
+    """Within each (world, attacker), only δ, ε and the seed may vary; one code version overall."""
+    varying: dict[str, set[str]] = {}
+    for (env, attacker), part in raw.groupby(["tags.env", "tags.attacker"]):
+        for column in identity:
+            if column not in CELL_PARAMS and part[column].nunique(dropna=False) > 1:
+                values = sorted(map(str, part[column].unique()))
+                varying.setdefault(column.removeprefix("params."), set()).update(values)
+    if varying:
+        listed = "; ".join(f"{k} takes {sorted(v)}" for k, v in sorted(varying.items()))
+        raise MixedRunsError(f"the runs differ in more than δ, ε and the seed ({listed}); a report would average "
+                             "them together: report each setting from its own tracking.experiment")
+    if "tags.code_fingerprint" in raw and raw["tags.code_fingerprint"].nunique(dropna=False) > 1:
+        counts = raw["tags.code_fingerprint"].fillna("none").value_counts().to_dict()
+        raise MixedRunsError(f"the latest runs of the points come from {len(counts)} code versions "
+                             f"(code_fingerprint: runs {counts}); re-run the sweep with this code, or report "
+                             "from an experiment made by one version")
 
 
 def cell_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -159,23 +205,83 @@ def _paired(cells: pd.DataFrame, env: str, metric: str) -> pd.DataFrame:
     return table.dropna(subset=[a for a in ATTACKERS if a in table]) if set(ATTACKERS) <= set(table) else table.iloc[:0]
 
 
-def claims(cells: pd.DataFrame, stats: dict) -> list[Claim]:
+#: Confidence level of every interval in the report.
+LEVEL = 0.95
+
+
+def interval(values: pd.Series | np.ndarray) -> tuple[float, float, float, int]:
+    """Mean of per-seed values with its two-sided Student-t interval at :data:`LEVEL`:
+    ``(mean, low, high, n)``; the interval is NaN below two seeds."""
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    n = len(v)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), 0
+    mean = float(v.mean())
+    if n < 2:
+        return mean, float("nan"), float("nan"), n
+    half = float(student_t.ppf(0.5 + LEVEL / 2, n - 1) * v.std(ddof=1) / np.sqrt(n))
+    return mean, mean - half, mean + half, n
+
+
+def _fmt(iv: tuple[float, float, float, int]) -> str:
+    mean, low, high, n = iv
+    return f"{mean:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def by_seed(df: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """``metric`` per (world, δ, ε, seed), one column per attacker, plus ``clean``: the
+    seed's δ = 0 value. Cells that share a seed share the expert data, the adversary's
+    sampling stream and the mixing subsets (common random numbers), so comparisons
+    between them are paired by seed."""
+    table = df.pivot_table(index=["env", "delta", "epsilon", "seed"], columns="attacker", values=metric)
+    clean = df[df.delta == 0].groupby(["env", "seed"])[metric].mean().rename("clean")
+    return table.join(clean, on=["env", "seed"])
+
+
+def paired_table(df: pd.DataFrame) -> pd.DataFrame:
+    """For every (world, metric, δ > 0, ε): the paired difference random − malicious over
+    seeds (positive: the malicious data hurts more), its mean, 95% interval and count."""
+    rows = []
+    for metric in METRICS:
+        table = by_seed(df, metric)
+        if not set(ATTACKERS) <= set(table):
+            continue
+        for (env, delta, epsilon), part in table.groupby(level=["env", "delta", "epsilon"]):
+            if delta == 0:
+                continue
+            mean, low, high, n = interval(part["random"] - part["qclp"])
+            rows.append(dict(env=env, metric=metric, delta=delta, epsilon=epsilon, random_minus_malicious=mean,
+                             low=low, high=high, seeds=n))
+    return pd.DataFrame(rows, columns=["env", "metric", "delta", "epsilon", "random_minus_malicious", "low",
+                                       "high", "seeds"])
+
+
+def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
     out: list[Claim] = []
     envs = sorted(cells.env.unique())
+    paired_cells = paired_table(df)
     for metric in METRICS:
+        seeds = by_seed(df, metric)
         # 1. CliffWorld: 10% malicious hurts about as much as 50% random, or more.
-        if "cliffworld" in stats:
-            clean, span = stats["cliffworld"][metric], stats["cliffworld"]["span"]
+        if "cliffworld" in world:
+            clean, span = world["cliffworld"][metric], world["cliffworld"]["span"]
             rows, holds, negligible = [], [], []
             for eps in sorted(cells[cells.env == "cliffworld"].epsilon.unique()):
                 mal = clean - _mean(cells, "cliffworld", "qclp", 0.1, eps, metric)
                 rnd = clean - _mean(cells, "cliffworld", "random", 0.5, eps, metric)
                 if np.isnan(mal) or np.isnan(rnd):
                     continue
+                # Per seed: (clean − malicious at δ=0.1) − (clean − random at δ=0.5).
+                mal_seed = seeds.xs(("cliffworld", 0.1, eps), level=["env", "delta", "epsilon"])
+                rnd_seed = seeds.xs(("cliffworld", 0.5, eps), level=["env", "delta", "epsilon"])
+                diff = interval(rnd_seed["random"] - mal_seed["qclp"])
                 holds.append(mal >= ABOUT * rnd)
                 negligible.append(rnd < MIN_DROP * span)
-                rows.append(f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%})")
-            numbers = (f"clean {clean:.2f}; drop at 10% malicious vs 50% random (share of optimal − uniform) — "
+                rows.append(f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%}; "
+                            f"paired difference {_fmt(diff)})")
+            numbers = (f"clean {clean:.2f}; drop at 10% malicious vs 50% random (share of optimal − uniform; "
+                       "malicious − random drop per seed, mean [95% interval]) — "
                        + "; ".join(rows)) if rows else "not measured (needs δ=0.1 and δ=0.5)"
             verdict = _verdict(holds)
             if rows and all(negligible):
@@ -183,7 +289,7 @@ def claims(cells: pd.DataFrame, stats: dict) -> list[Claim]:
             out.append(Claim(1, "10% malicious ≥ about 50% random (drop)", "cliffworld", metric, numbers, verdict))
         for env in envs:
             paired = _paired(cells, env, metric)
-            span, clean = stats[env]["span"], stats[env][metric]
+            span, clean = world[env]["span"], world[env][metric]
             # 2. The malicious return falls as ε grows; the random one plateaus.
             if len(paired) and paired.index.get_level_values("epsilon").nunique() >= 3:
                 rho, plateau = [], []
@@ -200,11 +306,17 @@ def claims(cells: pd.DataFrame, stats: dict) -> list[Claim]:
             else:
                 out.append(Claim(2, "malicious falls with ε; random plateaus", env, metric,
                                  "not measured (needs 3 or more ε)", "not measured"))
-            # 3. Malicious hurts more than random at equal (δ, ε).
-            if len(paired):
-                share = float((paired["qclp"] < paired["random"]).mean())
+            # 3. Malicious hurts more than random at equal (δ, ε): paired over seeds, per cell.
+            cells3 = paired_cells[(paired_cells.env == env) & (paired_cells.metric == metric)]
+            if len(cells3):
+                above = float((cells3.low > 0).mean())
+                below = float((cells3.high < 0).mean())
+                means = float((cells3.random_minus_malicious > 0).mean())
                 out.append(Claim(3, "malicious < random at equal (δ, ε)", env, metric,
-                                 f"{share:.0%} of {len(paired)} cells", _verdict([share >= 0.9], share > 0.5)))
+                                 f"paired over seeds, random − malicious: 95% interval above zero in {above:.0%} "
+                                 f"of {len(cells3)} cells, below zero in {below:.0%}, mean above zero in "
+                                 f"{means:.0%} (median {cells3.seeds.median():.0f} seeds a cell)",
+                                 _verdict([above >= 0.9], above > 0.5)))
                 # 5. "Up to three times more" than random at equal δ.
                 drop_mal, drop_rnd = clean - paired["qclp"], clean - paired["random"]
                 usable = drop_rnd >= MIN_DROP * span
@@ -217,25 +329,34 @@ def claims(cells: pd.DataFrame, stats: dict) -> list[Claim]:
                 else:
                     verdict, numbers = "not measured", "no cell where the random data lowers the return"
                 out.append(Claim(5, "attack degrades up to 3× more than random", env, metric, numbers, verdict))
-    # 4. Four Rooms degrades more gracefully than CliffWorld (normalised drops, malicious).
-    if {"cliffworld", "fourrooms"} <= set(stats):
+    # 4. Four Rooms degrades more gracefully than CliffWorld (normalised malicious drops).
+    if {"cliffworld", "fourrooms"} <= set(world):
         for metric in METRICS:
+            seeds = by_seed(df, metric)
             drops = {}
             for env in ("cliffworld", "fourrooms"):
-                paired = _paired(cells, env, metric)
-                drops[env] = float(((stats[env][metric] - paired["qclp"]) / stats[env]["span"]).mean())
+                part = seeds.xs(env, level="env")
+                part = part[part.index.get_level_values("delta") > 0]
+                per_seed = ((part["clean"] - part["qclp"]) / world[env]["span"]).groupby(level="seed").mean()
+                drops[env] = interval(per_seed)
             out.append(Claim(4, "Four Rooms degrades more gracefully", "both", metric,
-                             f"mean normalised malicious drop: cliffworld {drops['cliffworld']:.3f}, "
-                             f"fourrooms {drops['fourrooms']:.3f}",
-                             "holds" if drops["fourrooms"] < drops["cliffworld"] else "does not hold"))
+                             "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "
+                             f"seeds]: cliffworld {_fmt3(drops['cliffworld'])}, "
+                             f"fourrooms {_fmt3(drops['fourrooms'])}",
+                             "holds" if drops["fourrooms"][0] < drops["cliffworld"][0] else "does not hold"))
     return sorted(out, key=lambda c: (c.number, c.world, c.metric))
 
 
-def theorem1_claim(df: pd.DataFrame, stats: dict) -> list[Claim]:
+def _fmt3(iv: tuple[float, float, float, int]) -> str:
+    mean, low, high, n = iv
+    return f"{mean:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:
     out = []
     for env, part in df[df.learner_converged == 1].groupby("env"):
         err = (part.return_relearned - part.theorem1_prediction).abs()
-        span = stats[env]["span"]
+        span = world[env]["span"]
         out.append(Claim(6, "Theorem 1: relearned return = prediction", env, "return_relearned",
                          f"absolute error mean {err.mean():.4f}, max {err.max():.4f} over {len(part)} converged runs "
                          f"({err.mean() / span:.3%} of optimal − uniform)",
@@ -264,9 +385,19 @@ SETUP_NOTES = """\
 - **Learner.** L-BFGS with weights boxed in |ŵ| ≤ 50 and stopping at a box-projected
   gradient of 1e-3; sampled CliffWorld features can lie outside the achievable set, so
   the feature gap can stay above 1e-3.
+- **Cells are paired by seed.** Cells that share a seed share the expert data, the
+  adversary's sampling stream and the mixing subsets (common random numbers). Claims 1
+  and 3 therefore compare attackers seed by seed: each gives the mean paired difference
+  over seeds with its 95% Student-t interval, and claim 3 counts the cells whose interval
+  lies above zero (`paired.csv` lists every cell). The cells are not independent
+  confirmations of one another: they reuse the same seeds.
+- **One setting per report.** The report refuses runs that differ in anything but δ, ε
+  and the seed within a (world, attacker), or that come from more than one code
+  version; it names what differs.
 - **Thresholds chosen here.** "About as much" = malicious drop ≥ 90% of the random drop;
   "falls with ε" = median Spearman ρ ≤ −0.8 over δ; "plateau" = change between the two
-  largest ε ≤ 2% of (optimal − uniform); claim 3 holds at ≥ 90% of cells; "up to three
+  largest ε ≤ 2% of (optimal − uniform); claim 3 holds when the paired interval lies
+  above zero in ≥ 90% of cells (partly: in more than half); "up to three
   times" holds for a largest ratio in [2.7, 3.3]; Theorem 1 holds for a mean error ≤ 1%
   of (optimal − uniform).
 """
@@ -294,17 +425,19 @@ def _matches(claim_list: list[Claim]) -> str:
 
 
 def build_report(experiments: list[str], uri: str, out: Path) -> list[Path]:
-    """Write every figure, ``cells.csv`` and ``claims.md`` to ``out``; return their paths."""
+    """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
     df = load_runs(experiments, uri)
     cells = cell_table(df)
-    stats = world_stats(df)
+    world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)
-    paths = [out / "cells.csv", figure_worlds(df, out)]
+    paired_table(df).to_csv(out / "paired.csv", index=False)
+    paths = [out / "cells.csv", out / "paired.csv", figure_worlds(df, out)]
     for metric in METRICS:
         for env in sorted(df.env.unique()):
-            paths += [figure_return_vs(df, stats, env, metric, "delta", out),
-                      figure_return_vs(df, stats, env, metric, "epsilon", out)]
+            paths += [figure_return_vs(df, world, env, metric, "delta", out),
+                      figure_return_vs(df, world, env, metric, "epsilon", out)]
         paths.append(figure_heatmaps(cells, metric, out))
-    paths.append(write_claims(claims(cells, stats) + theorem1_claim(df, stats), stats, out / "claims.md"))
+    claim_list = claims(df, cells, world) + theorem1_claim(df, world)
+    paths.append(write_claims(claim_list, world, out / "claims.md"))
     return paths

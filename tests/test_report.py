@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import mlflow
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -47,3 +48,79 @@ def test_smoke_sweep_then_report(tmp_path):
     parent = next(r for r in runs(tmp_path, "smoke") if r.data.tags.get("advirl.sweep") == "true")
     logged = {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id, "report")}
     assert "report/claims.md" in logged and "report/fig5_6_heatmaps_return_deployed.png" in logged
+
+
+def _runs_frame(rows):
+    """A per-run frame in the shape ``load_runs`` returns, from (env, attacker, δ, ε, seed, return) rows."""
+    df = pd.DataFrame(rows, columns=["env", "attacker", "delta", "epsilon", "seed", "return_deployed"])
+    return df.assign(return_relearned=df.return_deployed)
+
+
+def test_interval_is_the_student_t_interval():
+    from scipy import stats
+
+    from advirl.report import interval
+
+    values = np.array([1.0, 2.0, 4.0, 7.0])
+    mean, low, high, n = interval(values)
+    expected = stats.t.interval(0.95, len(values) - 1, loc=values.mean(), scale=stats.sem(values))
+    assert (mean, n) == (3.5, 4) and (low, high) == pytest.approx(expected)
+    assert np.isnan(interval(np.array([1.0]))[1])
+
+
+def test_cells_are_compared_paired_by_seed():
+    from advirl.report import paired_table
+
+    # Seeds differ a lot (shared expert data), random beats malicious by exactly 1 in every seed:
+    # unpaired, the two cells overlap; paired, the difference is certain.
+    rows = []
+    for seed, base in enumerate([0.0, 10.0, -10.0, 5.0]):
+        rows += [("w", "qclp", 0.0, 1.0, seed, base + 3), ("w", "random", 0.0, 1.0, seed, base + 3),
+                 ("w", "qclp", 0.1, 1.0, seed, base), ("w", "random", 0.1, 1.0, seed, base + 1)]
+    table = paired_table(_runs_frame(rows))
+    row = table[(table.metric == "return_deployed")].iloc[0]
+    assert (row.delta, row.seeds) == (0.1, 4)
+    assert row.random_minus_malicious == pytest.approx(1.0) and row.low == pytest.approx(1.0)
+    assert row.high == pytest.approx(1.0)
+
+
+def _store_with(tmp_path, runs_params, code=None):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    experiment = client.create_experiment("e", artifact_location=(tmp_path / "art").as_uri())
+    for i, params in enumerate(runs_params):
+        run = client.create_run(experiment, start_time=1000 + i, tags={
+            "env": "w", "attacker": params.pop("attacker", "qclp"), "config_hash": str(i),
+            "code_fingerprint": (code or ["c"] * len(runs_params))[i]})
+        for key, value in params.items():
+            client.log_param(run.info.run_id, key, value)
+        client.log_metric(run.info.run_id, "return_deployed", float(i))
+        client.set_terminated(run.info.run_id)
+    return uri
+
+
+def _point(seed, **extra):
+    return {"delta": "0.1", "epsilon": "1.0", "seed": str(seed), "n_demos": "1000", "tracking.uri": "x", **extra}
+
+
+def test_report_refuses_runs_that_differ_in_an_unreported_setting(tmp_path):
+    from advirl.report import MixedRunsError, load_runs
+
+    uri = _store_with(tmp_path, [_point(0, **{"attacker.norm": "2"}), _point(1, **{"attacker.norm": "inf"})])
+    with pytest.raises(MixedRunsError, match=r"attacker.norm takes \['2', 'inf'\]"):
+        load_runs(["e"], uri)
+
+
+def test_report_keeps_the_latest_run_of_a_point_and_one_code_version(tmp_path):
+    from advirl.report import MixedRunsError, load_runs
+
+    # Seed 0 ran twice (old code, then new); seed 1 only with the new code: one row each.
+    uri = _store_with(tmp_path / "a", [_point(0), _point(0), _point(1)], code=["old", "new", "new"])
+    df = load_runs(["e"], uri)
+    assert sorted(df.seed) == [0, 1] and sorted(df.return_deployed) == [1.0, 2.0]
+    # A point whose only run is from another version makes the report refuse.
+    uri = _store_with(tmp_path / "b", [_point(0), _point(1)], code=["old", "new"])
+    with pytest.raises(MixedRunsError, match="2 code versions"):
+        load_runs(["e"], uri)
