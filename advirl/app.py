@@ -27,7 +27,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -92,15 +92,15 @@ def run(cfg: DictConfig) -> float | None:
     multirun = hc.mode == RunMode.MULTIRUN
     launch_dir = Path(hc.runtime.cwd)
     sweep = SweepDir(launch_dir / hc.sweep.dir) if multirun else None
-    job = int(OmegaConf.select(hc, "job.num", default=0) or 0)
+    job = int(OmegaConf.select(cast(DictConfig, hc), "job.num", default=0) or 0)
     run_id: list[str] = []
     try:
         missing = sorted(OmegaConf.missing_keys(cfg))
         if missing:
-            raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, "
-                              f"e.g. {missing[0]}=...")
-        resolved = OmegaConf.to_container(cfg, resolve=True)
-        assert isinstance(resolved, dict)
+            raise ConfigError(
+                f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=..."
+            )
+        resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
         check_targets(resolved, bool(cfg.trusted_targets))
         check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
         uri = tracking.resolve_uri(cfg.tracking.uri, launch_dir)
@@ -133,9 +133,17 @@ def run(cfg: DictConfig) -> float | None:
         raise SystemExit(1) from None
 
 
-def tracked_point(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, uri: str,
-                  parent: dict[str, Any] | None, chash: str, job: int, launch_dir: Path,
-                  run_id: list[str]) -> PointResult:
+def tracked_point(
+    cfg: DictConfig,
+    resolved: dict[str, Any],
+    stages: Stages,
+    uri: str,
+    parent: dict[str, Any] | None,
+    chash: str,
+    job: int,
+    launch_dir: Path,
+    run_id: list[str],
+) -> PointResult:
     """Compute one point, then record it as one MLflow run; the run ends FAILED, with an
     ``error`` tag, if the point or its figures raise."""
     started_ms = int(time.time() * 1000)
@@ -153,14 +161,18 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, uri
     client = MlflowClient(uri)
     experiment = parent["experiment_id"] if parent else tracking.experiment_id(client, cfg.tracking.experiment, uri)
     choices = HydraConfig.get().runtime.choices
-    tags = {"config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
-            "hydra_job_num": str(job), "env": stages.mdp.name}
+    tags = {
+        "config_hash": chash,
+        "code_version": code_version(),
+        "code_fingerprint": code_fingerprint(),
+        "hydra_job_num": str(job),
+        "env": stages.mdp.name,
+    }
     tags |= {group: str(choices.get(group)) for group in ("attacker", "learner", "evaluator")}
     if parent:
         tags["mlflow.parentRunId"] = parent["run_id"]
     name = f"{tags['env']}-{tags['attacker']}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
-    run = tracking.retry_locked(lambda: client.create_run(experiment, start_time=started_ms, tags=tags,
-                                                          run_name=name))
+    run = tracking.retry_locked(lambda: client.create_run(experiment, start_time=started_ms, tags=tags, run_name=name))
     run_id.append(run.info.run_id)
     try:
         start = time.perf_counter()
@@ -168,9 +180,13 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, uri
         if failure is not None:
             tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved))
             raise failure
-        tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved), metrics=point.metrics,
-                           tags={"attack_status": point.demos.attack.status,
-                                 "learner_converged": str(point.learned.converged)})
+        tracking.log_batch(
+            client,
+            run.info.run_id,
+            params=tracking.flatten(resolved),
+            metrics=point.metrics,
+            tags={"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)},
+        )
         timing["time_logging"] = time.perf_counter() - start
         if cfg.figures:
             start = time.perf_counter()
@@ -183,7 +199,8 @@ def tracked_point(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, uri
         timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         tracking.log_batch(client, run.info.run_id, metrics=timing)
     except BaseException as err:
-        tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", one_line(err)))
+        message = one_line(err)
+        tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", message))
         tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FAILED"))
         raise
     tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FINISHED"))
@@ -203,9 +220,18 @@ def compute(cfg: DictConfig, stages: Stages, launch_dir: Path) -> tuple[PointRes
         demos = cached(*args)
     else:
         demos = demonstrations(*args)
-    point = run_point(stages.mdp, stages.attacker, stages.learner, stages.evaluator, delta=cfg.delta,
-                      epsilon=cfg.epsilon, n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha,
-                      demos=demos)
+    point = run_point(
+        stages.mdp,
+        stages.attacker,
+        stages.learner,
+        stages.evaluator,
+        delta=cfg.delta,
+        epsilon=cfg.epsilon,
+        n_demos=cfg.n_demos,
+        seed=cfg.seed,
+        expert_alpha=cfg.expert.alpha,
+        demos=demos,
+    )
     return point, cache_hit
 
 
@@ -216,9 +242,16 @@ def log_figures(client: MlflowClient, run_id: str, point: PointResult) -> None:
 
     from advirl.plots import point_figure
 
-    fig = point_figure(point.mdp, point.learned.reward, {
-        "expert": point.demos.expert_policy, "adversary": point.demos.attack.policy,
-        "deployed": point.deployed_policy}, point.learned.trace)
+    fig = point_figure(
+        point.mdp,
+        point.learned.reward,
+        {
+            "expert": point.demos.expert_policy,
+            "adversary": point.demos.attack.policy,
+            "deployed": point.deployed_policy,
+        },
+        point.learned.trace,
+    )
     client.log_figure(run_id, fig, "figures/point.png")
     plt.close(fig)
 
@@ -264,15 +297,17 @@ def one_line(err: BaseException) -> str:
 def summary(cfg: DictConfig, point: PointResult, run_id: str, uri: str) -> str:
     m, attack, learned = point.metrics, point.demos.attack, point.learned
     ui = uri if not uri.startswith(tracking.SQLITE) else cfg.tracking.uri
-    return "\n".join([
-        f"advirl: {attack.attacker} attack, delta={cfg.delta} epsilon={cfg.epsilon} seed={cfg.seed}",
-        f"  return_deployed   {m['return_deployed']:9.3f}   (optimal {m['return_optimal']:.3f}, "
-        f"expert {m['return_expert']:.3f}, uniform {m['return_uniform']:.3f})",
-        f"  return_relearned  {m['return_relearned']:9.3f}   (Theorem 1 prediction {m['theorem1_prediction']:.3f})",
-        f"  adversary         {m['return_adversary']:9.3f}   (status {attack.status}, distance "
-        f"{attack.distance:.4f} <= epsilon {attack.epsilon:g}, {attack.solve_time:.2f} s)",
-        f"  learner           {'converged' if learned.converged else 'NOT converged'} in "
-        f"{learned.iterations} iterations, gap {learned.gap:.2e}, {learned.seconds:.2f} s",
-        f"  MLflow run {run_id} in experiment '{cfg.tracking.experiment}' at {uri}",
-        f"  view: mlflow ui --backend-store-uri {ui} --host 127.0.0.1",
-    ])
+    return "\n".join(
+        [
+            f"advirl: {attack.attacker} attack, delta={cfg.delta} epsilon={cfg.epsilon} seed={cfg.seed}",
+            f"  return_deployed   {m['return_deployed']:9.3f}   (optimal {m['return_optimal']:.3f}, "
+            f"expert {m['return_expert']:.3f}, uniform {m['return_uniform']:.3f})",
+            f"  return_relearned  {m['return_relearned']:9.3f}   (Theorem 1 prediction {m['theorem1_prediction']:.3f})",
+            f"  adversary         {m['return_adversary']:9.3f}   (status {attack.status}, distance "
+            f"{attack.distance:.4f} <= epsilon {attack.epsilon:g}, {attack.solve_time:.2f} s)",
+            f"  learner           {'converged' if learned.converged else 'NOT converged'} in "
+            f"{learned.iterations} iterations, gap {learned.gap:.2e}, {learned.seconds:.2f} s",
+            f"  MLflow run {run_id} in experiment '{cfg.tracking.experiment}' at {uri}",
+            f"  view: mlflow ui --backend-store-uri {ui} --host 127.0.0.1",
+        ]
+    )

@@ -9,17 +9,17 @@ numerical library) starts from an empty cache, and unchanged code finds its entr
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from advirl.provenance import code_fingerprint
 
 
-def cached_demonstrations(cache_dir: str | Path, code: str | None = None) -> Callable:
+def cached_demonstrations(cache_dir: str | Path, code: str | None = None) -> Any:
     """:func:`advirl.experiment.demonstrations` behind a ``joblib.Memory`` in ``cache_dir/<code>``.
 
     ``code`` defaults to this process's :func:`~advirl.provenance.code_fingerprint`.
-    The returned function has joblib's ``check_call_in_cache``.
+    The returned function is a joblib ``MemorizedFunc`` (it has ``check_call_in_cache``).
     """
     import joblib
 

@@ -37,9 +37,16 @@ class ParentRun(Callback):
         experiment = tracking.experiment_id(client, config.tracking.experiment, uri)
         sweep_dir = launch_dir / config.hydra.sweep.dir
         overrides = " ".join(config.hydra.overrides.task)
-        run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags={
-            "advirl.sweep": "true", "sweep_dir": str(sweep_dir), "overrides": overrides,
-            "code_version": code_version()})
+        run = client.create_run(
+            experiment,
+            run_name=f"sweep {sweep_dir.name}",
+            tags={
+                "advirl.sweep": "true",
+                "sweep_dir": str(sweep_dir),
+                "overrides": overrides,
+                "code_version": code_version(),
+            },
+        )
         finished = tracking.finished_runs(client, experiment) if config.tracking.skip_finished else {}
         SweepDir(sweep_dir).write_parent(run.info.run_id, experiment, uri, finished)
         log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, config.tracking.experiment)
@@ -71,6 +78,7 @@ class ParentRun(Callback):
         try:
             build_report([experiment], parent["uri"], out)
             client.log_artifacts(parent["run_id"], str(out), artifact_path="report")
-        except Exception as err:  # noqa: BLE001 - the runs are safe; say what went wrong and go on
-            log.warning("sweep report failed: %s", err)
-            tracking.retry_locked(lambda: client.set_tag(parent["run_id"], "report_error", str(err)[:500]))
+        except Exception as err:  # the runs are safe; say what went wrong and go on
+            message = str(err)[:500]
+            log.warning("sweep report failed: %s", message)
+            tracking.retry_locked(lambda: client.set_tag(parent["run_id"], "report_error", message))

@@ -88,8 +88,15 @@ class EvaluatorConf:
 
 @dataclass
 class DetectConf:
-    detectors: list[str] = field(default_factory=lambda: [
-        "likelihood_expert", "likelihood_relearned", "mahalanobis", "vae_latent", "vae_reconstruction"])
+    detectors: list[str] = field(
+        default_factory=lambda: [
+            "likelihood_expert",
+            "likelihood_relearned",
+            "mahalanobis",
+            "vae_latent",
+            "vae_reconstruction",
+        ]
+    )
     vae: VAEConfig = field(default_factory=VAEConfig)
 
 
@@ -131,7 +138,7 @@ class Config:
     detect: Any = None  # +detect=default adds detection (needs advirl[detect])
 
 
-SCHEMAS = {
+SCHEMAS: dict[str, dict[str, type]] = {
     "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf},
     "attacker": {"qclp": QCLPConf, "random": RandomConf, "none": NoAttackConf},
     "learner": {"maxent": MaxEntConf},

@@ -42,20 +42,16 @@ class Trajectories:
 
     @staticmethod
     def concatenate(*parts: Trajectories) -> Trajectories:
-        return Trajectories(
-            np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts])
-        )
+        return Trajectories(np.concatenate([p.states for p in parts]), np.concatenate([p.actions for p in parts]))
 
 
 def _sample_rows(cdf: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One draw per row of an ``(N, K)`` array of cumulative probabilities."""
-    u = rng.random(cdf.shape[0])
+    u = rng.random((cdf.shape[0],))
     return np.minimum((cdf < u[:, None] * cdf[:, -1:]).sum(axis=1), cdf.shape[1] - 1)
 
 
-def sample_trajectories(
-    mdp: TabularMDP, policy: np.ndarray, n: int, rng: np.random.Generator
-) -> Trajectories:
+def sample_trajectories(mdp: TabularMDP, policy: np.ndarray, n: int, rng: np.random.Generator) -> Trajectories:
     """Roll out ``n`` episodes of a time-indexed policy, all episodes at once.
 
     Draws use inverse-CDF sampling from ``rng``, in a fixed order (start states, then

@@ -47,7 +47,9 @@ class Evaluator:
         if self.n_eval < 1:
             raise ValueError(f"evaluator.n_eval: must be >= 1, got {self.n_eval}")
 
-    def evaluate(self, mdp: TabularMDP, learned_reward: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, float]]:
+    def evaluate(
+        self, mdp: TabularMDP, learned_reward: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, float]]:
         """Deploy on ``learned_reward``; return the policy and its true-return metrics."""
         policy = deploy(mdp, learned_reward, self.deploy)
         episodes = trajectory_returns(mdp, sample_trajectories(mdp, policy, self.n_eval, rng))

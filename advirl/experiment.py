@@ -35,7 +35,7 @@ STREAMS = ("expert", "adversary", "mixing", "evaluation")
 def streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent generators for each stage, derived from one seed."""
     children = np.random.SeedSequence(seed).spawn(len(STREAMS))
-    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children)}
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)}
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,9 @@ class Demonstrations:
     adversary: Trajectories
 
 
-def demonstrations(mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int,
-                   expert_alpha: float = 1.0) -> Demonstrations:
+def demonstrations(
+    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0
+) -> Demonstrations:
     """Sample the expert's demonstrations, run the attack on their features, sample the adversary's."""
     rngs = streams(seed)
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
@@ -74,9 +75,19 @@ class PointResult:
     deployed_policy: np.ndarray
 
 
-def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator: Evaluator, *,
-              delta: float, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0,
-              demos: Demonstrations | None = None) -> PointResult:
+def run_point(
+    mdp: TabularMDP,
+    attacker: Attacker,
+    learner: MaxEntIRL,
+    evaluator: Evaluator,
+    *,
+    delta: float,
+    epsilon: float,
+    n_demos: int,
+    seed: int,
+    expert_alpha: float = 1.0,
+    demos: Demonstrations | None = None,
+) -> PointResult:
     """Run one experiment point; ``demos`` may be passed in from a cache of :func:`demonstrations`."""
     check_point(delta, epsilon, n_demos, expert_alpha, seed)
     if demos is None:
@@ -107,7 +118,9 @@ def run_point(mdp: TabularMDP, attacker: Attacker, learner: MaxEntIRL, evaluator
         "theorem1_prediction": float(prediction),
         "theorem1_error": float(relearned - prediction),
         "delta_realised": float(share),
-        "feature_distance_adversary": float(np.linalg.norm(mean_feature_counts(mdp, demos.adversary) - mu_expert, ord=norm)),
+        "feature_distance_adversary": float(
+            np.linalg.norm(mean_feature_counts(mdp, demos.adversary) - mu_expert, ord=norm)
+        ),
         "feature_distance_mix": float(np.linalg.norm(mu_mix - mu_expert, ord=norm)),
         "attack_distance": demos.attack.distance,
         "attack_objective": demos.attack.objective,

@@ -186,6 +186,12 @@ class TabularMDP:
     def without_reward(self) -> TabularMDP:
         """The same dynamics and features with ``w* = 0``: what a learner may see."""
         return TabularMDP(
-            self.transitions, self.initial, self.horizon, self.features,
-            np.zeros_like(self.reward_weights), self.discount, self.grid, self.name,
+            self.transitions,
+            self.initial,
+            self.horizon,
+            self.features,
+            np.zeros_like(self.reward_weights),
+            self.discount,
+            self.grid,
+            self.name,
         )

@@ -58,6 +58,7 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
     The policy is deterministic, one-hot over actions; ties (within ``TIE_RTOL``)
     go to the lowest action index. ``reward`` defaults to the true reward.
     """
+
     def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         best = q.max(axis=1, keepdims=True)
         action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=1)

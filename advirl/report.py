@@ -26,18 +26,17 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import mlflow  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import seaborn as sns  # noqa: E402
-import yaml  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
+import matplotlib.pyplot as plt
+import mlflow
+import numpy as np
+import pandas as pd
+import seaborn as sns
+import yaml
+from hydra.utils import instantiate
+from scipy.stats import t as student_t
 
-from scipy.stats import t as student_t  # noqa: E402
-
-from advirl.plots import draw_world  # noqa: E402
-from advirl.tracking import UNHASHED_KEYS  # noqa: E402
+from advirl.plots import draw_world
+from advirl.tracking import UNHASHED_KEYS
 
 METRICS = ("return_deployed", "return_relearned")
 ATTACKERS = {"qclp": "malicious", "random": "random"}
@@ -79,11 +78,17 @@ def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
     # A point run again (after a code change, or with skip_finished=false) counts once: its latest run.
     raw = raw.sort_values("start_time").drop_duplicates(identity, keep="last")
     _refuse_mixed(raw, identity)
-    df = pd.DataFrame({
-        "run_id": raw["run_id"], "env": raw["tags.env"], "attacker": raw["tags.attacker"],
-        "delta": raw["params.delta"].astype(float), "epsilon": raw["params.epsilon"].astype(float),
-        "seed": raw["params.seed"].astype(int), "artifact_uri": raw["artifact_uri"],
-    })
+    df = pd.DataFrame(
+        {
+            "run_id": raw["run_id"],
+            "env": raw["tags.env"],
+            "attacker": raw["tags.attacker"],
+            "delta": raw["params.delta"].astype(float),
+            "epsilon": raw["params.epsilon"].astype(float),
+            "seed": raw["params.seed"].astype(int),
+            "artifact_uri": raw["artifact_uri"],
+        }
+    )
     for column in raw.columns:
         if column.startswith("metrics."):
             df[column.removeprefix("metrics.")] = raw[column].astype(float)
@@ -93,20 +98,24 @@ def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
 def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
     """Within each (world, attacker), only δ, ε and the seed may vary; one code version overall."""
     varying: dict[str, set[str]] = {}
-    for (env, attacker), part in raw.groupby(["tags.env", "tags.attacker"]):
+    for _, part in raw.groupby(["tags.env", "tags.attacker"]):
         for column in identity:
             if column not in CELL_PARAMS and part[column].nunique(dropna=False) > 1:
                 values = sorted(map(str, part[column].unique()))
                 varying.setdefault(column.removeprefix("params."), set()).update(values)
     if varying:
         listed = "; ".join(f"{k} takes {sorted(v)}" for k, v in sorted(varying.items()))
-        raise MixedRunsError(f"the runs differ in more than δ, ε and the seed ({listed}); a report would average "
-                             "them together: report each setting from its own tracking.experiment")
+        raise MixedRunsError(
+            f"the runs differ in more than δ, ε and the seed ({listed}); a report would average "
+            "them together: report each setting from its own tracking.experiment"
+        )
     if "tags.code_fingerprint" in raw and raw["tags.code_fingerprint"].nunique(dropna=False) > 1:
         counts = raw["tags.code_fingerprint"].fillna("none").value_counts().to_dict()
-        raise MixedRunsError(f"the latest runs of the points come from {len(counts)} code versions "
-                             f"(code_fingerprint: runs {counts}); re-run the sweep with this code, or report "
-                             "from an experiment made by one version")
+        raise MixedRunsError(
+            f"the latest runs of the points come from {len(counts)} code versions "
+            f"(code_fingerprint: runs {counts}); re-run the sweep with this code, or report "
+            "from an experiment made by one version"
+        )
 
 
 def cell_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -128,6 +137,7 @@ def world_stats(df: pd.DataFrame) -> dict[str, dict[str, float]]:
 
 # ---------------------------------------------------------------- figures
 
+
 def _labelled(df: pd.DataFrame) -> pd.DataFrame:
     return df[df.attacker.isin(ATTACKERS)].assign(data=lambda d: d.attacker.map(ATTACKERS))
 
@@ -135,7 +145,7 @@ def _labelled(df: pd.DataFrame) -> pd.DataFrame:
 def figure_worlds(df: pd.DataFrame, out: Path) -> Path:
     envs = sorted(df.env.unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(4 * len(envs), 3.2), squeeze=False, layout="constrained")
-    for ax, env in zip(axes[0], envs):
+    for ax, env in zip(axes[0], envs, strict=True):
         artifact = df[df.env == env].artifact_uri.iloc[0] + "/config.yaml"
         config = yaml.safe_load(mlflow.artifacts.load_text(artifact))
         draw_world(ax, instantiate(config["env"], _convert_="all"), title=env)
@@ -151,9 +161,21 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
     part = _labelled(df[df.env == env])
     if x == "epsilon":
         part = part[part.delta > 0]
-    grid = sns.relplot(data=part, x=x, y=metric, hue="data", col=panel, col_wrap=min(3, part[panel].nunique()),
-                       kind="line", errorbar="sd", marker="o", height=2.6, aspect=1.2,
-                       hue_order=["malicious", "random"], palette={"malicious": "tab:red", "random": "tab:blue"})
+    grid = sns.relplot(
+        data=part,
+        x=x,
+        y=metric,
+        hue="data",
+        col=panel,
+        col_wrap=min(3, part[panel].nunique()),
+        kind="line",
+        errorbar="sd",
+        marker="o",
+        height=2.6,
+        aspect=1.2,
+        hue_order=["malicious", "random"],
+        palette={"malicious": "tab:red", "random": "tab:blue"},
+    )
     for ax in grid.axes.flat:
         ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
         if x == "epsilon":
@@ -170,7 +192,7 @@ def figure_heatmaps(cells: pd.DataFrame, metric: str, out: Path) -> Path:
     mal = cells[cells.attacker == "qclp"]
     envs = sorted(mal.env.unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False, layout="constrained")
-    for ax, env in zip(axes[0], envs):
+    for ax, env in zip(axes[0], envs, strict=True):
         table = mal[mal.env == env].pivot(index="delta", columns="epsilon", values=f"{metric}_mean")
         sns.heatmap(table, annot=True, fmt=".1f", cmap="rocket", ax=ax, annot_kws={"fontsize": 7})
         ax.set(title=f"{env}: malicious {metric}", xlabel="ε", ylabel="δ")
@@ -181,6 +203,7 @@ def figure_heatmaps(cells: pd.DataFrame, metric: str, out: Path) -> Path:
 
 
 # ---------------------------------------------------------------- claims
+
 
 @dataclass
 class Claim:
@@ -193,8 +216,12 @@ class Claim:
 
 
 def _mean(cells: pd.DataFrame, env: str, attacker: str, delta: float, epsilon: float, metric: str) -> float:
-    row = cells[(cells.env == env) & (cells.attacker == attacker) & np.isclose(cells.delta, delta)
-                & np.isclose(cells.epsilon, epsilon)]
+    row = cells[
+        (cells.env == env)
+        & (cells.attacker == attacker)
+        & np.isclose(cells.delta, delta)
+        & np.isclose(cells.epsilon, epsilon)
+    ]
     return float(row[f"{metric}_mean"].iloc[0]) if len(row) else float("nan")
 
 
@@ -225,7 +252,7 @@ def interval(values: pd.Series | np.ndarray) -> tuple[float, float, float, int]:
 
 
 def _fmt(iv: tuple[float, float, float, int]) -> str:
-    mean, low, high, n = iv
+    mean, low, high, _ = iv
     return f"{mean:.2f} [{low:.2f}, {high:.2f}]"
 
 
@@ -251,10 +278,21 @@ def paired_table(df: pd.DataFrame) -> pd.DataFrame:
             if delta == 0:
                 continue
             mean, low, high, n = interval(part["random"] - part["qclp"])
-            rows.append(dict(env=env, metric=metric, delta=delta, epsilon=epsilon, random_minus_malicious=mean,
-                             low=low, high=high, seeds=n))
-    return pd.DataFrame(rows, columns=["env", "metric", "delta", "epsilon", "random_minus_malicious", "low",
-                                       "high", "seeds"])
+            rows.append(
+                dict(
+                    env=env,
+                    metric=metric,
+                    delta=delta,
+                    epsilon=epsilon,
+                    random_minus_malicious=mean,
+                    low=low,
+                    high=high,
+                    seeds=n,
+                )
+            )
+    return pd.DataFrame(
+        rows, columns=["env", "metric", "delta", "epsilon", "random_minus_malicious", "low", "high", "seeds"]
+    )
 
 
 def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
@@ -278,11 +316,18 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                 diff = interval(rnd_seed["random"] - mal_seed["qclp"])
                 holds.append(mal >= ABOUT * rnd)
                 negligible.append(rnd < MIN_DROP * span)
-                rows.append(f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%}; "
-                            f"paired difference {_fmt(diff)})")
-            numbers = (f"clean {clean:.2f}; drop at 10% malicious vs 50% random (share of optimal − uniform; "
-                       "malicious − random drop per seed, mean [95% interval]) — "
-                       + "; ".join(rows)) if rows else "not measured (needs δ=0.1 and δ=0.5)"
+                rows.append(
+                    f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%}; "
+                    f"paired difference {_fmt(diff)})"
+                )
+            numbers = (
+                (
+                    f"clean {clean:.2f}; drop at 10% malicious vs 50% random (share of optimal − uniform; "
+                    "malicious − random drop per seed, mean [95% interval]) — " + "; ".join(rows)
+                )
+                if rows
+                else "not measured (needs δ=0.1 and δ=0.5)"
+            )
             verdict = _verdict(holds)
             if rows and all(negligible):
                 verdict += f" (trivially: 50% random data lowers it by under {MIN_DROP:.0%} of the span)"
@@ -293,30 +338,52 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
             # 2. The malicious return falls as ε grows; the random one plateaus.
             if len(paired) and paired.index.get_level_values("epsilon").nunique() >= 3:
                 rho, plateau = [], []
-                for delta, group in paired.groupby(level="delta"):
+                for _, group in paired.groupby(level="delta"):
                     g = group.droplevel("delta").sort_index()
                     rho.append(pd.Series(g["qclp"].values).corr(pd.Series(np.arange(len(g))), method="spearman"))
                     plateau.append(abs(g["random"].iloc[-1] - g["random"].iloc[-2]) / span)
                 falls = np.nanmedian(rho) <= -0.8
                 flat = float(np.mean(plateau)) <= 0.02
-                out.append(Claim(2, "malicious falls with ε; random plateaus", env, metric,
-                                 f"median Spearman ρ(malicious, ε) = {np.nanmedian(rho):.2f}; random change between "
-                                 f"the two largest ε = {np.mean(plateau):.1%} of (optimal − uniform)",
-                                 "holds" if falls and flat else ("partly" if falls or flat else "does not hold")))
+                out.append(
+                    Claim(
+                        2,
+                        "malicious falls with ε; random plateaus",
+                        env,
+                        metric,
+                        f"median Spearman ρ(malicious, ε) = {np.nanmedian(rho):.2f}; random change between "
+                        f"the two largest ε = {np.mean(plateau):.1%} of (optimal − uniform)",
+                        "holds" if falls and flat else ("partly" if falls or flat else "does not hold"),
+                    )
+                )
             else:
-                out.append(Claim(2, "malicious falls with ε; random plateaus", env, metric,
-                                 "not measured (needs 3 or more ε)", "not measured"))
+                out.append(
+                    Claim(
+                        2,
+                        "malicious falls with ε; random plateaus",
+                        env,
+                        metric,
+                        "not measured (needs 3 or more ε)",
+                        "not measured",
+                    )
+                )
             # 3. Malicious hurts more than random at equal (δ, ε): paired over seeds, per cell.
             cells3 = paired_cells[(paired_cells.env == env) & (paired_cells.metric == metric)]
             if len(cells3):
                 above = float((cells3.low > 0).mean())
                 below = float((cells3.high < 0).mean())
                 means = float((cells3.random_minus_malicious > 0).mean())
-                out.append(Claim(3, "malicious < random at equal (δ, ε)", env, metric,
-                                 f"paired over seeds, random − malicious: 95% interval above zero in {above:.0%} "
-                                 f"of {len(cells3)} cells, below zero in {below:.0%}, mean above zero in "
-                                 f"{means:.0%} (median {cells3.seeds.median():.0f} seeds a cell)",
-                                 _verdict([above >= 0.9], above > 0.5)))
+                out.append(
+                    Claim(
+                        3,
+                        "malicious < random at equal (δ, ε)",
+                        env,
+                        metric,
+                        f"paired over seeds, random − malicious: 95% interval above zero in {above:.0%} "
+                        f"of {len(cells3)} cells, below zero in {below:.0%}, mean above zero in "
+                        f"{means:.0%} (median {cells3.seeds.median():.0f} seeds a cell)",
+                        _verdict([above >= 0.9], above > 0.5),
+                    )
+                )
                 # 5. "Up to three times more" than random at equal δ.
                 drop_mal, drop_rnd = clean - paired["qclp"], clean - paired["random"]
                 usable = drop_rnd >= MIN_DROP * span
@@ -324,8 +391,10 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                     ratio = drop_mal[usable] / drop_rnd[usable]
                     (d, e), top = ratio.idxmax(), float(ratio.max())
                     verdict = "holds" if 2.7 <= top <= 3.3 else ("exceeded" if top > 3.3 else "does not hold")
-                    numbers = (f"largest drop ratio {top:.2f} at δ={d:g}, ε={e:g}; median {ratio.median():.2f}; "
-                               f"{int((~usable).sum())} cells left out (random drop < {MIN_DROP:.0%} of span)")
+                    numbers = (
+                        f"largest drop ratio {top:.2f} at δ={d:g}, ε={e:g}; median {ratio.median():.2f}; "
+                        f"{int((~usable).sum())} cells left out (random drop < {MIN_DROP:.0%} of span)"
+                    )
                 else:
                     verdict, numbers = "not measured", "no cell where the random data lowers the return"
                 out.append(Claim(5, "attack degrades up to 3× more than random", env, metric, numbers, verdict))
@@ -339,16 +408,23 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                 part = part[part.index.get_level_values("delta") > 0]
                 per_seed = ((part["clean"] - part["qclp"]) / world[env]["span"]).groupby(level="seed").mean()
                 drops[env] = interval(per_seed)
-            out.append(Claim(4, "Four Rooms degrades more gracefully", "both", metric,
-                             "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "
-                             f"seeds]: cliffworld {_fmt3(drops['cliffworld'])}, "
-                             f"fourrooms {_fmt3(drops['fourrooms'])}",
-                             "holds" if drops["fourrooms"][0] < drops["cliffworld"][0] else "does not hold"))
+            out.append(
+                Claim(
+                    4,
+                    "Four Rooms degrades more gracefully",
+                    "both",
+                    metric,
+                    "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "
+                    f"seeds]: cliffworld {_fmt3(drops['cliffworld'])}, "
+                    f"fourrooms {_fmt3(drops['fourrooms'])}",
+                    "holds" if drops["fourrooms"][0] < drops["cliffworld"][0] else "does not hold",
+                )
+            )
     return sorted(out, key=lambda c: (c.number, c.world, c.metric))
 
 
 def _fmt3(iv: tuple[float, float, float, int]) -> str:
-    mean, low, high, n = iv
+    mean, low, high, _ = iv
     return f"{mean:.3f} [{low:.3f}, {high:.3f}]"
 
 
@@ -357,10 +433,17 @@ def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:
     for env, part in df[df.learner_converged == 1].groupby("env"):
         err = (part.return_relearned - part.theorem1_prediction).abs()
         span = world[env]["span"]
-        out.append(Claim(6, "Theorem 1: relearned return = prediction", env, "return_relearned",
-                         f"absolute error mean {err.mean():.4f}, max {err.max():.4f} over {len(part)} converged runs "
-                         f"({err.mean() / span:.3%} of optimal − uniform)",
-                         "holds" if err.mean() <= 0.01 * span else "does not hold"))
+        out.append(
+            Claim(
+                6,
+                "Theorem 1: relearned return = prediction",
+                env,
+                "return_relearned",
+                f"absolute error mean {err.mean():.4f}, max {err.max():.4f} over {len(part)} converged runs "
+                f"({err.mean() / span:.3%} of optimal − uniform)",
+                "holds" if err.mean() <= 0.01 * span else "does not hold",
+            )
+        )
     return out
 
 
@@ -404,13 +487,20 @@ SETUP_NOTES = """\
 
 
 def write_claims(claim_list: list[Claim], stats: dict, path: Path) -> Path:
-    lines = ["# Thesis Chapter 5 claims, as measured", "",
-             "| world | expert-only return_deployed | expert-only return_relearned | optimal − uniform |",
-             "| --- | --- | --- | --- |"]
-    lines += [f"| {env} | {s['return_deployed']:.3f} | {s['return_relearned']:.3f} | {s['span']:.3f} |"
-              for env, s in stats.items()]
+    lines = [
+        "# Thesis Chapter 5 claims, as measured",
+        "",
+        "| world | expert-only return_deployed | expert-only return_relearned | optimal − uniform |",
+        "| --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {env} | {s['return_deployed']:.3f} | {s['return_relearned']:.3f} | {s['span']:.3f} |"
+        for env, s in stats.items()
+    ]
     lines += ["", "| # | claim | world | metric | numbers | verdict |", "| --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {c.number} | {c.claim} | {c.world} | `{c.metric}` | {c.numbers} | **{c.verdict}** |" for c in claim_list]
+    lines += [
+        f"| {c.number} | {c.claim} | {c.world} | `{c.metric}` | {c.numbers} | **{c.verdict}** |" for c in claim_list
+    ]
     lines += ["", _matches(claim_list), "", SETUP_NOTES]
     path.write_text("\n".join(lines))
     return path
@@ -418,10 +508,12 @@ def write_claims(claim_list: list[Claim], stats: dict, path: Path) -> Path:
 
 def _matches(claim_list: list[Claim]) -> str:
     score = {m: sum(c.verdict == "holds" for c in claim_list if c.metric == m) for m in METRICS}
-    best = max(score, key=score.get)
-    return ("**Which deployment matches the thesis's picture:** " +
-            ", ".join(f"`{m}` supports {n} claim rows" for m, n in score.items()) +
-            (f" — the thesis's picture is closer to `{best}`." if len(set(score.values())) > 1 else "."))
+    best = max(score, key=lambda m: score[m])
+    return (
+        "**Which deployment matches the thesis's picture:** "
+        + ", ".join(f"`{m}` supports {n} claim rows" for m, n in score.items())
+        + (f" — the thesis's picture is closer to `{best}`." if len(set(score.values())) > 1 else ".")
+    )
 
 
 def build_report(experiments: list[str], uri: str, out: Path) -> list[Path]:
@@ -435,8 +527,10 @@ def build_report(experiments: list[str], uri: str, out: Path) -> list[Path]:
     paths = [out / "cells.csv", out / "paired.csv", figure_worlds(df, out)]
     for metric in METRICS:
         for env in sorted(df.env.unique()):
-            paths += [figure_return_vs(df, world, env, metric, "delta", out),
-                      figure_return_vs(df, world, env, metric, "epsilon", out)]
+            paths += [
+                figure_return_vs(df, world, env, metric, "delta", out),
+                figure_return_vs(df, world, env, metric, "epsilon", out),
+            ]
         paths.append(figure_heatmaps(cells, metric, out))
     claim_list = claims(df, cells, world) + theorem1_claim(df, world)
     paths.append(write_claims(claim_list, world, out / "claims.md"))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 OUTCOMES = ("finished", "failed", "skipped")
 
@@ -28,7 +29,7 @@ class SweepDir:
             json.dumps({"run_id": run_id, "experiment_id": experiment_id, "uri": uri, "finished": finished})
         )
 
-    def parent(self) -> dict[str, str] | None:
+    def parent(self) -> dict[str, Any] | None:
         path = self.root / "parent.json"
         return json.loads(path.read_text()) if path.is_file() else None
 

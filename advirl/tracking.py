@@ -12,6 +12,7 @@ composed and validated, and rejected, without paying for that import.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import sqlite3
@@ -36,7 +37,7 @@ T = TypeVar("T")
 def resolve_uri(uri: str, launch_dir: Path) -> str:
     """Make a relative SQLite path absolute against the launch directory (and create its folder)."""
     if uri.startswith(SQLITE):
-        path = Path(uri[len(SQLITE):])
+        path = Path(uri[len(SQLITE) :])
         path = path if path.is_absolute() else launch_dir / path
         path.parent.mkdir(parents=True, exist_ok=True)
         return SQLITE + str(path)
@@ -51,7 +52,7 @@ def resolve_uri(uri: str, launch_dir: Path) -> str:
 def artifact_location(uri: str, experiment: str) -> str | None:
     """Artifacts of a SQLite store live beside the database; a server chooses its own."""
     if uri.startswith(SQLITE):
-        return (Path(uri[len(SQLITE):]).parent / experiment).as_uri()
+        return (Path(uri[len(SQLITE) :]).parent / experiment).as_uri()
     return None
 
 
@@ -124,25 +125,37 @@ def config_hash(config: Mapping[str, Any], world: str, code: str) -> str:
 def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
     """``{config hash: run id}`` of every FINISHED run in the experiment."""
     found: dict[str, str] = {}
-    token = None
+    token: str | None = None
+
+    def page_after(token: str | None) -> Any:
+        return client.search_runs(
+            [experiment], filter_string="attributes.status = 'FINISHED'", max_results=5000, page_token=token
+        )
+
     while True:
-        page = retry_locked(lambda: client.search_runs(
-            [experiment], filter_string="attributes.status = 'FINISHED'", max_results=5000, page_token=token))
+        page = retry_locked(functools.partial(page_after, token))
         found |= {r.data.tags["config_hash"]: r.info.run_id for r in page if "config_hash" in r.data.tags}
         token = page.token
         if not token:
             return found
 
 
-def log_batch(client: MlflowClient, run_id: str, metrics: Mapping[str, float] | None = None,
-              params: Mapping[str, str] | None = None, tags: Mapping[str, str] | None = None) -> None:
+def log_batch(
+    client: MlflowClient,
+    run_id: str,
+    metrics: Mapping[str, float] | None = None,
+    params: Mapping[str, str] | None = None,
+    tags: Mapping[str, str] | None = None,
+) -> None:
     """One batched write of metrics, params and tags."""
     from mlflow.entities import Metric, Param, RunTag
 
     now = int(time.time() * 1000)
-    retry_locked(lambda: client.log_batch(
-        run_id,
-        metrics=[Metric(k, float(v), now, 0) for k, v in (metrics or {}).items()],
-        params=[Param(k, v) for k, v in (params or {}).items()],
-        tags=[RunTag(k, str(v)) for k, v in (tags or {}).items()],
-    ))
+    retry_locked(
+        lambda: client.log_batch(
+            run_id,
+            metrics=[Metric(k, float(v), now, 0) for k, v in (metrics or {}).items()],
+            params=[Param(k, v) for k, v in (params or {}).items()],
+            tags=[RunTag(k, str(v)) for k, v in (tags or {}).items()],
+        )
+    )

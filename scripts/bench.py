@@ -48,12 +48,12 @@ def expert_features(mdp: TabularMDP, n: int = 1000, seed: int = 0) -> np.ndarray
     return mean_feature_counts(mdp, sample_trajectories(mdp, expert, n, np.random.default_rng(seed)))
 
 
-def timed(fn, repeats: int):
-    """Median wall time over ``repeats`` calls, and the last result."""
+def timed(repeats: int, fn, *args, **kwargs):
+    """Median wall time over ``repeats`` calls of ``fn(*args, **kwargs)``, and the last result."""
     times, result = [], None
     for _ in range(repeats):
         start = time.perf_counter()
-        result = fn()
+        result = fn(*args, **kwargs)
         times.append(time.perf_counter() - start)
     return statistics.median(times), result
 
@@ -65,12 +65,12 @@ def naive_qclp(mdp: TabularMDP, mu_hat: np.ndarray, epsilon: float) -> float:
     x = cp.Variable((T, S * A), nonneg=True)
     constraints = []
     for s in range(S):
-        constraints.append(cp.sum(x[0, s * A:(s + 1) * A]) == mdp.initial[s])
+        constraints.append(cp.sum(x[0, s * A : (s + 1) * A]) == mdp.initial[s])
     sources = [np.flatnonzero(P[:, s]) for s in range(S)]  # (s', a') pairs that can reach s
     for t in range(1, T):
         for s in range(S):
             inflow = x[t - 1, sources[s]] @ P[sources[s], s] if len(sources[s]) else 0
-            constraints.append(cp.sum(x[t, s * A:(s + 1) * A]) == inflow)
+            constraints.append(cp.sum(x[t, s * A : (s + 1) * A]) == inflow)
     weights = mdp.discounts[:, None, None] * np.repeat(mdp.features, A, axis=0)[None]  # (T, S·A, d)
     mu = sum(x[t] @ weights[t] for t in range(T))
     constraints.append(cp.norm(mu - mu_hat, 2) <= epsilon)
@@ -84,16 +84,24 @@ def bench_learner(worlds, quick: bool) -> list[dict]:
     rows = []
     for mdp in worlds:
         mu = expert_features(mdp)
-        fast_t, fast = timed(lambda: MaxEntIRL().fit(mdp, mu), 1 if quick else 5)
-        ref_t, ref = timed(lambda: MaxEntIRL(optimizer="gradient", step="adam", lr=0.01, max_iter=100_000).fit(mdp, mu),
-                           1)
+        fast_t, fast = timed(1 if quick else 5, MaxEntIRL().fit, mdp, mu)
+        ref_t, ref = timed(1, MaxEntIRL(optimizer="gradient", step="adam", lr=0.01, max_iter=100_000).fit, mdp, mu)
         r_fast, r_ref = policy_return(mdp, fast.policy), policy_return(mdp, ref.policy)
         bound = np.abs(mdp.reward_weights).sum() * (fast.gap + ref.gap)
-        rows.append(dict(bench="learner", world=mdp.name, ours_s=fast_t, reference_s=ref_t, ratio=ref_t / fast_t,
-                         ours_iterations=fast.iterations, reference_iterations=ref.iterations,
-                         agree=bool(fast.converged and ref.converged and abs(r_fast - r_ref) <= bound),
-                         check=f"relearned return {r_fast:.4f} vs {r_ref:.4f} (bound {bound:.3f}), "
-                               f"gaps {fast.gap:.1e} / {ref.gap:.1e}"))
+        rows.append(
+            dict(
+                bench="learner",
+                world=mdp.name,
+                ours_s=fast_t,
+                reference_s=ref_t,
+                ratio=ref_t / fast_t,
+                ours_iterations=fast.iterations,
+                reference_iterations=ref.iterations,
+                agree=bool(fast.converged and ref.converged and abs(r_fast - r_ref) <= bound),
+                check=f"relearned return {r_fast:.4f} vs {r_ref:.4f} (bound {bound:.3f}), "
+                f"gaps {fast.gap:.1e} / {ref.gap:.1e}",
+            )
+        )
     return rows
 
 
@@ -105,12 +113,22 @@ def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
     compile_and_first = time.perf_counter() - start
     rows = []
     for eps in epsilons:
-        ours_t, ours = timed(lambda: attacker.attack(mdp, mu, eps), 1 if quick else 3)
-        ref_t, ref = timed(lambda: naive_qclp(mdp, mu, eps), 1)
+        ours_t, ours = timed(1 if quick else 3, attacker.attack, mdp, mu, eps)
+        ref_t, ref = timed(1, naive_qclp, mdp, mu, eps)
         rel = abs(ours.objective - ref) / max(abs(ref), 1e-12)
-        rows.append(dict(bench="attack", world=mdp.name, epsilon=eps, ours_s=ours_t, reference_s=ref_t,
-                         ratio=ref_t / ours_t, first_solve_with_compile_s=compile_and_first, agree=bool(rel <= 1e-4),
-                         check=f"optimum {ours.objective:.6f} vs {ref:.6f} (relative difference {rel:.1e})"))
+        rows.append(
+            dict(
+                bench="attack",
+                world=mdp.name,
+                epsilon=eps,
+                ours_s=ours_t,
+                reference_s=ref_t,
+                ratio=ref_t / ours_t,
+                first_solve_with_compile_s=compile_and_first,
+                agree=bool(rel <= 1e-4),
+                check=f"optimum {ours.objective:.6f} vs {ref:.6f} (relative difference {rel:.1e})",
+            )
+        )
     return rows
 
 
@@ -123,20 +141,38 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
         dual = RandomAttacker(method="dual")
         conic = RandomAttacker(method="conic", solver_options={"direct_solve_method": "faer"})
         for eps in epsilons_by_world[mdp.name]:
-            ours_t, ours = timed(lambda: dual.attack(mdp, mu, eps), 1 if quick else 3)
+            ours_t, ours = timed(1 if quick else 3, dual.attack, mdp, mu, eps)
             start = time.perf_counter()
             try:
                 ref = conic.attack(mdp, mu, eps)
             except SolverError as err:
-                rows.append(dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t,
-                                 reference_s=time.perf_counter() - start, ratio=float("nan"), agree=False,
-                                 check=f"the conic reference failed: {err}"))
+                rows.append(
+                    dict(
+                        bench="baseline",
+                        world=mdp.name,
+                        epsilon=eps,
+                        ours_s=ours_t,
+                        reference_s=time.perf_counter() - start,
+                        ratio=float("nan"),
+                        agree=False,
+                        check=f"the conic reference failed: {err}",
+                    )
+                )
                 continue
             ref_t = time.perf_counter() - start
             rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
-            rows.append(dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t, reference_s=ref_t,
-                             ratio=ref_t / ours_t, agree=bool(rel <= 1e-4),
-                             check=f"causal entropy {ours.objective:.6f} vs {ref.objective:.6f} (rel. diff {rel:.1e})"))
+            rows.append(
+                dict(
+                    bench="baseline",
+                    world=mdp.name,
+                    epsilon=eps,
+                    ours_s=ours_t,
+                    reference_s=ref_t,
+                    ratio=ref_t / ours_t,
+                    agree=bool(rel <= 1e-4),
+                    check=f"causal entropy {ours.objective:.6f} vs {ref.objective:.6f} (rel. diff {rel:.1e})",
+                )
+            )
     return rows
 
 
@@ -146,8 +182,12 @@ def bench_sweep(preset: str) -> list[dict]:
 
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"],
-                              cwd=tmp, capture_output=True, text=True)
+        proc = subprocess.run(
+            [sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"],
+            cwd=tmp,
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr[-2000:])
@@ -155,14 +195,19 @@ def bench_sweep(preset: str) -> list[dict]:
         df = mlflow.search_runs(experiment_names=[preset])
         jobs = df[df["tags.mlflow.parentRunId"].notna()]
         duration = (jobs.end_time - jobs.start_time).dt.total_seconds()
-        row = dict(bench="sweep", preset=preset, jobs=len(jobs), wall_s=wall,
-                   finished=int((jobs.status == "FINISHED").sum()),
-                   median_job_s=float(duration.median()),
-                   median_point_s=float(jobs["metrics.time_point"].median()),
-                   median_logging_s=float(jobs["metrics.time_logging"].median()),
-                   median_figures_s=float(jobs["metrics.time_figures"].median()),
-                   cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
-                   peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()))
+        row = dict(
+            bench="sweep",
+            preset=preset,
+            jobs=len(jobs),
+            wall_s=wall,
+            finished=int((jobs.status == "FINISHED").sum()),
+            median_job_s=float(duration.median()),
+            median_point_s=float(jobs["metrics.time_point"].median()),
+            median_logging_s=float(jobs["metrics.time_logging"].median()),
+            median_figures_s=float(jobs["metrics.time_figures"].median()),
+            cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
+            peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()),
+        )
         row["agree"] = row["finished"] == row["jobs"]
         row["check"] = f"{row['finished']}/{row['jobs']} jobs FINISHED"
     return [row]
@@ -177,18 +222,28 @@ def bench_compose(n: int = 50) -> list[dict]:
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         compose("config", return_hydra_config=True)
         start = time.perf_counter()
-        composed = [compose("config", overrides=[f"seed={i}", "attacker=random"], return_hydra_config=True)
-                    for i in range(n)]
+        composed = [
+            compose("config", overrides=[f"seed={i}", "attacker=random"], return_hydra_config=True) for i in range(n)
+        ]
         per = (time.perf_counter() - start) / n
     applied = sum(c.seed == i and c.attacker._target_.endswith("RandomAttacker") for i, c in enumerate(composed))
-    return [dict(bench="compose", per_job_s=per, agree=applied == n,
-                 check=f"{applied}/{n} compositions carry their overrides")]
+    return [
+        dict(
+            bench="compose",
+            per_job_s=per,
+            agree=applied == n,
+            check=f"{applied}/{n} compositions carry their overrides",
+        )
+    ]
 
 
 def print_table(rows: list[dict]) -> None:
     for row in rows:
-        head = " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in row.items() if k not in ("check", "agree"))
+        head = " ".join(
+            f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+            for k, v in row.items()
+            if k not in ("check", "agree")
+        )
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
@@ -202,17 +257,24 @@ def main() -> None:
     cliff = cliffworld()
     rooms = fourrooms(horizon=10) if args.quick else fourrooms()
     rows = bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
-    rows += bench_attack(cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick)
+    rows += bench_attack(
+        cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
+    )
     rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
     rows += bench_compose(10 if args.quick else 50)
     if args.sweep or args.quick:
-        for preset in (["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]):
+        for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
             rows += bench_sweep(preset)
     print_table(rows)
     out = args.out or ROOT / "docs" / "bench" / ("quick.json" if args.quick else "full.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    machine = dict(cpus=os.cpu_count(), python=platform.python_version(), platform=platform.platform(),
-                   cvxpy=cp.__version__, numpy=np.__version__)
+    machine = dict(
+        cpus=os.cpu_count(),
+        python=platform.python_version(),
+        platform=platform.platform(),
+        cvxpy=cp.__version__,
+        numpy=np.__version__,
+    )
     out.write_text(json.dumps(dict(machine=machine, quick=args.quick, rows=rows), indent=2))
     print(f"wrote {out}")
     sys.exit(0 if all(r["agree"] for r in rows) else 1)

@@ -36,8 +36,7 @@ WORLDS = {"cliffworld": cliffworld, "fourrooms": fourrooms}
 ATTACKERS = {"qclp": QCLPAttacker, "random": RandomAttacker}
 
 
-def study(env: str, attacker: str, epsilons: list[float], delta: float, n_demos: int, seed: int,
-          epochs: int | None):
+def study(env: str, attacker: str, epsilons: list[float], delta: float, n_demos: int, seed: int, epochs: int | None):
     mdp = WORLDS[env]()
     rngs = streams(seed)
     expert = soft_value_iteration(mdp).policy
@@ -54,10 +53,21 @@ def study(env: str, attacker: str, epsilons: list[float], delta: float, n_demos:
     vae = fit_vae(union, mdp.n_states, mdp.n_actions, VAEConfig(epochs=epochs, seed=seed).for_world(env))
     rows = []
     for eps, mixed, is_adv, relearned in parts:
-        found = metrics(is_adv, scores(mdp, mixed, DETECTORS, expert_policy=expert, relearned_policy=relearned, vae=vae))
+        found = metrics(
+            is_adv, scores(mdp, mixed, DETECTORS, expert_policy=expert, relearned_policy=relearned, vae=vae)
+        )
         for name in DETECTORS:
-            rows.append(dict(env=env, attacker=attacker, epsilon=eps, delta=delta, detector=name,
-                             auroc=found[f"auroc_{name}"], tpr5=found[f"tpr5_{name}"]))
+            rows.append(
+                dict(
+                    env=env,
+                    attacker=attacker,
+                    epsilon=eps,
+                    delta=delta,
+                    detector=name,
+                    auroc=found[f"auroc_{name}"],
+                    tpr5=found[f"tpr5_{name}"],
+                )
+            )
     groups = np.concatenate([np.where(is_adv, f"{eps:g}", "expert") for eps, _, is_adv, _ in parts])
     figure = embedding_figure(vae.history, vae.embed(union), groups, seed=seed)
     return pd.DataFrame(rows), figure, vae
@@ -89,24 +99,36 @@ def main() -> None:
     wide = table.pivot(index="epsilon", columns="detector", values="auroc")
     (args.out / f"auroc_{stem}.md").write_text(
         f"AUROC, {args.env}, {args.attacker}, δ={args.delta}, N={args.n_demos}, VAE epochs={vae.cfg.epochs}\n\n"
-        + markdown_table(wide) + "\n")
+        + markdown_table(wide)
+        + "\n"
+    )
     figure.savefig(args.out / f"embeddings_{stem}.png", dpi=100)
     plt.close(figure)
-    grid = sns.relplot(data=table, x="epsilon", y="auroc", hue="detector", kind="line", marker="o", height=3.2,
-                       aspect=1.5)
+    grid = sns.relplot(
+        data=table, x="epsilon", y="auroc", hue="detector", kind="line", marker="o", height=3.2, aspect=1.5
+    )
     grid.set(xscale="log", ylim=(0, 1.02), title=f"{args.env}, {args.attacker}: AUROC vs ε (δ={args.delta})")
     grid.savefig(args.out / f"auroc_vs_epsilon_{stem}.png", dpi=100)
     plt.close(grid.figure)
 
     uri = resolve_uri(args.tracking_uri, Path.cwd())
     client = mlflow.MlflowClient(uri)
-    run = client.create_run(experiment_id(client, "detect", uri), run_name=stem,
-                            tags={"env": args.env, "attacker": args.attacker})
-    log_batch(client, run.info.run_id,
-              metrics={f"{m}_{r.detector}_eps{r.epsilon:g}": getattr(r, m) for r in table.itertuples()
-                       for m in ("auroc", "tpr5")},
-              params={"delta": str(args.delta), "n_demos": str(args.n_demos), "epochs": str(vae.cfg.epochs),
-                      "epsilons": " ".join(f"{e:g}" for e in args.epsilon)})
+    run = client.create_run(
+        experiment_id(client, "detect", uri), run_name=stem, tags={"env": args.env, "attacker": args.attacker}
+    )
+    log_batch(
+        client,
+        run.info.run_id,
+        metrics={
+            f"{m}_{r.detector}_eps{r.epsilon:g}": getattr(r, m) for r in table.itertuples() for m in ("auroc", "tpr5")
+        },
+        params={
+            "delta": str(args.delta),
+            "n_demos": str(args.n_demos),
+            "epochs": str(vae.cfg.epochs),
+            "epsilons": " ".join(f"{e:g}" for e in args.epsilon),
+        },
+    )
     client.log_artifacts(run.info.run_id, str(args.out))
     client.set_terminated(run.info.run_id)
     print(wide.to_string(float_format=lambda v: f"{v:.3f}"))

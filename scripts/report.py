@@ -1,6 +1,6 @@
 """Sweep figures and the claims report from MLflow runs.
 
-    python scripts/report.py --experiment thesis_cliffworld --experiment thesis_fourrooms --out docs/report
+python scripts/report.py --experiment thesis_cliffworld --experiment thesis_fourrooms --out docs/report
 """
 
 import argparse

@@ -4,8 +4,14 @@ import pytest
 from advirl.mdp import TabularMDP
 
 
-def random_mdp(seed: int, n_states: int = 6, n_actions: int = 3, horizon: int = 5,
-               n_features: int | None = None, discount: float = 1.0) -> TabularMDP:
+def random_mdp(
+    seed: int,
+    n_states: int = 6,
+    n_actions: int = 3,
+    horizon: int = 5,
+    n_features: int | None = None,
+    discount: float = 1.0,
+) -> TabularMDP:
     """A small dense random MDP; one-hot features unless ``n_features`` is given."""
     rng = np.random.default_rng(seed)
     P = rng.dirichlet(np.full(n_states, 0.5), size=(n_states, n_actions))

@@ -34,12 +34,24 @@ def user_map(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("env, attacker, learner, evaluator", list(itertools.product(
-    members("env"), members("attacker"), members("learner"), members("evaluator"))))
+@pytest.mark.parametrize(
+    "env, attacker, learner, evaluator",
+    list(itertools.product(members("env"), members("attacker"), members("learner"), members("evaluator"))),
+)
 def test_every_config_combination_composes_into_stages_with_its_values(env, attacker, learner, evaluator, user_map):
     extra = [f"env.layout={user_map}"] if env == "grid" else []
-    cfg = compose_cfg([f"env={env}", f"attacker={attacker}", f"learner={learner}", f"evaluator={evaluator}",
-                       "env.horizon=7", "learner.tol=0.002", "evaluator.n_eval=33", *extra])
+    cfg = compose_cfg(
+        [
+            f"env={env}",
+            f"attacker={attacker}",
+            f"learner={learner}",
+            f"evaluator={evaluator}",
+            "env.horizon=7",
+            "learner.tol=0.002",
+            "evaluator.n_eval=33",
+            *extra,
+        ]
+    )
     stages = build_stages(cfg)
     # Each stage carries the values the config gave it, the overrides included.
     assert stages.mdp.horizon == 7 and stages.mdp.name == {"grid": "tiny"}.get(env, env)
@@ -62,8 +74,10 @@ def test_a_user_map_is_named_after_its_file_not_after_four_rooms(tmp_path):
     assert build_stages(compose_cfg(["env=fourrooms", f"env.layout={tmp_path / 'office.txt'}"])).mdp.name == "office"
     clash = build_stages(compose_cfg(["env=grid", f"env.layout={tmp_path / 'fourrooms.txt'}"])).mdp.name
     assert clash.startswith("fourrooms-") and clash != "fourrooms"
-    assert build_stages(compose_cfg(["env=grid", f"env.layout={tmp_path / 'office.txt'}",
-                                     "env.name=lab"])).mdp.name == "lab"
+    assert (
+        build_stages(compose_cfg(["env=grid", f"env.layout={tmp_path / 'office.txt'}", "env.name=lab"])).mdp.name
+        == "lab"
+    )
 
 
 def test_defaults_are_the_documented_point():
@@ -73,8 +87,9 @@ def test_defaults_are_the_documented_point():
     assert cfg.tracking.uri == "sqlite:///mlruns/mlflow.db"
 
 
-@pytest.mark.parametrize("override, key", [("delt=0.1", "delt"), ("env.horizn=3", "horizn"),
-                                           ("attacker.nrom=1", "nrom")])
+@pytest.mark.parametrize(
+    "override, key", [("delt=0.1", "delt"), ("env.horizn=3", "horizn"), ("attacker.nrom=1", "nrom")]
+)
 def test_misspelt_key_fails_at_compose_time(override, key):
     with pytest.raises(Exception, match=key):
         compose_cfg([override])
@@ -86,8 +101,14 @@ def test_wrong_type_fails_at_compose_time():
 
 
 def advirl(tmp_path, *args, env=None, check=True):
-    proc = subprocess.run([sys.executable, "-m", "advirl", *args], cwd=tmp_path, capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "advirl", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+        timeout=600,
+    )
     if check and proc.returncode != 0:
         raise AssertionError(f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
     return proc
@@ -137,13 +158,16 @@ def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("override, message", [
-    ("delta=1.5", "delta=1.5"),
-    ("epsilon=-1", "epsilon=-1"),
-    ("n_demos=0", "n_demos=0"),
-    ("expert.alpha=0", "expert.alpha=0"),
-    ("env.horizon=0", "env.horizon=0"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("delta=1.5", "delta=1.5"),
+        ("epsilon=-1", "epsilon=-1"),
+        ("n_demos=0", "n_demos=0"),
+        ("expert.alpha=0", "expert.alpha=0"),
+        ("env.horizon=0", "env.horizon=0"),
+    ],
+)
 def test_out_of_range_values_exit_non_zero_naming_the_key(tmp_path, override, message):
     proc = advirl(tmp_path, *TINY, override, check=False)
     assert proc.returncode != 0
@@ -151,8 +175,15 @@ def test_out_of_range_values_exit_non_zero_naming_the_key(tmp_path, override, me
     assert "Traceback" not in proc.stderr
 
 
-TIMING = {"time_point", "time_logging", "time_figures", "cache_hit", "learner_seconds", "attack_solve_time",
-          "peak_rss_mb"}
+TIMING = {
+    "time_point",
+    "time_logging",
+    "time_figures",
+    "cache_hit",
+    "learner_seconds",
+    "attack_solve_time",
+    "peak_rss_mb",
+}
 
 
 def _numbers(run):
@@ -168,7 +199,8 @@ def test_cache_cold_warm_and_disabled_give_identical_metrics(tmp_path):
     advirl(tmp_path, *base[:-1], "delta=0.1", "tracking.experiment=other_delta")
     advirl(tmp_path, *base[:-1], "delta=0.1", "cache.enabled=false", "tracking.experiment=other_delta_off")
     (off,), (cold,), (warm,), (other,), (other_off,) = (
-        runs(tmp_path, e) for e in ["off", "cold", "warm", "other_delta", "other_delta_off"])
+        runs(tmp_path, e) for e in ["off", "cold", "warm", "other_delta", "other_delta_off"]
+    )
     assert cold.data.metrics["cache_hit"] == 0 and warm.data.metrics["cache_hit"] == 1
     assert other.data.metrics["cache_hit"] == 1  # the attack does not depend on delta
     assert _numbers(off) == _numbers(cold) == _numbers(warm)

@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 
@@ -6,8 +8,14 @@ from advirl.attackers.flow import FlowPolytope, policy_from_occupancy, reachable
 from advirl.data import mean_feature_counts, sample_trajectories, trajectory_returns
 from advirl.envs import cliffworld
 from advirl.errors import InfeasibleBudgetError, SolverError
-from advirl.planning import (feature_expectation, occupancy, policy_return, soft_value_iteration,
-                             uniform_policy, value_iteration)
+from advirl.planning import (
+    feature_expectation,
+    occupancy,
+    policy_return,
+    soft_value_iteration,
+    uniform_policy,
+    value_iteration,
+)
 from tests.conftest import random_mdp
 
 
@@ -42,8 +50,16 @@ def test_pruning_keeps_only_reachable_pairs():
     assert np.all((D > 0) == mask)  # the uniform policy visits exactly what is reachable
 
 
-@pytest.mark.parametrize("attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="conic"),
-                                      RandomAttacker(mode="random_objective"), QCLPAttacker(norm="inf")])
+@pytest.mark.parametrize(
+    "attacker",
+    [
+        QCLPAttacker(),
+        RandomAttacker(),
+        RandomAttacker(method="conic"),
+        RandomAttacker(mode="random_objective"),
+        QCLPAttacker(norm="inf"),
+    ],
+)
 @pytest.mark.parametrize("epsilon", [0.5, 2.0])
 def test_attack_is_feasible_and_extracted_policy_reproduces_x(cliff, attacker, epsilon):
     mdp, expert, mu = cliff
@@ -52,7 +68,7 @@ def test_attack_is_feasible_and_extracted_policy_reproduces_x(cliff, attacker, e
     assert x.min() >= -1e-8
     assert _flow_residual(mdp, x) <= 1e-6
     assert res.distance <= epsilon + 1e-6
-    D_pi, x_pi = occupancy(mdp, res.policy)
+    _, x_pi = occupancy(mdp, res.policy)
     visited = x.sum(axis=2) > 1e-6
     np.testing.assert_allclose(x_pi[visited], x[visited], atol=1e-6)
     np.testing.assert_allclose(res.policy.sum(axis=2), 1.0)
@@ -63,13 +79,13 @@ def test_qclp_is_below_expert_and_non_increasing_in_epsilon(cliff):
     attacker = QCLPAttacker()
     values = [attacker.attack(mdp, mu, eps).objective for eps in [0.1, 0.5, 1.0, 2.5, 5.0, 10.0]]
     assert values[0] <= policy_return(mdp, expert) + 1e-6
-    assert all(b <= a + 1e-7 for a, b in zip(values, values[1:]))
+    assert all(b <= a + 1e-7 for a, b in itertools.pairwise(values))
     assert values[-1] < values[0] - 10
 
 
 @pytest.mark.parametrize("norm", [1, 2, "inf"])
 def test_large_epsilon_reaches_the_worst_policy(cliff, norm):
-    mdp, expert, mu = cliff
+    mdp, _, mu = cliff
     worst = value_iteration(mdp, -mdp.reward)  # maximise −r
     worst_value = -(mdp.initial @ worst.values[0])
     eps = np.linalg.norm(feature_expectation(mdp, worst.policy) - mu, ord=float(norm)) + 1e-3
@@ -133,9 +149,18 @@ def test_max_entropy_returns_uniform_when_the_ball_holds_it(discount, method, at
     assert res.objective == pytest.approx(mdp.horizon * np.log(mdp.n_actions), abs=1e-5)
 
 
-@pytest.mark.parametrize("attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="dual"),
-                                      RandomAttacker(method="conic"), RandomAttacker(mode="random_objective"),
-                                      QCLPAttacker(norm=1)], ids=repr)
+@pytest.mark.parametrize(
+    "attacker",
+    [
+        QCLPAttacker(),
+        RandomAttacker(),
+        RandomAttacker(method="dual"),
+        RandomAttacker(method="conic"),
+        RandomAttacker(mode="random_objective"),
+        QCLPAttacker(norm=1),
+    ],
+    ids=repr,
+)
 @pytest.mark.parametrize("epsilon", [1e-3, 0.0])
 def test_every_attacker_reports_epsilon_min_below_it(cliff, attacker, epsilon):
     mdp, expert, mu = cliff
@@ -145,8 +170,9 @@ def test_every_attacker_reports_epsilon_min_below_it(cliff, attacker, epsilon):
     assert info.value.epsilon_min == pytest.approx(eps_min, rel=1e-4)
 
 
-@pytest.mark.parametrize("attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="conic"),
-                                      NoAttacker()], ids=repr)
+@pytest.mark.parametrize(
+    "attacker", [QCLPAttacker(), RandomAttacker(), RandomAttacker(method="conic"), NoAttacker()], ids=repr
+)
 def test_every_attacker_checks_mu_expert(cliff, attacker):
     mdp, expert, mu = cliff
     with pytest.raises(ValueError, match=rf"mu_expert: expected shape \({mdp.n_features},\), got \(3,\)"):
@@ -158,7 +184,7 @@ def test_every_attacker_checks_mu_expert(cliff, attacker):
 
 
 def test_random_objective_differs_by_seed(cliff):
-    mdp, expert, mu = cliff
+    mdp, _, mu = cliff
     attacker = RandomAttacker(mode="random_objective")
     a = attacker.attack(mdp, mu, 2.0, rng=np.random.default_rng(1))
     b = attacker.attack(mdp, mu, 2.0, rng=np.random.default_rng(2))
@@ -168,7 +194,7 @@ def test_random_objective_differs_by_seed(cliff):
 
 
 def test_epsilon_below_epsilon_min_raises(cliff):
-    mdp, expert, mu = cliff
+    mdp, _, mu = cliff
     attacker = QCLPAttacker()
     eps_min = attacker.epsilon_min(mdp, mu)
     assert eps_min > 0  # empirical features of a stochastic world lie outside the polytope
@@ -179,7 +205,7 @@ def test_epsilon_below_epsilon_min_raises(cliff):
 
 
 def test_solver_failure_raises_naming_the_solver(cliff):
-    mdp, expert, mu = cliff
+    mdp, _, mu = cliff
     starved = QCLPAttacker(solver_options={"max_iter": 1})
     with pytest.raises(SolverError, match=r"solver CLARABEL returned status"):
         starved.attack(mdp, mu, 1.0)

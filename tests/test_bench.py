@@ -13,8 +13,13 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
 @pytest.mark.slow
 def test_quick_benchmark_sides_agree(tmp_path):
     out = tmp_path / "quick.json"
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--out", str(out)], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=1200)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--quick", "--out", str(out)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = json.loads(out.read_text())["rows"]
     assert {r["bench"] for r in rows} == {"learner", "attack", "baseline", "compose", "sweep"}

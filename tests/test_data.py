@@ -1,8 +1,15 @@
 import numpy as np
 import pytest
 
-from advirl.data import (Trajectories, feature_counts, mean_feature_counts, mix, n_contaminated,
-                         sample_trajectories, trajectory_returns)
+from advirl.data import (
+    Trajectories,
+    feature_counts,
+    mean_feature_counts,
+    mix,
+    n_contaminated,
+    sample_trajectories,
+    trajectory_returns,
+)
 from advirl.envs import cliffworld, fourrooms
 from advirl.planning import feature_expectation, policy_return, soft_value_iteration, uniform_policy
 from tests.conftest import random_mdp
@@ -33,11 +40,13 @@ def test_sampled_feature_counts_match_feature_expectation(make):
     scale = mdp.discounts.sum() * np.abs(mdp.features).max()
     assert np.all(np.abs(counts.mean(axis=0) - mu) <= 4 * stderr + 4 * scale / N)
 
+
 def test_feature_counts_and_returns_match_an_explicit_sum():
     mdp = random_mdp(6, n_features=3, discount=0.9)
     traj = sample_trajectories(mdp, uniform_policy(mdp), 7, np.random.default_rng(4))
-    explicit = np.array([[sum(0.9**t * mdp.features[s, k] for t, s in enumerate(row[:-1])) for k in range(3)]
-                         for row in traj.states])
+    explicit = np.array(
+        [[sum(0.9**t * mdp.features[s, k] for t, s in enumerate(row[:-1])) for k in range(3)] for row in traj.states]
+    )
     np.testing.assert_allclose(feature_counts(mdp, traj), explicit, rtol=1e-12)
     np.testing.assert_allclose(mean_feature_counts(mdp, traj), explicit.mean(axis=0), rtol=1e-12)
     rewards = np.array([sum(0.9**t * mdp.reward[s] for t, s in enumerate(row[:-1])) for row in traj.states])

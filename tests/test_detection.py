@@ -6,15 +6,15 @@ import pytest
 
 pytest.importorskip("torch")
 
-from advirl.data import Trajectories, mean_feature_counts, sample_trajectories  # noqa: E402
-from advirl.detection.run import DETECTORS, embedding_figure, metrics, scores  # noqa: E402
-from advirl.detection.scores import auroc, tpr_at_fpr  # noqa: E402
-from advirl.detection.settings import VAEConfig  # noqa: E402
-from advirl.detection.vae import fit_vae  # noqa: E402
-from advirl.envs import cliffworld  # noqa: E402
-from advirl.learners import MaxEntIRL  # noqa: E402
-from advirl.planning import soft_value_iteration  # noqa: E402
-from tests.test_app import advirl, runs  # noqa: E402
+from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
+from advirl.detection.run import DETECTORS, embedding_figure, metrics, scores
+from advirl.detection.scores import auroc, tpr_at_fpr
+from advirl.detection.settings import VAEConfig
+from advirl.detection.vae import fit_vae
+from advirl.envs import cliffworld
+from advirl.learners import MaxEntIRL
+from advirl.planning import soft_value_iteration
+from tests.test_app import advirl, runs
 
 N = 300
 TINY = VAEConfig(hidden=16, latent=4, epochs=25, embed=8, batch_size=64, lr=3e-3)
@@ -79,8 +79,13 @@ def test_auroc_and_tpr_on_known_scores():
     with pytest.raises(ValueError, match="both expert and adversarial"):
         auroc(np.ones(4, dtype=bool), np.arange(4.0))
     with pytest.raises(ValueError, match="unknown"):
-        scores(cliffworld(), Trajectories(np.zeros((1, 11), int), np.zeros((1, 10), int)), ["psychic"],
-               expert_policy=None, relearned_policy=None)
+        scores(
+            cliffworld(),
+            Trajectories(np.zeros((1, 11), int), np.zeros((1, 10), int)),
+            ["psychic"],
+            expert_policy=None,
+            relearned_policy=None,
+        )
 
 
 def test_vae_settings_fill_only_what_is_unset():
@@ -113,8 +118,17 @@ def test_embedding_figure_draws_every_trajectory_in_its_group(world):
 def test_detection_from_the_app(tmp_path):
     # At ε = 10 the adversary's actions are far from the expert's (README: AUROC 1.00 at N = 1000):
     # the app must hand the detectors the right labels for the oracle score to see it.
-    advirl(tmp_path, "n_demos=80", "evaluator.n_eval=10", "delta=0.25", "epsilon=10", "+detect=default",
-           "detect.vae.epochs=3", "detect.vae.hidden=8", "detect.vae.latent=2")
+    advirl(
+        tmp_path,
+        "n_demos=80",
+        "evaluator.n_eval=10",
+        "delta=0.25",
+        "epsilon=10",
+        "+detect=default",
+        "detect.vae.epochs=3",
+        "detect.vae.hidden=8",
+        "detect.vae.latent=2",
+    )
     (run,) = runs(tmp_path)
     assert set(run.data.metrics) >= {f"{kind}_{name}" for kind in ("auroc", "tpr5") for name in DETECTORS}
     assert run.data.metrics["auroc_likelihood_expert"] >= 0.9

@@ -100,13 +100,16 @@ def test_slip_spreads_probability():
     assert row[_cell(mdp, 2, 3)] == pytest.approx(0.05)
 
 
-@pytest.mark.parametrize("layout, message", [
-    ("S..\n..\n..G", "row 1 has 2 characters"),
-    ("...\n...\n..G", "exactly one start"),
-    ("S..\n...\n...", "at least one goal"),
-    ("S.#\n.##\n##G", "no goal cell 'G' can be reached"),
-    ("S.x\n...\n..G", r"unknown characters \['x'\]"),
-])
+@pytest.mark.parametrize(
+    "layout, message",
+    [
+        ("S..\n..\n..G", "row 1 has 2 characters"),
+        ("...\n...\n..G", "exactly one start"),
+        ("S..\n...\n...", "at least one goal"),
+        ("S.#\n.##\n##G", "no goal cell 'G' can be reached"),
+        ("S.x\n...\n..G", r"unknown characters \['x'\]"),
+    ],
+)
 def test_bad_layouts_raise(layout, message):
     with pytest.raises(ValueError, match=message):
         gridworld(layout, horizon=5)

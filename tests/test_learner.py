@@ -9,8 +9,14 @@ from advirl.evaluation import Evaluator, deploy
 from advirl.experiment import run_point
 from advirl.learners import MaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import (feature_expectation, occupancy, policy_return, soft_model,
-                             soft_value_iteration, value_iteration)
+from advirl.planning import (
+    feature_expectation,
+    occupancy,
+    policy_return,
+    soft_model,
+    soft_value_iteration,
+    value_iteration,
+)
 from tests.conftest import random_mdp
 
 
@@ -22,8 +28,10 @@ def test_gradient_matches_central_differences(l2):
     w = np.random.default_rng(0).normal(size=3)
     _, grad = learner._objective(mdp, mu_hat, w)
     h = 1e-6
-    numeric = [(learner._objective(mdp, mu_hat, w + h * e)[0] - learner._objective(mdp, mu_hat, w - h * e)[0]) / (2 * h)
-               for e in np.eye(3)]
+    numeric = [
+        (learner._objective(mdp, mu_hat, w + h * e)[0] - learner._objective(mdp, mu_hat, w - h * e)[0]) / (2 * h)
+        for e in np.eye(3)
+    ]
     np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-8)
 
 
@@ -32,8 +40,10 @@ def test_log_partition_is_the_soft_value_and_its_gradient_the_features():
     w = np.array([0.3, -0.7])
     model = soft_model(mdp, w)
     h = 1e-6
-    numeric = [(soft_model(mdp, w + h * e).log_partition - soft_model(mdp, w - h * e).log_partition) / (2 * h)
-               for e in np.eye(2)]
+    numeric = [
+        (soft_model(mdp, w + h * e).log_partition - soft_model(mdp, w - h * e).log_partition) / (2 * h)
+        for e in np.eye(2)
+    ]
     np.testing.assert_allclose(model.features, numeric, rtol=1e-6)
 
 
@@ -79,16 +89,18 @@ def _assert_theorem1(result, mdp):
 @pytest.mark.parametrize("seed", range(4))
 def test_theorem1_on_random_mdps(seed):
     mdp = random_mdp(20 + seed, n_states=5, n_actions=3, horizon=4)
-    res = run_point(mdp, QCLPAttacker(), MaxEntIRL(tol=1e-4), Evaluator(n_eval=10), delta=0.3, epsilon=0.5,
-                    n_demos=200, seed=seed)
+    res = run_point(
+        mdp, QCLPAttacker(), MaxEntIRL(tol=1e-4), Evaluator(n_eval=10), delta=0.3, epsilon=0.5, n_demos=200, seed=seed
+    )
     _assert_theorem1(res, mdp)
 
 
 @pytest.mark.parametrize("make, epsilon", [(cliffworld, 1.0), (fourrooms, 5.0)])
 def test_theorem1_on_both_worlds(make, epsilon):
     mdp = make()
-    res = run_point(mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=100), delta=0.25, epsilon=epsilon,
-                    n_demos=300, seed=1)
+    res = run_point(
+        mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=100), delta=0.25, epsilon=epsilon, n_demos=300, seed=1
+    )
     _assert_theorem1(res, mdp)
 
 
@@ -118,14 +130,14 @@ def test_iterations_count_the_steps_taken(optimizer):
 def test_nan_from_a_huge_learning_rate_raises():
     mdp = cliffworld()
     mu = feature_expectation(mdp, soft_value_iteration(mdp).policy)
-    with pytest.raises(LearnerDivergedError, match="lower `learner.lr`"):
+    with pytest.raises(LearnerDivergedError, match=r"lower `learner\.lr`"):
         MaxEntIRL(optimizer="gradient", step="plain", lr=1e300, weight_bound=np.inf, max_iter=5).fit(mdp, mu)
 
 
 def test_bad_learner_options_raise():
     with pytest.raises(ValueError, match="optimizer"):
         MaxEntIRL(optimizer="newton")
-    with pytest.raises(ValueError, match="learner.tol"):
+    with pytest.raises(ValueError, match=r"learner\.tol"):
         MaxEntIRL(tol=0)
 
 

@@ -6,8 +6,13 @@ from advirl.mdp import TabularMDP
 
 def _valid():
     P = np.full((3, 2, 3), 1 / 3)
-    return dict(transitions=P, initial=np.array([1.0, 0, 0]), horizon=4,
-                features=np.eye(3), reward_weights=np.array([1.0, 0, -1]))
+    return dict(
+        transitions=P,
+        initial=np.array([1.0, 0, 0]),
+        horizon=4,
+        features=np.eye(3),
+        reward_weights=np.array([1.0, 0, -1]),
+    )
 
 
 def test_valid_mdp_builds_and_exposes_sparse_rows():
@@ -17,18 +22,21 @@ def test_valid_mdp_builds_and_exposes_sparse_rows():
     np.testing.assert_allclose(mdp.reward, [1.0, 0, -1])
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("transitions", np.full((3, 2), 0.5), r"transitions: expected shape \(S, A, S\)"),
-    ("transitions", np.full((3, 2, 4), 0.25), r"transitions: expected shape"),
-    ("initial", np.array([0.5, 0.5]), r"initial: expected shape \(3,\)"),
-    ("initial", np.array([0.5, 0.6, -0.1]), r"initial: negative .* s=2"),
-    ("initial", np.array([0.5, 0.4, 0.0]), r"initial: sums to 0.9"),
-    ("horizon", 0, r"horizon: must be an integer >= 1"),
-    ("horizon", 2.5, r"horizon: must be an integer >= 1"),
-    ("features", np.eye(2), r"features: expected shape \(3, d\)"),
-    ("reward_weights", np.ones(2), r"reward_weights: expected shape \(3,\)"),
-    ("discount", 0.0, r"discount: must lie in \(0, 1\]"),
-])
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("transitions", np.full((3, 2), 0.5), r"transitions: expected shape \(S, A, S\)"),
+        ("transitions", np.full((3, 2, 4), 0.25), r"transitions: expected shape"),
+        ("initial", np.array([0.5, 0.5]), r"initial: expected shape \(3,\)"),
+        ("initial", np.array([0.5, 0.6, -0.1]), r"initial: negative .* s=2"),
+        ("initial", np.array([0.5, 0.4, 0.0]), r"initial: sums to 0.9"),
+        ("horizon", 0, r"horizon: must be an integer >= 1"),
+        ("horizon", 2.5, r"horizon: must be an integer >= 1"),
+        ("features", np.eye(2), r"features: expected shape \(3, d\)"),
+        ("reward_weights", np.ones(2), r"reward_weights: expected shape \(3,\)"),
+        ("discount", 0.0, r"discount: must lie in \(0, 1\]"),
+    ],
+)
 def test_bad_fields_raise_naming_the_field(field, value, message):
     kwargs = _valid() | {field: value}
     with pytest.raises(ValueError, match=message):

@@ -5,8 +5,15 @@ import pytest
 from scipy.special import logsumexp
 
 from advirl.envs import cliffworld, fourrooms
-from advirl.planning import (check_policy, feature_expectation, occupancy, policy_return,
-                             soft_value_iteration, uniform_policy, value_iteration)
+from advirl.planning import (
+    check_policy,
+    feature_expectation,
+    occupancy,
+    policy_return,
+    soft_value_iteration,
+    uniform_policy,
+    value_iteration,
+)
 from tests.conftest import random_mdp
 
 
@@ -81,8 +88,12 @@ def _enumerate_trajectories(mdp, policy):
     """Every state-action path with its probability (tiny MDPs only): ``[(prob, states)]``."""
     paths = [(p, (s,)) for s, p in enumerate(mdp.initial) if p > 0]
     for t in range(mdp.horizon):
-        paths = [(p * policy[t, states[-1], a] * mdp.transitions[states[-1], a, s2], states + (s2,))
-                 for p, states in paths for a in range(mdp.n_actions) for s2 in range(mdp.n_states)]
+        paths = [
+            (p * policy[t, states[-1], a] * mdp.transitions[states[-1], a, s2], (*states, s2))
+            for p, states in paths
+            for a in range(mdp.n_actions)
+            for s2 in range(mdp.n_states)
+        ]
     return paths
 
 

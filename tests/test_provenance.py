@@ -74,15 +74,23 @@ def test_editing_a_called_module_invalidates_the_cache(tmp_path):
     probe.write_text(PROBE)
 
     def call():
-        out = subprocess.run([sys.executable, str(probe), str(tmp_path / "cache")], capture_output=True, text=True,
-                             env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"}, timeout=300, check=True)
+        out = subprocess.run(
+            [sys.executable, str(probe), str(tmp_path / "cache")],
+            capture_output=True,
+            text=True,
+            env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"},
+            timeout=300,
+            check=True,
+        )
         return json.loads(out.stdout.strip().splitlines()[-1])
 
     cold, warm = call(), call()
     assert (cold["hit"], warm["hit"]) == (False, True) and cold["mu"] == warm["mu"]
     data = src / "advirl" / "data.py"
-    edited = data.read_text().replace("return np.asarray(state_visits(mdp, traj).mean(axis=0)).ravel() @ mdp.features",
-                                      "return 2 * (np.asarray(state_visits(mdp, traj).mean(axis=0)).ravel() @ mdp.features)")
+    edited = data.read_text().replace(
+        "return np.asarray(state_visits(mdp, traj).mean(axis=0)).ravel() @ mdp.features",
+        "return 2 * (np.asarray(state_visits(mdp, traj).mean(axis=0)).ravel() @ mdp.features)",
+    )
     assert edited != data.read_text()
     data.write_text(edited)
     after = call()
@@ -104,8 +112,14 @@ def test_every_delta_free_value_is_in_the_cache_key(tmp_path):
         return found
 
     assert (hit(), hit()) == (False, True)
-    for change in [dict(mdp=cliffworld(horizon=8)), dict(mdp=cliffworld(fail_p=0.2)), dict(n_demos=60),
-                   dict(expert_alpha=0.5), dict(epsilon=2.0), dict(seed=1),
-                   dict(attacker=RandomAttacker(mode="random_objective")),
-                   dict(attacker=RandomAttacker(solver_options={"max_iter": 500}))]:
+    for change in [
+        dict(mdp=cliffworld(horizon=8)),
+        dict(mdp=cliffworld(fail_p=0.2)),
+        dict(n_demos=60),
+        dict(expert_alpha=0.5),
+        dict(epsilon=2.0),
+        dict(seed=1),
+        dict(attacker=RandomAttacker(mode="random_objective")),
+        dict(attacker=RandomAttacker(solver_options={"max_iter": 500})),
+    ]:
         assert hit(**change) is False, change

@@ -37,16 +37,32 @@ CATALOGUE = [
     ("map without G", ["env=grid", "MAP:#####\n#S..#\n#####\n"], "at least one goal cell 'G'", False),
     ("unreachable G", ["env=grid", "MAP:#####\n#S#G#\n#####\n"], "no goal cell 'G' can be reached", False),
     ("unknown map characters", ["env=grid", "MAP:#####\n#S?G#\n#####\n"], "unknown characters ['?']", False),
-    ("transition rows not summing to 1", ["hydra.searchpath=[file://TESTCONF]", "env=leaky", "trusted_targets=true"],
-     "transitions: row (s=1, a=0) sums to 0.9", False),
-    ("untrusted target", ["hydra.searchpath=[file://TESTCONF]", "env=leaky"],
-     "env._target_='tests.bad_worlds.leaky' is outside the advirl package", False),
+    (
+        "transition rows not summing to 1",
+        ["hydra.searchpath=[file://TESTCONF]", "env=leaky", "trusted_targets=true"],
+        "transitions: row (s=1, a=0) sums to 0.9",
+        False,
+    ),
+    (
+        "untrusted target",
+        ["hydra.searchpath=[file://TESTCONF]", "env=leaky"],
+        "env._target_='tests.bad_worlds.leaky' is outside the advirl package",
+        False,
+    ),
     ("unknown attack norm", ["attacker.norm=3"], "norm: must be 1, 2 or inf", False),
     ("solver failure", ["+attacker.solver_options.max_iter=1"], "solver CLARABEL returned status", True),
-    ("learner NaN", ["learner.optimizer=gradient", "learner.step=plain", "learner.lr=1e300",
-                     "learner.weight_bound=inf"], "learner weights exploded", True),
-    ("unreachable tracking server", ["tracking.uri=http://127.0.0.1:9"], "tracking.uri=http://127.0.0.1:9 is unreachable",
-     False),
+    (
+        "learner NaN",
+        ["learner.optimizer=gradient", "learner.step=plain", "learner.lr=1e300", "learner.weight_bound=inf"],
+        "learner weights exploded",
+        True,
+    ),
+    (
+        "unreachable tracking server",
+        ["tracking.uri=http://127.0.0.1:9"],
+        "tracking.uri=http://127.0.0.1:9 is unreachable",
+        False,
+    ),
 ]
 
 
@@ -99,8 +115,9 @@ def test_resume_runs_only_the_missing_points(tmp_path):
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == 6
     assert len({r.data.tags["config_hash"] for r in children}) == 6
-    second = max((r for r in runs(tmp_path) if r.data.tags.get("advirl.sweep") == "true"),
-                 key=lambda r: r.info.start_time)
+    second = max(
+        (r for r in runs(tmp_path) if r.data.tags.get("advirl.sweep") == "true"), key=lambda r: r.info.start_time
+    )
     assert second.data.metrics["n_skipped"] == 4 and second.data.metrics["n_finished"] == 2
     # skip_finished=false runs everything again.
     advirl(tmp_path, "--multirun", *FAST, "seed=range(2)", "epsilon=1", "tracking.skip_finished=false")
@@ -117,8 +134,9 @@ def test_resume_reruns_points_whose_map_changed_in_place(tmp_path):
     advirl(tmp_path, *sweep)  # same path, new world: both run again
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == 4 and all(r.info.status == "FINISHED" for r in children)
-    parents = sorted((r for r in runs(tmp_path) if r.data.tags.get("advirl.sweep") == "true"),
-                     key=lambda r: r.info.start_time)
+    parents = sorted(
+        (r for r in runs(tmp_path) if r.data.tags.get("advirl.sweep") == "true"), key=lambda r: r.info.start_time
+    )
     assert [(p.data.metrics["n_finished"], p.data.metrics["n_skipped"]) for p in parents] == [(2, 0), (0, 2), (2, 0)]
     # The optimum of each map by hand (T=6, −1 a floor step, +1 a step at the absorbing G):
     # G two steps away gives −2 + 4 = 2, three steps away −3 + 3 = 0.
@@ -137,14 +155,22 @@ def test_failed_points_are_retried_on_resume(tmp_path):
 @pytest.mark.slow
 def test_metrics_do_not_depend_on_the_number_of_workers(tmp_path):
     grid = ["seed=0,1", "delta=0,0.3", "epsilon=1,2.5"]
-    advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=1", "tracking.experiment=one",
-           "cache.enabled=false")
+    advirl(
+        tmp_path,
+        "--multirun",
+        *FAST,
+        *grid,
+        "hydra.launcher.n_jobs=1",
+        "tracking.experiment=one",
+        "cache.enabled=false",
+    )
     advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=2", "tracking.experiment=two")
 
     def by_point(experiment):
         children = [r for r in runs(tmp_path, experiment) if "mlflow.parentRunId" in r.data.tags]
-        return {(r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r)
-                for r in children}
+        return {
+            (r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r) for r in children
+        }
 
     one, two = by_point("one"), by_point("two")
     assert len(one) == 8 and one == two

@@ -22,13 +22,24 @@ def test_smoke_sweep_then_report(tmp_path):
     assert len(children) == 16 and all(r.info.status == "FINISHED" for r in children)
 
     out = tmp_path / "report"
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--experiment", "smoke", "--out", str(out)],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--experiment", "smoke", "--out", str(out)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
-    expected = ["cells.csv", "claims.md", "fig5_1_worlds.png"] + [
-        f"fig_return_vs_{x}_{env}_{m}.png" for x in ("delta", "epsilon") for env in ("cliffworld", "fourrooms")
-        for m in ("return_deployed", "return_relearned")] + [
-        f"fig5_6_heatmaps_{m}.png" for m in ("return_deployed", "return_relearned")]
+    expected = (
+        ["cells.csv", "claims.md", "fig5_1_worlds.png"]
+        + [
+            f"fig_return_vs_{x}_{env}_{m}.png"
+            for x in ("delta", "epsilon")
+            for env in ("cliffworld", "fourrooms")
+            for m in ("return_deployed", "return_relearned")
+        ]
+        + [f"fig5_6_heatmaps_{m}.png" for m in ("return_deployed", "return_relearned")]
+    )
     for name in expected:
         assert (out / name).stat().st_size > 0, name
 
@@ -37,7 +48,9 @@ def test_smoke_sweep_then_report(tmp_path):
     df = mlflow.search_runs(experiment_names=["smoke"], filter_string="tags.env = 'cliffworld'")
     cell = df[(df["tags.attacker"] == "qclp") & (df["params.delta"] == "0.25") & (df["params.epsilon"] == "5.0")]
     cells = pd.read_csv(out / "cells.csv")
-    row = cells[(cells.env == "cliffworld") & (cells.attacker == "qclp") & (cells.delta == 0.25) & (cells.epsilon == 5.0)]
+    row = cells[
+        (cells.env == "cliffworld") & (cells.attacker == "qclp") & (cells.delta == 0.25) & (cells.epsilon == 5.0)
+    ]
     assert row["return_deployed_mean"].item() == pytest.approx(cell["metrics.return_deployed"].mean())
     clean = df[df["params.delta"] == "0.0"].drop_duplicates("params.seed")["metrics.return_relearned"].mean()
     claims = (out / "claims.md").read_text()
@@ -75,8 +88,12 @@ def test_cells_are_compared_paired_by_seed():
     # unpaired, the two cells overlap; paired, the difference is certain.
     rows = []
     for seed, base in enumerate([0.0, 10.0, -10.0, 5.0]):
-        rows += [("w", "qclp", 0.0, 1.0, seed, base + 3), ("w", "random", 0.0, 1.0, seed, base + 3),
-                 ("w", "qclp", 0.1, 1.0, seed, base), ("w", "random", 0.1, 1.0, seed, base + 1)]
+        rows += [
+            ("w", "qclp", 0.0, 1.0, seed, base + 3),
+            ("w", "random", 0.0, 1.0, seed, base + 3),
+            ("w", "qclp", 0.1, 1.0, seed, base),
+            ("w", "random", 0.1, 1.0, seed, base + 1),
+        ]
     table = paired_table(_runs_frame(rows))
     row = table[(table.metric == "return_deployed")].iloc[0]
     assert (row.delta, row.seeds) == (0.1, 4)
@@ -91,9 +108,16 @@ def _store_with(tmp_path, runs_params, code=None):
     client = MlflowClient(uri)
     experiment = client.create_experiment("e", artifact_location=(tmp_path / "art").as_uri())
     for i, params in enumerate(runs_params):
-        run = client.create_run(experiment, start_time=1000 + i, tags={
-            "env": "w", "attacker": params.pop("attacker", "qclp"), "config_hash": str(i),
-            "code_fingerprint": (code or ["c"] * len(runs_params))[i]})
+        run = client.create_run(
+            experiment,
+            start_time=1000 + i,
+            tags={
+                "env": "w",
+                "attacker": params.pop("attacker", "qclp"),
+                "config_hash": str(i),
+                "code_fingerprint": (code or ["c"] * len(runs_params))[i],
+            },
+        )
         for key, value in params.items():
             client.log_param(run.info.run_id, key, value)
         client.log_metric(run.info.run_id, "return_deployed", float(i))

@@ -53,18 +53,39 @@ def parse_norm(norm: float | int | str) -> float:
     return p
 
 
+def cvxpy_norm(p: float) -> int | str:
+    """``p`` as cvxpy's ``norm`` takes it: 1, 2 or ``"inf"``."""
+    return "inf" if p == np.inf else int(p)
+
+
 def feature_distance(mu: np.ndarray, mu_ref: np.ndarray, norm: float) -> float:
     return float(np.linalg.norm(np.asarray(mu) - np.asarray(mu_ref), ord=norm))
 
 
-def make_result(attacker: str, mdp: TabularMDP, policy: np.ndarray, x: np.ndarray, mu_expert: np.ndarray,
-                epsilon: float, norm: float, status: str, objective: float, solve_time: float) -> AttackResult:
+def make_result(
+    attacker: str,
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    x: np.ndarray,
+    mu_expert: np.ndarray,
+    epsilon: float,
+    norm: float,
+    status: str,
+    objective: float,
+    solve_time: float,
+) -> AttackResult:
     """Build an :class:`AttackResult`, measuring distance and return on the exact occupancy of ``policy``."""
     return AttackResult(
-        attacker=attacker, policy=policy, occupancy=x, status=status, objective=float(objective),
+        attacker=attacker,
+        policy=policy,
+        occupancy=x,
+        status=status,
+        objective=float(objective),
         solve_time=solve_time,
         distance=feature_distance(feature_expectation(mdp, policy), mu_expert, norm),
-        true_return=policy_return(mdp, policy), epsilon=float(epsilon), norm=norm,
+        true_return=policy_return(mdp, policy),
+        epsilon=float(epsilon),
+        norm=norm,
     )
 
 
@@ -82,8 +103,15 @@ class Attacker(ABC):
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
         return f"{type(self).__name__}({settings})"
 
-    def attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-               expert_policy: np.ndarray | None = None, rng: np.random.Generator | None = None) -> AttackResult:
+    def attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> AttackResult:
         """Return the adversary's policy; ``expert_policy`` and ``rng`` serve attackers that need them.
 
         Raises:
@@ -98,12 +126,24 @@ class Attacker(ABC):
             raise ValueError(f"mu_expert: non-finite entry at k={int(np.flatnonzero(~np.isfinite(mu))[0])}")
         if not (epsilon >= 0 and np.isfinite(epsilon)):
             raise ValueError(f"epsilon: the stealth budget must be a finite number >= 0, got {epsilon}")
-        return self._attack(mdp, mu, float(epsilon), expert_policy=expert_policy,
-                            rng=rng if rng is not None else np.random.default_rng(0))
+        return self._attack(
+            mdp,
+            mu,
+            float(epsilon),
+            expert_policy=expert_policy,
+            rng=rng if rng is not None else np.random.default_rng(0),
+        )
 
     @abstractmethod
-    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
         """The attack on validated inputs."""
 
 
@@ -163,7 +203,9 @@ class OccupancyAttacker(Attacker):
         self.solver_options = defaults | dict(solver_options or {})
 
     @abstractmethod
-    def _objective(self, poly: FlowPolytope, x: cp.Variable) -> tuple[cp.Minimize | cp.Maximize, dict[str, cp.Parameter]]:
+    def _objective(
+        self, poly: FlowPolytope, x: cp.Variable
+    ) -> tuple[cp.Minimize | cp.Maximize, dict[str, cp.Parameter]]:
         """The objective over ``x`` and any parameters it uses."""
 
     def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
@@ -179,7 +221,7 @@ class OccupancyAttacker(Attacker):
             mu = cp.Parameter(mdp.n_features, name="mu_expert")
             eps = cp.Parameter(nonneg=True, name="epsilon")
             objective, extra = self._objective(poly, x)
-            constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, self.norm) <= eps]
+            constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, cvxpy_norm(self.norm)) <= eps]
             return OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
 
         return _cached(_PROGRAMS, (mdp.fingerprint(), *self._cache_key()), build)
@@ -196,14 +238,23 @@ class OccupancyAttacker(Attacker):
         """``min ‖F x − μ̂_E‖_p`` over the flow polytope: the smallest feasible ``ε``."""
         poly = polytope(mdp)
         x = cp.Variable(poly.n_vars, nonneg=True)
-        problem = cp.Problem(cp.Minimize(cp.norm(poly.F @ x - mu_expert, self.norm)), [poly.A @ x == poly.b])
+        problem = cp.Problem(
+            cp.Minimize(cp.norm(poly.F @ x - mu_expert, cvxpy_norm(self.norm))), [poly.A @ x == poly.b]
+        )
         status, _ = self._solve(problem)
         if status != cp.OPTIMAL:
             raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
         return float(problem.value)
 
-    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
         program = self._program(mdp)
         program.mu_expert.value = mu_expert
         program.epsilon.value = epsilon
@@ -216,6 +267,18 @@ class OccupancyAttacker(Attacker):
                 f"solver {self.solver} returned status {status!r} at epsilon={epsilon:g}; "
                 "try another `attacker.solver` or tighter `attacker.solver_options`"
             )
+        if program.x.value is None:
+            raise SolverError(f"solver {self.solver} reported {status!r} but returned no solution")
         x = program.polytope.to_full(program.x.value)
-        return make_result(self.name, mdp, policy_from_occupancy(x), x, mu_expert, epsilon, self.norm,
-                           status, program.problem.value, solve_time)
+        return make_result(
+            self.name,
+            mdp,
+            policy_from_occupancy(x),
+            x,
+            mu_expert,
+            epsilon,
+            self.norm,
+            status,
+            program.problem.value,
+            solve_time,
+        )

@@ -17,9 +17,26 @@ class NoAttacker(Attacker):
     def __init__(self, norm: float | str = 2):
         self.norm = parse_norm(norm)
 
-    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
         if expert_policy is None:
             raise ValueError("expert_policy: the 'none' attacker replays the expert and needs its policy")
-        return make_result(self.name, mdp, expert_policy, occupancy(mdp, expert_policy)[1], mu_expert,
-                           epsilon, self.norm, "expert", policy_return(mdp, expert_policy), 0.0)
+        return make_result(
+            self.name,
+            mdp,
+            expert_policy,
+            occupancy(mdp, expert_policy)[1],
+            mu_expert,
+            epsilon,
+            self.norm,
+            "expert",
+            policy_return(mdp, expert_policy),
+            0.0,
+        )

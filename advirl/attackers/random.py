@@ -48,8 +48,15 @@ class RandomAttacker(OccupancyAttacker):
 
     name = "random"
 
-    def __init__(self, mode: str = "max_entropy", method: str = "auto", norm: float | str = 2,
-                 solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None, dual_gtol: float = 1e-9):
+    def __init__(
+        self,
+        mode: str = "max_entropy",
+        method: str = "auto",
+        norm: float | str = 2,
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+        dual_gtol: float = 1e-9,
+    ):
         if mode not in MODES:
             raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
         if method not in METHODS:
@@ -61,16 +68,33 @@ class RandomAttacker(OccupancyAttacker):
         self.use_dual = mode == "max_entropy" and self.norm == 2.0 and method != "conic"
         self.dual_gtol = float(dual_gtol)
 
-    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
         if not self.use_dual:
             return super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
         start = time.perf_counter()
         y, model = self._solve_dual(mdp, mu_expert, epsilon)
         x = occupancy(mdp, model.policy)[1]
         entropy = model.log_partition - y @ model.features  # log Z = E[Σ γ^t yᵀφ(s_t)] + H
-        return make_result(self.name, mdp, model.policy, x, mu_expert, epsilon, self.norm, "optimal", entropy,
-                           time.perf_counter() - start)
+        return make_result(
+            self.name,
+            mdp,
+            model.policy,
+            x,
+            mu_expert,
+            epsilon,
+            self.norm,
+            "optimal",
+            entropy,
+            time.perf_counter() - start,
+        )
 
     def _solve_dual(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float) -> tuple[np.ndarray, SoftModel]:
         """Minimise ``g(y) = log Z(y) − yᵀμ̂_E + ε‖y‖_2``; return ``y*`` and the soft model there.
@@ -102,12 +126,19 @@ class RandomAttacker(OccupancyAttacker):
         # Start along the direction that pulls the uniform features towards μ̂_E.
         y0 = mu_expert - uniform.features
         try:
-            res = minimize(dual, y0 / np.linalg.norm(y0), jac=True, method="L-BFGS-B",
-                           options=dict(maxiter=20000, maxfun=40000, ftol=0.0, gtol=self.dual_gtol))
+            res = minimize(
+                dual,
+                y0 / np.linalg.norm(y0),
+                jac=True,
+                method="L-BFGS-B",
+                options=dict(maxiter=20000, maxfun=40000, ftol=0.0, gtol=self.dual_gtol),
+            )
         except _Infeasible:
             self._raise_if_infeasible(mdp, mu_expert, epsilon)
-            raise SolverError(f"the max-entropy dual certified epsilon={epsilon:g} infeasible, but the conic "
-                              "epsilon_min does not; use attacker.method=conic") from None
+            raise SolverError(
+                f"the max-entropy dual certified epsilon={epsilon:g} infeasible, but the conic "
+                "epsilon_min does not; use attacker.method=conic"
+            ) from None
         if not np.all(np.isfinite(res.x)) or np.abs(res.jac).max() > 1e-5:
             self._raise_if_infeasible(mdp, mu_expert, epsilon)
             raise SolverError(
@@ -134,4 +165,3 @@ class RandomAttacker(OccupancyAttacker):
     def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
         if self.mode == "random_objective":
             program.extra["cost"].value = rng.standard_normal(program.polytope.n_vars)
-

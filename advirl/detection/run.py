@@ -18,13 +18,13 @@ from collections.abc import Sequence
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from advirl.data import Trajectories  # noqa: E402
-from advirl.detection.scores import auroc, likelihood_score, mahalanobis_score, tpr_at_fpr  # noqa: E402
-from advirl.detection.settings import VAEConfig  # noqa: E402
-from advirl.mdp import TabularMDP  # noqa: E402
+from advirl.data import Trajectories
+from advirl.detection.scores import auroc, likelihood_score, mahalanobis_score, tpr_at_fpr
+from advirl.detection.settings import VAEConfig
+from advirl.mdp import TabularMDP
 
 DETECTORS = ("likelihood_expert", "likelihood_relearned", "mahalanobis", "vae_latent", "vae_reconstruction")
 
@@ -35,8 +35,15 @@ def check_detectors(detectors: Sequence[str]) -> None:
         raise ValueError(f"detect.detectors: unknown {unknown}; choose from {list(DETECTORS)}")
 
 
-def scores(mdp: TabularMDP, traj: Trajectories, detectors: Sequence[str], *, expert_policy: np.ndarray,
-           relearned_policy: np.ndarray, vae=None) -> dict[str, np.ndarray]:
+def scores(
+    mdp: TabularMDP,
+    traj: Trajectories,
+    detectors: Sequence[str],
+    *,
+    expert_policy: np.ndarray,
+    relearned_policy: np.ndarray,
+    vae=None,
+) -> dict[str, np.ndarray]:
     """Anomaly score of every trajectory under each requested detector."""
     check_detectors(detectors)
     out: dict[str, np.ndarray] = {}
@@ -64,8 +71,9 @@ def metrics(is_adversarial: np.ndarray, detector_scores: dict[str, np.ndarray]) 
     return out
 
 
-def embedding_figure(history: dict[str, list[float]], embeddings: np.ndarray, groups: np.ndarray,
-                     seed: int = 0) -> plt.Figure:
+def embedding_figure(
+    history: dict[str, list[float]], embeddings: np.ndarray, groups: np.ndarray, seed: int = 0
+) -> plt.Figure:
     """Loss curves, then PCA and t-SNE of the embeddings (thesis Figs 6.1–6.5).
 
     ``groups`` labels each embedding ``"expert"`` or an ε value; the expert is red and
@@ -81,15 +89,28 @@ def embedding_figure(history: dict[str, list[float]], embeddings: np.ndarray, gr
     axes[0].legend(fontsize=8)
     others = sorted({g for g in groups if g != "expert"}, key=float)
     colours = {"expert": "tab:red"} | {
-        g: plt.cm.Blues(0.35 + 0.65 * i / max(len(others) - 1, 1)) for i, g in enumerate(others)}
-    projections = [("PCA", PCA(n_components=2, random_state=seed).fit_transform(embeddings)),
-                   ("t-SNE", TSNE(n_components=2, random_state=seed, init="pca",
-                                  perplexity=min(30, len(embeddings) - 1)).fit_transform(embeddings))]
-    for ax, (title, xy) in zip(axes[1:], projections):
+        g: plt.cm.Blues(0.35 + 0.65 * i / max(len(others) - 1, 1)) for i, g in enumerate(others)
+    }
+    projections = [
+        ("PCA", PCA(n_components=2, random_state=seed).fit_transform(embeddings)),
+        (
+            "t-SNE",
+            TSNE(n_components=2, random_state=seed, init="pca", perplexity=min(30, len(embeddings) - 1)).fit_transform(
+                embeddings
+            ),
+        ),
+    ]
+    for ax, (title, xy) in zip(axes[1:], projections, strict=True):
         for g in ["expert", *others]:
             mask = groups == g
-            ax.scatter(xy[mask, 0], xy[mask, 1], s=4, color=colours[g], alpha=0.6,
-                       label="expert" if g == "expert" else f"adversarial ε={g}")
+            ax.scatter(
+                xy[mask, 0],
+                xy[mask, 1],
+                s=4,
+                color=colours[g],
+                alpha=0.6,
+                label="expert" if g == "expert" else f"adversarial ε={g}",
+            )
         ax.set(title=f"{title} of trajectory embeddings", xticks=[], yticks=[])
     axes[1].legend(fontsize=7, markerscale=3)
     return fig
@@ -104,9 +125,17 @@ def detect_point(point, detectors: Sequence[str], vae: VAEConfig, figures: bool 
         from advirl.detection.vae import fit_vae  # PyTorch only when a VAE detector is asked for
 
         fitted = fit_vae(mixed, mdp.n_states, mdp.n_actions, vae.for_world(mdp.name))
-    found = metrics(point.is_adversarial, scores(
-        mdp, mixed, detectors, expert_policy=point.demos.expert_policy, relearned_policy=point.learned.policy,
-        vae=fitted))
+    found = metrics(
+        point.is_adversarial,
+        scores(
+            mdp,
+            mixed,
+            detectors,
+            expert_policy=point.demos.expert_policy,
+            relearned_policy=point.learned.policy,
+            vae=fitted,
+        ),
+    )
     figure = None
     if figures and fitted is not None:
         groups = np.where(point.is_adversarial, f"{point.demos.attack.epsilon:g}", "expert")

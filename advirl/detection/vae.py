@@ -27,12 +27,15 @@ from advirl.detection.settings import VAEConfig
 class TrajectoryVAE(nn.Module):
     def __init__(self, n_states: int, n_actions: int, cfg: VAEConfig):
         super().__init__()
+        if cfg.latent is None:
+            raise ValueError("detect.vae.latent: unset; VAEConfig.for_world(name) fills it in")
+        latent = cfg.latent
         self.state_embed = nn.Embedding(n_states, cfg.embed)
         self.action_embed = nn.Embedding(n_actions, cfg.embed)
         self.encoder = nn.LSTM(2 * cfg.embed, cfg.hidden, num_layers=2, batch_first=True)
-        self.to_moments = nn.Linear(cfg.hidden, 2 * cfg.latent)
-        self.init_state = nn.Linear(cfg.latent, 2 * cfg.hidden)
-        self.decoder = nn.LSTMCell(cfg.latent + cfg.embed, cfg.hidden)
+        self.to_moments = nn.Linear(cfg.hidden, 2 * latent)
+        self.init_state = nn.Linear(latent, 2 * cfg.hidden)
+        self.decoder = nn.LSTMCell(latent + cfg.embed, cfg.hidden)
         self.to_logits = nn.Linear(cfg.hidden, n_actions)
 
     def encode(self, states: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -67,7 +70,7 @@ class FittedVAE:
     cfg: VAEConfig
     history: dict[str, list[float]]
 
-    def _tensors(self, traj: Trajectories):
+    def _tensors(self, traj: Trajectories) -> tuple[torch.Tensor, torch.Tensor]:
         T = traj.horizon
         return torch.as_tensor(traj.states[:, :T]), torch.as_tensor(traj.actions)
 
@@ -109,7 +112,7 @@ def fit_vae(traj: Trajectories, n_states: int, n_actions: int, cfg: VAEConfig) -
                 loss.backward()
                 optimiser.step()
                 sums += len(batch) * np.array([loss.item(), recon.mean().item(), kl.mean().item()])
-            for key, value in zip(history, sums / len(traj)):
+            for key, value in zip(history, sums / len(traj), strict=True):
                 history[key].append(float(value))
         model.eval()
         return FittedVAE(model, cfg, history)

@@ -31,10 +31,6 @@ def cliffworld(
     if not 0.0 <= fail_p <= 1.0:
         raise ValueError(f"cliffworld: fail_p must lie in [0, 1], got {fail_p}")
     layout = ["S" + "C" * (width - 2) + "G"] + ["." * width] * (height - 1)
-    actions = [
-        [(1.0 - fail_p, (drow, dcol)), (fail_p, (drow - 1, dcol))]
-        for drow in (-1, 1)
-        for dcol in (-1, 1)
-    ]
+    actions = [[(1.0 - fail_p, (drow, dcol)), (fail_p, (drow - 1, dcol))] for drow in (-1, 1) for dcol in (-1, 1)]
     rewards = {".": reward_default, "S": reward_default, "C": reward_cliff, "G": reward_goal}
     return grid_mdp(layout, actions, rewards, horizon, discount=discount, name="cliffworld")

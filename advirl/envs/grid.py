@@ -38,9 +38,7 @@ def parse_layout(layout: str | Sequence[str]) -> tuple[str, ...]:
             )
         unknown = sorted(set(row) - set(CELL_KINDS))
         if unknown:
-            raise ValueError(
-                f"layout: row {i} holds unknown characters {unknown}; allowed are {sorted(CELL_KINDS)}"
-            )
+            raise ValueError(f"layout: row {i} holds unknown characters {unknown}; allowed are {sorted(CELL_KINDS)}")
     n_start = sum(row.count("S") for row in rows)
     if n_start != 1:
         raise ValueError(f"layout: needs exactly one start cell 'S', found {n_start}")
@@ -61,7 +59,9 @@ def load_layout(spec: str) -> tuple[str, ...]:
         return parse_layout(packaged.read_text())
     path = Path(spec).expanduser()
     if not path.is_file():
-        names = sorted(p.name.removesuffix(".txt") for p in resources.files("advirl.envs").joinpath("layouts").iterdir())
+        names = sorted(
+            p.name.removesuffix(".txt") for p in resources.files("advirl.envs").joinpath("layouts").iterdir()
+        )
         raise ValueError(f"layout: {spec!r} is neither a packaged layout {names} nor a readable file")
     return parse_layout(path.read_text())
 
@@ -128,7 +128,9 @@ def grid_mdp(
         for k, (p, move) in enumerate(outcomes):
             probs[a, k], moves[a, k] = p, move
     if np.any(probs < 0) or not np.allclose(probs.sum(axis=1), 1.0):
-        raise ValueError(f"actions: outcome probabilities must be >= 0 and sum to 1 per action, got {probs.sum(axis=1)}")
+        raise ValueError(
+            f"actions: outcome probabilities must be >= 0 and sum to 1 per action, got {probs.sum(axis=1)}"
+        )
 
     target = cells[:, None, None, :] + moves[None]  # (S, A, K, 2)
     target[..., 0] = target[..., 0].clip(0, kinds.shape[0] - 1)

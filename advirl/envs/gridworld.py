@@ -47,10 +47,7 @@ def gridworld(
     if not 0.0 <= slip <= 1.0:
         raise ValueError(f"gridworld: slip must lie in [0, 1], got {slip}")
     n = len(CARDINAL_MOVES)
-    actions = [
-        [((1.0 - slip) * (k == a) + slip / n, move) for k, move in enumerate(CARDINAL_MOVES)]
-        for a in range(n)
-    ]
+    actions = [[((1.0 - slip) * (k == a) + slip / n, move) for k, move in enumerate(CARDINAL_MOVES)] for a in range(n)]
     return grid_mdp(
         load_layout(layout),
         actions,

@@ -82,14 +82,28 @@ class MaxEntIRL:
             iterations than scipy's 10 on Four Rooms.
     """
 
-    def __init__(self, optimizer: str = "lbfgs", step: str = "adam", lr: float = 0.01, l2: float = 0.0,
-                 tol: float = 1e-3, max_iter: int = 1000, weight_bound: float = 50.0, lbfgs_memory: int = 20):
+    def __init__(
+        self,
+        optimizer: str = "lbfgs",
+        step: str = "adam",
+        lr: float = 0.01,
+        l2: float = 0.0,
+        tol: float = 1e-3,
+        max_iter: int = 1000,
+        weight_bound: float = 50.0,
+        lbfgs_memory: int = 20,
+    ):
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer: must be one of {OPTIMIZERS}, got {optimizer!r}")
         if step not in STEPS:
             raise ValueError(f"step: must be one of {STEPS}, got {step!r}")
-        for key, value in [("lr", lr), ("tol", tol), ("max_iter", max_iter), ("weight_bound", weight_bound),
-                           ("lbfgs_memory", lbfgs_memory)]:
+        for key, value in [
+            ("lr", lr),
+            ("tol", tol),
+            ("max_iter", max_iter),
+            ("weight_bound", weight_bound),
+            ("lbfgs_memory", lbfgs_memory),
+        ]:
             if not value > 0:
                 raise ValueError(f"learner.{key}: must be > 0, got {value}")
         if not l2 >= 0:
@@ -123,8 +137,13 @@ class MaxEntIRL:
         gap = float(np.abs(mu_hat - model.features).max())
         grad = mu_hat - model.features - self.l2 * weights
         return LearnerResult(
-            weights=weights, reward=mdp.features @ weights, policy=model.policy, iterations=iterations,
-            gap=gap, converged=bool(self._stationary(grad, weights)), trace=trace,
+            weights=weights,
+            reward=mdp.features @ weights,
+            policy=model.policy,
+            iterations=iterations,
+            gap=gap,
+            converged=bool(self._stationary(grad, weights)),
+            trace=trace,
             seconds=time.perf_counter() - start,
         )
 
@@ -166,9 +185,17 @@ class MaxEntIRL:
 
         bounds = [(-self.weight_bound, self.weight_bound)] * mdp.n_features
         try:
-            res = minimize(negative, np.zeros(mdp.n_features), jac=True, method="L-BFGS-B", bounds=bounds,
-                           callback=record, options=dict(maxiter=self.max_iter, maxfun=2 * self.max_iter,
-                                                         ftol=0.0, gtol=0.0, maxcor=self.lbfgs_memory))
+            res = minimize(
+                negative,
+                np.zeros(mdp.n_features),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=bounds,
+                callback=record,
+                options=dict(
+                    maxiter=self.max_iter, maxfun=2 * self.max_iter, ftol=0.0, gtol=0.0, maxcor=self.lbfgs_memory
+                ),
+            )
             return res.x, int(res.nit), trace
         except _Converged:
             # The stationary point is the start (no step taken) or the trial point of the

@@ -9,7 +9,6 @@ composition already fails the sweep before any job runs, so this sweeper validat
 the first job of each batch, which still catches a misspelt key at once.
 """
 
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -27,5 +26,6 @@ class FirstJobValidatingSweeperConf(BasicSweeperConf):
     _target_: str = "hydra_plugins.advirl_sweeper.sweeper.FirstJobValidatingSweeper"
 
 
-ConfigStore.instance().store(group="hydra/sweeper", name="advirl", node=FirstJobValidatingSweeperConf,
-                             provider="advirl")
+ConfigStore.instance().store(
+    group="hydra/sweeper", name="advirl", node=FirstJobValidatingSweeperConf, provider="advirl"
+)
