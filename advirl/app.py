@@ -78,6 +78,18 @@ class Stages:
     attacker: Attacker
 
 
+def validate(cfg: DictConfig) -> dict[str, Any]:
+    """Check what needs no import beyond Hydra: mandatory values, ``_target_`` names and the
+    ranges of the top-level values. Returns the resolved config as plain containers."""
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=...")
+    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
+    check_targets(resolved, bool(cfg.trusted_targets))
+    check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
+    return resolved
+
+
 def build_stages(cfg: DictConfig) -> Stages:
     """Instantiate every stage; a bad setting raises before any work is done."""
     if "horizon" in cfg.env and not cfg.env.horizon >= 1:
@@ -95,14 +107,7 @@ def run(cfg: DictConfig) -> float | None:
     job = int(OmegaConf.select(cast(DictConfig, hc), "job.num", default=0) or 0)
     run_id: list[str] = []
     try:
-        missing = sorted(OmegaConf.missing_keys(cfg))
-        if missing:
-            raise ConfigError(
-                f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=..."
-            )
-        resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
-        check_targets(resolved, bool(cfg.trusted_targets))
-        check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
+        resolved = validate(cfg)
         uri = tracking.resolve_uri(cfg.tracking.uri, launch_dir)
         parent = sweep.parent() if sweep else None
         if parent is None:  # a sweep's callback has checked the server already

@@ -1,0 +1,46 @@
+"""Fast feedback: help and bad input are answered without importing the heavy libraries.
+
+No timings are asserted (the machine is shared); the budget is guarded by what the
+process imports, read from ``python -X importtime``. ``scripts/bench.py`` times it.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+#: Imported only once a point is computed or logged, never to answer help or a bad value.
+HEAVY = ("mlflow", "cvxpy", "matplotlib", "seaborn", "pandas", "torch", "joblib")
+
+
+def imported(tmp_path, *args):
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "advirl", *args], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120, env={**os.environ, "HYDRA_FULL_ERROR": "0"})
+    modules = {line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")}
+    messages = [line for line in proc.stderr.splitlines() if not line.startswith("import time:")]
+    return proc, {m.split(".")[0] for m in modules}, "\n".join(messages)
+
+
+@pytest.mark.parametrize("args, exit_code, message", [
+    (["--help"], 0, ""),
+    (["--cfg", "job"], 0, ""),
+    (["delt=0.2"], 1, "Could not override 'delt'"),
+    (["env=moon"], 1, "Could not find 'env/moon'"),
+    (["delta=1.5"], 1, "delta=1.5: the contamination ratio must lie in [0, 1]"),
+    (["seed=-1"], 1, "seed=-1: the seed must be a non-negative integer"),
+    (["env=grid"], 1, "env.layout: no value given"),
+])
+def test_help_and_bad_input_leave_the_heavy_libraries_unimported(tmp_path, args, exit_code, message):
+    proc, modules, stderr = imported(tmp_path, *args)
+    assert proc.returncode == exit_code, stderr
+    assert message in stderr + proc.stdout
+    assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
+    assert not (tmp_path / "mlruns").exists()
+
+
+def test_the_import_probe_sees_the_heavy_libraries_of_a_real_run(tmp_path):
+    # The same probe on a run that computes and logs a point does see them: the test above can fail.
+    proc, modules, stderr = imported(tmp_path, "n_demos=20", "evaluator.n_eval=5", "figures=false")
+    assert proc.returncode == 0, stderr
+    assert {"mlflow", "cvxpy"} <= modules
