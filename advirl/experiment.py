@@ -14,10 +14,13 @@ N, α)`` but not on ``δ``; :func:`demonstrations` computes them so a caller may
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
@@ -28,6 +31,24 @@ from advirl.planning import policy_return, soft_value_iteration
 
 if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
     from advirl.attackers import Attacker, AttackResult
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager:
+    """BLAS on one thread while a point is computed.
+
+    A multi-threaded BLAS splits its sums differently with the thread count, and the
+    learner amplifies last-bit differences (its stopping rule is a tolerance), so the same
+    config would give other numbers in a joblib worker (one thread) than in the main
+    process (all cores). One thread makes results identical everywhere, and at these
+    sizes it is also the fastest.
+    """
+    return _blas_controller().limit(limits=1, user_api="blas")
+
 
 STREAMS = ("expert", "adversary", "mixing", "evaluation")
 
@@ -53,6 +74,13 @@ def demonstrations(
     mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0
 ) -> Demonstrations:
     """Sample the expert's demonstrations, run the attack on their features, sample the adversary's."""
+    with single_threaded_blas():
+        return _demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
+
+
+def _demonstrations(
+    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float
+) -> Demonstrations:
     rngs = streams(seed)
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
@@ -92,6 +120,13 @@ def run_point(
     check_point(delta, epsilon, n_demos, expert_alpha, seed)
     if demos is None:
         demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
+    with single_threaded_blas():
+        return _learn_and_evaluate(mdp, learner, evaluator, demos, delta, seed)
+
+
+def _learn_and_evaluate(
+    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, demos: Demonstrations, delta: float, seed: int
+) -> PointResult:
     rngs = streams(seed)
     mixed, is_adv = mix(demos.expert, demos.adversary, delta, rngs["mixing"])
     mu_expert = demos.mu_expert

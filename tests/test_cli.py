@@ -15,22 +15,31 @@ HEAVY = ("mlflow", "cvxpy", "matplotlib", "seaborn", "pandas", "torch", "joblib"
 
 
 def imported(tmp_path, *args):
-    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "advirl", *args], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120, env={**os.environ, "HYDRA_FULL_ERROR": "0"})
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "advirl", *args],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "HYDRA_FULL_ERROR": "0"},
+    )
     modules = {line.rsplit("|", 1)[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")}
     messages = [line for line in proc.stderr.splitlines() if not line.startswith("import time:")]
     return proc, {m.split(".")[0] for m in modules}, "\n".join(messages)
 
 
-@pytest.mark.parametrize("args, exit_code, message", [
-    (["--help"], 0, ""),
-    (["--cfg", "job"], 0, ""),
-    (["delt=0.2"], 1, "Could not override 'delt'"),
-    (["env=moon"], 1, "Could not find 'env/moon'"),
-    (["delta=1.5"], 1, "delta=1.5: the contamination ratio must lie in [0, 1]"),
-    (["seed=-1"], 1, "seed=-1: the seed must be a non-negative integer"),
-    (["env=grid"], 1, "env.layout: no value given"),
-])
+@pytest.mark.parametrize(
+    "args, exit_code, message",
+    [
+        (["--help"], 0, ""),
+        (["--cfg", "job"], 0, ""),
+        (["delt=0.2"], 1, "Could not override 'delt'"),
+        (["env=moon"], 1, "Could not find 'env/moon'"),
+        (["delta=1.5"], 1, "delta=1.5: the contamination ratio must lie in [0, 1]"),
+        (["seed=-1"], 1, "seed=-1: the seed must be a non-negative integer"),
+        (["env=grid"], 1, "env.layout: no value given"),
+    ],
+)
 def test_help_and_bad_input_leave_the_heavy_libraries_unimported(tmp_path, args, exit_code, message):
     proc, modules, stderr = imported(tmp_path, *args)
     assert proc.returncode == exit_code, stderr
