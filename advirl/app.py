@@ -1,10 +1,12 @@
 """The Hydra app: one experiment point per job, tracked as one MLflow run.
 
-``python -m advirl [overrides]`` runs one point; ``--multirun`` sweeps on the joblib
-launcher, each job a child of the sweep's parent run. A job that raises is recorded as
-a FAILED run with the error as a tag; in a multirun the other jobs go on, in a single
-run the process exits non-zero with a one-line message (``HYDRA_FULL_ERROR=1`` shows
-the traceback).
+``python -m advirl [overrides]`` runs one point; ``--multirun`` sweeps, each job a child
+run of the sweep's parent run. The default launcher (``hydra/launcher=advirl``,
+:mod:`hydra_plugins.advirl_launcher`) hands whole blocks of points that share their
+δ-free part to each worker, which calls :func:`run_job` for each; ``hydra/launcher=joblib``
+still works, one point a job. A job that raises is recorded as a FAILED run with the error
+as a tag; in a multirun the other jobs go on, in a single run the process exits non-zero
+with a one-line message (``HYDRA_FULL_ERROR=1`` shows the traceback).
 
 Order of work in a job, cheapest first, so that a bad value costs as little as possible
 and never leaves a run behind:
@@ -12,24 +14,28 @@ and never leaves a run behind:
 1. range checks of the top-level values and of the ``_target_`` names (pure Python);
 2. the stages are built from the config (their constructors validate their settings);
 3. the point's config hash (config, world content, code), and the resume check;
-4. the point is computed;
+4. the point is computed, its δ-free part (expert data and attack) shared in memory with
+   the other points of the same block, and on disk through ``joblib.Memory``;
 5. its MLflow run is written: created with the point's start time, then params,
-   metrics, tags and artifacts in few transactions, and closed FINISHED (or FAILED,
-   with the error in the ``error`` tag). MLflow is imported only here.
+   metrics and tags in one batch, the artifacts in one upload, and closed FINISHED (or
+   FAILED, with the error in the ``error`` tag). MLflow is imported only here.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import resource
 import sys
+import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import hydra
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
 from hydra.types import RunMode
@@ -40,6 +46,7 @@ import advirl.config  # noqa: F401  (registers the schemas)
 from advirl import tracking
 from advirl.checks import check_point
 from advirl.errors import AdvirlError, ConfigError
+from advirl.memo import BoundedCache
 from advirl.provenance import code_fingerprint, code_version
 from advirl.sweep import SweepDir
 
@@ -48,7 +55,7 @@ if TYPE_CHECKING:
 
     from advirl.attackers import Attacker
     from advirl.evaluation import Evaluator
-    from advirl.experiment import PointResult
+    from advirl.experiment import Demonstrations, PointResult
     from advirl.learners import MaxEntIRL
     from advirl.mdp import TabularMDP
 
@@ -61,11 +68,101 @@ TRUSTED_PREFIX = "advirl."
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 #: Config groups whose members are stages of a point, in the order they are built.
 STAGES = ("env", "learner", "evaluator", "attacker")
+#: What ``figures`` accepts; ``true`` is read as ``full``.
+FIGURES = ("full", "compact", "false")
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
     return run(cfg)
+
+
+@dataclass(frozen=True)
+class JobContext:
+    """What a job needs from Hydra's runtime, passed explicitly so a launcher can run many
+    jobs in one process without rebuilding Hydra's per-job state.
+
+    Attributes:
+        multirun: whether the job is part of a sweep.
+        launch_dir: where the user launched from; relative paths resolve against it.
+        sweep_dir: the sweep's directory (multirun only).
+        job_num: the job's number in the sweep.
+        choices: the config-group choices (``env``, ``attacker``, …).
+    """
+
+    multirun: bool
+    launch_dir: Path
+    sweep_dir: Path | None = None
+    job_num: int = 0
+    choices: dict[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def from_hydra() -> JobContext:
+        hc = HydraConfig.get()
+        multirun = hc.mode == RunMode.MULTIRUN
+        launch_dir = Path(hc.runtime.cwd)
+        return JobContext(
+            multirun=multirun,
+            launch_dir=launch_dir,
+            sweep_dir=launch_dir / hc.sweep.dir if multirun else None,
+            job_num=int(OmegaConf.select(cast(DictConfig, hc), "job.num", default=0) or 0),
+            choices=dict(hc.runtime.choices),
+        )
+
+
+@dataclass(frozen=True)
+class JobOutcome:
+    """How a job ended: ``finished``, ``failed`` or ``skipped``, its run, value and error."""
+
+    outcome: str
+    run_id: str | None = None
+    value: float | None = None
+    error: str | None = None
+
+
+def run(cfg: DictConfig) -> float | None:
+    """Hydra's task function: run and track one point; returns ``return_deployed``
+    (``None`` if skipped or failed in a sweep)."""
+    return run_job(cfg, JobContext.from_hydra()).value
+
+
+def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
+    """Run and track one point of a sweep or a single run (see the module docstring)."""
+    sweep = SweepDir(ctx.sweep_dir) if ctx.sweep_dir is not None else None
+    run_id: list[str] = []
+    try:
+        resolved = validate(cfg)
+        uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir)
+        parent = sweep.parent() if sweep else None
+        if parent is None:  # a sweep's callback has checked the server already
+            tracking.check_reachable(uri, cfg.tracking.timeout)
+        stages, world = _built(cfg, resolved)
+        chash = tracking.config_hash(resolved, world, code_fingerprint())
+        if sweep and parent and cfg.tracking.skip_finished:
+            done = parent["finished"].get(chash)
+            if done is not None:
+                sweep.record_job(ctx.job_num, "skipped", done)
+                log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
+                return JobOutcome("skipped", done)
+        point = tracked_point(cfg, resolved, stages, uri, parent, chash, ctx, run_id)
+        if sweep:
+            sweep.record_job(ctx.job_num, "finished", run_id[0])
+        if not ctx.multirun or cfg.verbose:
+            print(summary(cfg, point, run_id[0], uri))
+        return JobOutcome("finished", run_id[0], float(point.metrics["return_deployed"]))
+    except Exception as err:
+        message = one_line(err)
+        if sweep:
+            sweep.record_job(ctx.job_num, "failed", run_id[0] if run_id else None, message)
+        if os.environ.get("HYDRA_FULL_ERROR") == "1" or not (ctx.multirun or isinstance(err, USER_ERRORS)):
+            raise
+        if not ctx.multirun:
+            print(f"advirl: error: {message}", file=sys.stderr)
+            print("advirl: set HYDRA_FULL_ERROR=1 for the traceback", file=sys.stderr)
+            raise SystemExit(1) from None
+        if cfg.get("verbose", False):
+            print(f"advirl: error in job {ctx.job_num}: {message}", file=sys.stderr)
+        return JobOutcome("failed", run_id[0] if run_id else None, error=message)
 
 
 @dataclass(frozen=True)
@@ -79,15 +176,26 @@ class Stages:
 
 
 def validate(cfg: DictConfig) -> dict[str, Any]:
-    """Check what needs no import beyond Hydra: mandatory values, ``_target_`` names and the
-    ranges of the top-level values. Returns the resolved config as plain containers."""
+    """Check what needs no import beyond Hydra: mandatory values, ``_target_`` names, the
+    ranges of the top-level values and ``figures``. Returns the resolved config as plain
+    containers."""
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=...")
     resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
     check_targets(resolved, bool(cfg.trusted_targets))
     check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
+    figure_mode(cfg.figures, multirun=False)
     return resolved
+
+
+def figure_mode(value: Any, multirun: bool) -> str:
+    """``figures`` as one of :data:`FIGURES`. A sweep keeps at least the compact picture
+    on every run, and draws the full figure on demand (``scripts/figure.py``)."""
+    mode = {"true": "full"}.get(str(value).lower(), str(value).lower())
+    if mode not in FIGURES:
+        raise ConfigError(f"figures={value}: must be one of {', '.join(FIGURES)}")
+    return "compact" if multirun else mode
 
 
 def build_stages(cfg: DictConfig) -> Stages:
@@ -98,44 +206,24 @@ def build_stages(cfg: DictConfig) -> Stages:
     return Stages(built["env"], built["learner"], built["evaluator"], built["attacker"])
 
 
-def run(cfg: DictConfig) -> float | None:
-    """Run and track one point; returns ``return_deployed`` (``None`` if skipped or failed in a sweep)."""
-    hc = HydraConfig.get()
-    multirun = hc.mode == RunMode.MULTIRUN
-    launch_dir = Path(hc.runtime.cwd)
-    sweep = SweepDir(launch_dir / hc.sweep.dir) if multirun else None
-    job = int(OmegaConf.select(cast(DictConfig, hc), "job.num", default=0) or 0)
-    run_id: list[str] = []
-    try:
-        resolved = validate(cfg)
-        uri = tracking.resolve_uri(cfg.tracking.uri, launch_dir)
-        parent = sweep.parent() if sweep else None
-        if parent is None:  # a sweep's callback has checked the server already
-            tracking.check_reachable(uri, cfg.tracking.timeout)
+# The δ-free part of the last points this process computed: a block of points that share
+# it (all δ of one world, seed, ε, attacker, N, α) builds the stages and the attack once.
+_STAGES = BoundedCache(2)
+_DEMOS = BoundedCache(2)
+
+
+def _key(resolved: dict[str, Any], keys: tuple[str, ...]) -> str:
+    return json.dumps({k: resolved.get(k) for k in keys}, sort_keys=True, default=str)
+
+
+def _built(cfg: DictConfig, resolved: dict[str, Any]) -> tuple[Stages, str]:
+    """The stages and the world's fingerprint, shared by the points of one block."""
+
+    def build() -> tuple[Stages, str]:
         stages = build_stages(cfg)
-        chash = tracking.config_hash(resolved, stages.mdp.fingerprint(), code_fingerprint())
-        if sweep and parent and cfg.tracking.skip_finished:
-            done = parent["finished"].get(chash)
-            if done is not None:
-                sweep.record_job(job, "skipped", done)
-                log.info("skipped: run %s already FINISHED with config hash %s", done, chash)
-                return None
-        point = tracked_point(cfg, resolved, stages, uri, parent, chash, job, launch_dir, run_id)
-        if sweep:
-            sweep.record_job(job, "finished", run_id[0])
-        print(summary(cfg, point, run_id[0], uri))
-        return float(point.metrics["return_deployed"])
-    except Exception as err:
-        message = one_line(err)
-        if sweep:
-            sweep.record_job(job, "failed", run_id[0] if run_id else None, message)
-        if os.environ.get("HYDRA_FULL_ERROR") == "1" or not (multirun or isinstance(err, USER_ERRORS)):
-            raise
-        print(f"advirl: error: {message}", file=sys.stderr)
-        if multirun:
-            return None
-        print("advirl: set HYDRA_FULL_ERROR=1 for the traceback", file=sys.stderr)
-        raise SystemExit(1) from None
+        return stages, stages.mdp.fingerprint()
+
+    return _STAGES.get(_key(resolved, STAGES), build)
 
 
 def tracked_point(
@@ -145,8 +233,7 @@ def tracked_point(
     uri: str,
     parent: dict[str, Any] | None,
     chash: str,
-    job: int,
-    launch_dir: Path,
+    ctx: JobContext,
     run_id: list[str],
 ) -> PointResult:
     """Compute one point, then record it as one MLflow run; the run ends FAILED, with an
@@ -154,111 +241,113 @@ def tracked_point(
     started_ms = int(time.time() * 1000)
     failure: BaseException | None = None
     timing: dict[str, float] = {}
-    try:
-        start = time.perf_counter()
-        point, cache_hit = compute(cfg, stages, launch_dir)
-        timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
-    except Exception as err:  # recorded in the run below, then raised again
-        failure = err
-
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(uri)
-    experiment = parent["experiment_id"] if parent else tracking.experiment_id(client, cfg.tracking.experiment, uri)
-    choices = HydraConfig.get().runtime.choices
-    tags = {
-        "config_hash": chash,
-        "code_version": code_version(),
-        "code_fingerprint": code_fingerprint(),
-        "hydra_job_num": str(job),
-        "env": stages.mdp.name,
-    }
-    tags |= {group: str(choices.get(group)) for group in ("attacker", "learner", "evaluator")}
-    if parent:
-        tags["mlflow.parentRunId"] = parent["run_id"]
-    name = f"{tags['env']}-{tags['attacker']}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
-    run = tracking.retry_locked(lambda: client.create_run(experiment, start_time=started_ms, tags=tags, run_name=name))
-    run_id.append(run.info.run_id)
-    try:
-        start = time.perf_counter()
-        client.log_text(run.info.run_id, OmegaConf.to_yaml(resolved), "config.yaml")
-        if failure is not None:
-            tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved))
-            raise failure
-        tracking.log_batch(
-            client,
-            run.info.run_id,
-            params=tracking.flatten(resolved),
-            metrics=point.metrics,
-            tags={"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)},
-        )
-        timing["time_logging"] = time.perf_counter() - start
-        if cfg.figures:
+    point: PointResult | None = None
+    with tempfile.TemporaryDirectory(prefix="advirl-") as artifacts:
+        try:
             start = time.perf_counter()
-            log_figures(client, run.info.run_id, point)
-            timing["time_figures"] = time.perf_counter() - start
-        if cfg.detect is not None:
-            start = time.perf_counter()
-            log_detection(cfg, client, run.info.run_id, point)
-            timing["time_detection"] = time.perf_counter() - start
+            point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir)
+            timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
+            mode = figure_mode(cfg.figures, ctx.multirun)
+            if mode != "false" and point.mdp.grid is not None:
+                start = time.perf_counter()
+                write_figures(point, Path(artifacts), full=mode == "full")
+                timing["time_figures"] = time.perf_counter() - start
+        except Exception as err:  # recorded in the run below, then raised again
+            failure = err
+        # yaml.safe_dump of the plain resolved config: OmegaConf.to_yaml would rebuild a
+        # DictConfig first (23 ms a point).
+        Path(artifacts, "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
         timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        tracking.log_batch(client, run.info.run_id, metrics=timing)
-    except BaseException as err:
-        message = one_line(err)
-        tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", message))
-        tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FAILED"))
-        raise
-    tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FINISHED"))
+
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(uri)
+        experiment = parent["experiment_id"] if parent else tracking.experiment_id(client, cfg.tracking.experiment, uri)
+        tags = {
+            "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
+            "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
+        }  # fmt: skip
+        tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator")}
+        if parent:
+            tags["mlflow.parentRunId"] = parent["run_id"]
+        name = f"{tags['env']}-{tags['attacker']}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
+        run = tracking.retry_locked(
+            lambda: client.create_run(experiment, start_time=started_ms, tags=tags, run_name=name)
+        )
+        run_id.append(run.info.run_id)
+        try:
+            if point is None:
+                message = one_line(cast(BaseException, failure))
+                tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved), tags={"error": message})
+            else:
+                tags = {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
+                tracking.log_batch(
+                    client,
+                    run.info.run_id,
+                    params=tracking.flatten(resolved),
+                    metrics=point.metrics | timing,
+                    tags=tags,
+                )
+            tracking.upload_artifacts(run.info.artifact_uri, artifacts)
+            if point is not None and cfg.detect is not None:
+                log_detection(cfg, client, run.info.run_id, point)
+        except BaseException as err:
+            message = one_line(err)
+            tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", message))
+            tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FAILED"))
+            raise
+    status = "FAILED" if point is None else "FINISHED"
+    tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status=status))
+    if point is None:
+        raise cast(BaseException, failure)
     return point
 
 
-def compute(cfg: DictConfig, stages: Stages, launch_dir: Path) -> tuple[PointResult, bool]:
-    """Run the point on the built stages; the δ-free part comes from the cache when enabled."""
-    from advirl.cache import cached_demonstrations
+def compute(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path) -> tuple[PointResult, bool]:
+    """Run the point on the built stages; the δ-free part comes from memory, or from the
+    disk cache when enabled, if it was computed before."""
     from advirl.experiment import demonstrations, run_point
 
     args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, cfg.seed, cfg.expert.alpha)
-    cache_hit = False
-    if cfg.cache.enabled:
+    key = _key(resolved, (*STAGES, "epsilon", "n_demos", "seed", "expert"))
+    cache_hit = key in _DEMOS
+
+    def load() -> Demonstrations:
+        nonlocal cache_hit
+        if not cfg.cache.enabled:
+            return demonstrations(*args)
+        from advirl.cache import cached_demonstrations
+
         cached = cached_demonstrations(launch_dir / cfg.cache.dir)
         cache_hit = bool(cached.check_call_in_cache(*args))
-        demos = cached(*args)
-    else:
-        demos = demonstrations(*args)
+        return cast("Demonstrations", cached(*args))
+
+    demos = _DEMOS.get(key, load)
     point = run_point(
-        stages.mdp,
-        stages.attacker,
-        stages.learner,
-        stages.evaluator,
-        delta=cfg.delta,
-        epsilon=cfg.epsilon,
-        n_demos=cfg.n_demos,
-        seed=cfg.seed,
-        expert_alpha=cfg.expert.alpha,
-        demos=demos,
-    )
+        stages.mdp, stages.attacker, stages.learner, stages.evaluator, delta=cfg.delta, epsilon=cfg.epsilon,
+        n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha, demos=demos,
+    )  # fmt: skip
     return point, cache_hit
 
 
-def log_figures(client: MlflowClient, run_id: str, point: PointResult) -> None:
-    if point.mdp.grid is None:
-        return
-    import matplotlib.pyplot as plt
+def write_figures(point: PointResult, folder: Path, full: bool) -> None:
+    """``figures/compact.png`` and ``figures/point.npz`` always, ``figures/point.png`` when ``full``."""
+    from matplotlib.image import imsave
 
-    from advirl.plots import point_figure
+    from advirl.snapshot import PointArrays, compact_image
 
-    fig = point_figure(
-        point.mdp,
-        point.learned.reward,
-        {
-            "expert": point.demos.expert_policy,
-            "adversary": point.demos.attack.policy,
-            "deployed": point.deployed_policy,
-        },
-        point.learned.trace,
-    )
-    client.log_figure(run_id, fig, "figures/point.png")
-    plt.close(fig)
+    arrays = PointArrays.of(point)
+    (folder / "figures").mkdir()
+    arrays.save(folder / "figures" / "point.npz")
+    imsave(folder / "figures" / "compact.png", compact_image(arrays))
+    if full:
+        import matplotlib.pyplot as plt
+
+        from advirl.plots import point_figure
+
+        fig = point_figure(arrays)
+        fig.savefig(folder / "figures" / "point.png", dpi=100)
+        plt.close(fig)
 
 
 def log_detection(cfg: DictConfig, client: MlflowClient, run_id: str, point: PointResult) -> None:
@@ -272,7 +361,9 @@ def log_detection(cfg: DictConfig, client: MlflowClient, run_id: str, point: Poi
         tracking.log_batch(client, run_id, tags={"detection": "skipped: needs 0 < delta < 1"})
         return
     vae = VAEConfig(**OmegaConf.to_container(cfg.detect.vae))  # type: ignore[arg-type]
-    found, figure = detect_point(point, list(cfg.detect.detectors), vae, figures=bool(cfg.figures))
+    found, figure = detect_point(
+        point, list(cfg.detect.detectors), vae, figures=figure_mode(cfg.figures, False) != "false"
+    )
     tracking.log_batch(client, run_id, metrics=found)
     if figure is not None:
         client.log_figure(run_id, figure, "figures/detection.png")

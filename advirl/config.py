@@ -131,7 +131,8 @@ class Config:
     seed: int = 0
     n_demos: int = 1000
     expert: ExpertConf = field(default_factory=ExpertConf)
-    figures: bool = True
+    figures: str = "full"  # full | compact | false; a sweep logs at least the compact picture
+    verbose: bool = False  # in a sweep, print each point's summary and errors as they happen
     trusted_targets: bool = False
     cache: CacheConf = field(default_factory=CacheConf)
     tracking: TrackingConf = field(default_factory=TrackingConf)

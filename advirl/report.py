@@ -20,10 +20,13 @@ soft policy):
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # no bar per downloaded config
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -148,7 +151,9 @@ def figure_worlds(df: pd.DataFrame, out: Path) -> Path:
     for ax, env in zip(axes[0], envs, strict=True):
         artifact = df[df.env == env].artifact_uri.iloc[0] + "/config.yaml"
         config = yaml.safe_load(mlflow.artifacts.load_text(artifact))
-        draw_world(ax, instantiate(config["env"], _convert_="all"), title=env)
+        grid = instantiate(config["env"], _convert_="all").grid
+        if grid is not None:
+            draw_world(ax, grid, title=env)
     path = out / "fig5_1_worlds.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

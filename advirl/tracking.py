@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 SQLITE = "sqlite:///"
 #: Config keys that do not change a point's numbers, left out of its hash.
-UNHASHED_KEYS = ("tracking", "cache", "figures")
+UNHASHED_KEYS = ("tracking", "cache", "figures", "verbose")
 T = TypeVar("T")
 
 
@@ -138,6 +138,14 @@ def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
         token = page.token
         if not token:
             return found
+
+
+def upload_artifacts(artifact_uri: str, folder: str | Path) -> None:
+    """Upload a folder's files to a run's artifact location, given the run's
+    ``artifact_uri`` (``client.log_artifacts`` would first query the store for it)."""
+    from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+    get_artifact_repository(artifact_uri).log_artifacts(str(folder))
 
 
 def log_batch(

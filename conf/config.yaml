@@ -5,7 +5,7 @@ defaults:
   - attacker: qclp
   - learner: maxent
   - evaluator: default
-  - override hydra/launcher: joblib
+  - override hydra/launcher: advirl  # joblib, handing each worker all δ of one δ-free point (hydra_plugins/advirl_launcher)
   - override hydra/sweeper: advirl   # the basic sweeper, composing each job once (hydra_plugins/advirl_sweeper)
   - _self_
 
@@ -15,7 +15,9 @@ seed: 0
 n_demos: 1000
 expert:
   alpha: 1.0        # soft value iteration temperature of the expert
-figures: true       # per-run figures; turn off for very large sweeps
+figures: full       # full: annotated figure + compact picture + arrays (single runs); compact: picture + arrays
+                    # (every run of a sweep gets at least this; scripts/figure.py RUN_ID draws the full one); false
+verbose: false      # in a sweep, print every point's summary (a single run always does)
 trusted_targets: false  # allow _target_ outside the advirl package (runs that code)
 
 cache:

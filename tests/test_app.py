@@ -131,14 +131,17 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
     for tag in ["config_hash", "code_version", "code_fingerprint", "hydra_job_num"]:
         assert tag in run.data.tags
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
-    assert artifacts == {"figures/point.png"}
+    assert artifacts == {"figures/point.png", "figures/compact.png", "figures/point.npz"}
     assert (tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts" / "config.yaml").is_file()
 
 
 @pytest.mark.slow
 def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_path):
     # epsilon=0.001 is below epsilon_min: those two jobs fail, the other two finish.
-    advirl(tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2")
+    proc = advirl(tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2")
+    # Not a terminal: progress lines, then the summary table, and no per-point summaries.
+    assert "advirl sweep: 4/4 points (100%): 2 finished, 2 failed, 0 skipped" in proc.stdout
+    assert "advirl sweep: 4 points in" in proc.stdout and "return_deployed" not in proc.stdout
     all_runs = runs(tmp_path)
     parents = [r for r in all_runs if r.data.tags.get("advirl.sweep") == "true"]
     children = [r for r in all_runs if "mlflow.parentRunId" in r.data.tags]
@@ -151,10 +154,16 @@ def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_
     assert sorted(r.data.params["delta"] for r in finished) == ["0.0", "0.2"]
     for r in finished:
         assert {"return_deployed", "return_relearned"} <= set(r.data.metrics)
-        assert len(mlflow.MlflowClient().list_artifacts(r.info.run_id, "figures")) == 1
+        figures = {a.path for a in mlflow.MlflowClient().list_artifacts(r.info.run_id, "figures")}
+        assert figures == {"figures/compact.png", "figures/point.npz"}  # a sweep keeps the compact picture
     parent = parents[0]
     assert parent.data.metrics["n_finished"] == 2 and parent.data.metrics["n_failed"] == 2
     assert parent.info.status == "FAILED"
+    # The full figure on demand, from a sweep run's arrays.
+    script = Path(__file__).resolve().parents[1] / "scripts" / "figure.py"
+    subprocess.run([sys.executable, str(script), finished[0].info.run_id], cwd=tmp_path, check=True, timeout=300)
+    figures = {a.path: a.file_size for a in mlflow.MlflowClient().list_artifacts(finished[0].info.run_id, "figures")}
+    assert figures["figures/point.png"] > 10_000
 
 
 @pytest.mark.slow

@@ -153,25 +153,22 @@ def test_failed_points_are_retried_on_resume(tmp_path):
 
 
 @pytest.mark.slow
-def test_metrics_do_not_depend_on_the_number_of_workers(tmp_path):
+def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
     grid = ["seed=0,1", "delta=0,0.3", "epsilon=1,2.5"]
-    advirl(
-        tmp_path,
-        "--multirun",
-        *FAST,
-        *grid,
-        "hydra.launcher.n_jobs=1",
-        "tracking.experiment=one",
-        "cache.enabled=false",
-    )
-    advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=2", "tracking.experiment=two")
+    variants = {
+        "one": ["hydra.launcher.n_jobs=1", "cache.enabled=false"],
+        "two": ["hydra.launcher.n_jobs=2"],
+        "single_point_tasks": ["hydra.launcher.points_per_task=1", "cache.enabled=false"],
+        "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],  # Hydra's own: a job a point
+    }
+    for name, extra in variants.items():
+        advirl(tmp_path, "--multirun", *FAST, *grid, *extra, f"tracking.experiment={name}")
 
     def by_point(experiment):
         children = [r for r in runs(tmp_path, experiment) if "mlflow.parentRunId" in r.data.tags]
-        return {
-            (r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r) for r in children
-        }
+        return {(r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r)
+                for r in children}  # fmt: skip
 
-    one, two = by_point("one"), by_point("two")
-    assert len(one) == 8 and one == two
-    assert not TIMING & set(next(iter(one.values())))
+    found = {name: by_point(name) for name in variants}
+    assert len(found["one"]) == 8 and all(v == found["one"] for v in found.values())
+    assert not TIMING & set(next(iter(found["one"].values())))

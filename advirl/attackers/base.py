@@ -13,6 +13,7 @@ import numpy as np
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
+from advirl.memo import BoundedCache
 from advirl.planning import feature_expectation, policy_return
 
 
@@ -160,22 +161,12 @@ class OccupancyProgram:
 
 
 # Compiled programs, per process: a sweep re-solves each (world, program) with new parameters.
-_PROGRAMS: dict[tuple, OccupancyProgram] = {}
-_POLYTOPES: dict[str, FlowPolytope] = {}
-_MAX_CACHED = 8
-
-
-def _cached(store: dict, key, build):
-    """``store[key]``, built on a miss; the oldest entry goes once ``_MAX_CACHED`` are held."""
-    if key not in store:
-        if len(store) >= _MAX_CACHED:
-            store.pop(next(iter(store)))
-        store[key] = build()
-    return store[key]
+_PROGRAMS = BoundedCache(8)
+_POLYTOPES = BoundedCache(8)
 
 
 def polytope(mdp: TabularMDP) -> FlowPolytope:
-    return _cached(_POLYTOPES, mdp.fingerprint(), lambda: FlowPolytope(mdp))
+    return _POLYTOPES.get(mdp.fingerprint(), lambda: FlowPolytope(mdp))
 
 
 class OccupancyAttacker(Attacker):
@@ -224,7 +215,7 @@ class OccupancyAttacker(Attacker):
             constraints = [poly.A @ x == poly.b, cp.norm(poly.F @ x - mu, cvxpy_norm(self.norm)) <= eps]
             return OccupancyProgram(poly, x, mu, eps, cp.Problem(objective, constraints), extra)
 
-        return _cached(_PROGRAMS, (mdp.fingerprint(), *self._cache_key()), build)
+        return _PROGRAMS.get((mdp.fingerprint(), *self._cache_key()), build)
 
     def _solve(self, problem: cp.Problem) -> tuple[str, float]:
         start = time.perf_counter()

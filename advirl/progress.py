@@ -1,0 +1,68 @@
+"""What a person sees while a sweep runs: one progress display, then a short summary.
+
+On a terminal, a tqdm bar that updates in place (points done, failed and skipped, the
+rate and an ETA). Elsewhere (CI, log files), one line every 5% of the points.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from typing import IO
+
+#: Without a terminal, print a line each time another 1/LINES of the points is done (every 5%).
+LINES = 20
+
+
+class SweepProgress:
+    """Counts outcomes (``finished``, ``failed``, ``skipped``) of ``total`` points as they end."""
+
+    def __init__(self, total: int, workers: int, stream: IO[str] | None = None, tty: bool | None = None):
+        self.total, self.workers = total, workers
+        self.stream = stream or sys.stdout
+        self.counts: Counter[str] = Counter()
+        self.start = time.perf_counter()
+        self._lines = 0  # lines printed so far, without a terminal
+        is_tty = self.stream.isatty() if tty is None else tty
+        self._bar = None
+        if is_tty:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, file=self.stream, unit="pt", dynamic_ncols=True, desc="advirl sweep")
+
+    @property
+    def done(self) -> int:
+        return sum(self.counts.values())
+
+    def _status(self) -> str:
+        return ", ".join(f"{self.counts[k]} {k}" for k in ("finished", "failed", "skipped"))
+
+    def update(self, outcome: str) -> None:
+        self.counts[outcome] += 1
+        if self._bar is not None:
+            self._bar.set_postfix_str(self._status(), refresh=False)
+            self._bar.update(1)
+        elif self.done * LINES >= (self._lines + 1) * self.total:
+            elapsed = time.perf_counter() - self.start
+            rate = self.done / elapsed if elapsed > 0 else float("inf")
+            eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+            print(f"advirl sweep: {self.done}/{self.total} points ({self.done / self.total:.0%}): {self._status()}; "
+                  f"{rate:.1f} points/s, ETA {eta:.0f} s", file=self.stream, flush=True)  # fmt: skip
+            self._lines = self.done * LINES // self.total
+
+    def close(self) -> str:
+        """Stop the display and print (and return) the summary table."""
+        if self._bar is not None:
+            self._bar.close()
+        elapsed = time.perf_counter() - self.start
+        rate = self.done / elapsed if elapsed > 0 else float("nan")
+        lines = [
+            f"advirl sweep: {self.done} points in {elapsed:.1f} s ({rate:.1f} points/s, {self.workers} workers)",
+            *(f"  {k:<9} {self.counts[k]:>7}" for k in ("finished", "failed", "skipped")),
+        ]
+        if self.counts["failed"]:
+            lines.append("  the failed points' messages are in their runs' `error` tag")
+        table = "\n".join(lines)
+        print(table, file=self.stream, flush=True)
+        return table

@@ -1,0 +1,184 @@
+"""Blocks of sweep points: the unit of work a launcher hands to a worker process.
+
+A Hydra sweep is a list of jobs, each a list of overrides, one point each. Two costs
+dominate a naive sweep, and neither is mathematics:
+
+* **Composition.** Hydra composes every job from scratch (~70 ms). Jobs that differ only
+  in plain values (``delta=0.1``, ``seed=3``, ``env.horizon=20``) differ from each other
+  exactly by those overrides, so :class:`Composer` composes once per *signature* (the
+  job's other overrides: config-group choices, ``+``/``~`` edits and ``hydra.*`` keys,
+  plus the set of plain keys) and derives each job by applying its plain overrides with
+  Hydra's own override code. ``tests/test_tasks.py`` checks the derived configs against
+  Hydra's full composition.
+* **The δ-free part.** The expert data and the attack depend on everything but δ.
+  :func:`group_jobs` puts the jobs that differ only in ``delta`` into one :class:`Task`,
+  which one process runs in turn, so the attack is solved once per task and kept in
+  memory (:mod:`advirl.app`).
+
+Each job stays one point and one MLflow run, with its own number and overrides.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+from hydra._internal.config_loader_impl import ConfigLoaderImpl
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import Override, OverrideType
+from omegaconf import DictConfig, open_dict, read_write
+
+#: The plain key whose values share a task: everything else in a task's jobs is equal.
+BLOCK_KEY = "delta"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One point of the sweep: its Hydra job number and its overrides."""
+
+    num: int
+    overrides: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Signature:
+    """What a task's jobs share: the structural overrides, and which plain keys they set."""
+
+    structural: tuple[str, ...]
+    plain_keys: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Jobs of one signature that a worker runs in turn (see the module docstring)."""
+
+    signature: Signature
+    jobs: tuple[Job, ...]
+
+
+@cache
+def _parse(override: str) -> Override:
+    return OverridesParser.create().parse_override(override)
+
+
+class OverrideSplitter:
+    """Tells plain value overrides (``key=value`` on a key that is not a config group)
+    from structural ones, asking the config repository once per key."""
+
+    def __init__(self, config_loader: Any):
+        self._loader = config_loader
+        self._groups: dict[str, bool] = {}
+
+    def is_plain(self, override: str) -> bool:
+        parsed = _parse(override)
+        if parsed.is_hydra_override() or parsed.type != OverrideType.CHANGE or parsed.package is not None:
+            return False
+        key = parsed.key_or_group
+        if key not in self._groups:
+            self._groups[key] = self._loader.repository.group_exists(key.replace(".", "/"))
+        return not self._groups[key]
+
+    def signature(self, overrides: Sequence[str]) -> Signature:
+        return Signature(
+            structural=tuple(o for o in overrides if not self.is_plain(o)),
+            plain_keys=tuple(_parse(o).key_or_group for o in overrides if self.is_plain(o)),
+        )
+
+
+def group_jobs(
+    job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
+    points_per_task: int | None = None,
+) -> list[Task]:  # fmt: skip
+    """Group jobs that differ only in ``delta`` into tasks, in the order of their first job;
+    ``points_per_task`` caps a task's size (a cluster may want smaller ones)."""
+    if points_per_task is not None and points_per_task < 1:
+        raise ValueError(f"points_per_task: must be >= 1 or null, got {points_per_task}")
+    blocks: dict[tuple[Signature, tuple[str, ...]], list[Job]] = {}
+    for i, overrides in enumerate(job_overrides):
+        rest = tuple(o for o in overrides if not (splitter.is_plain(o) and _parse(o).key_or_group == BLOCK_KEY))
+        blocks.setdefault((splitter.signature(overrides), rest), []).append(Job(initial_job_idx + i, tuple(overrides)))
+    size = points_per_task or max(len(jobs) for jobs in blocks.values())
+    return [
+        Task(signature, tuple(jobs[i : i + size]))
+        for (signature, _), jobs in blocks.items()
+        for i in range(0, len(jobs), size)
+    ]
+
+
+class Composer:
+    """Composes each signature once (in this process) and derives its jobs' configs from it.
+
+    Derivation applies the job's plain overrides, in place, to the signature's task
+    config with ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's
+    composition itself ends with; jobs of one signature set the same keys, so each job
+    overwrites all that the previous one set. The returned config is therefore only valid
+    until the next :meth:`job_config` call of the same signature.
+    """
+
+    def __init__(self, config_loader: Any, master_config: DictConfig):
+        self._loader = config_loader
+        self._master = master_config
+        self._splitter = OverrideSplitter(config_loader)
+        self._composed: dict[Signature, tuple[DictConfig, dict[str, Any]]] = {}
+
+    def composed(self, signature: Signature) -> tuple[DictConfig, dict[str, Any]]:
+        """The task config (no ``hydra`` node) and the group choices of a signature."""
+        if signature not in self._composed:
+            full = self._loader.load_sweep_config(self._master, list(signature.structural))
+            choices = dict(full.hydra.runtime.choices)
+            task_cfg = copy.deepcopy(full)
+            with read_write(task_cfg), open_dict(task_cfg):
+                del task_cfg["hydra"]
+            self._composed[signature] = (task_cfg, choices)
+        return self._composed[signature]
+
+    def job_config(self, signature: Signature, job: Job) -> tuple[DictConfig, dict[str, Any]]:
+        task_cfg, choices = self.composed(signature)
+        plain = [_parse(o) for o in job.overrides if self._splitter.is_plain(o)]
+        ConfigLoaderImpl._apply_overrides_to_config(plain, task_cfg)
+        return task_cfg, choices
+
+
+# One composer per sweep in each worker: it keeps the signatures it composed.
+_COMPOSERS: dict[str, Composer] = {}
+
+
+def run_task(
+    task: Task, master_config: DictConfig, config_loader: Any, launch_dir: str, sweep_dir: str,
+    singleton_state: dict[Any, Any] | None = None,
+) -> list[tuple[int, Any]]:  # fmt: skip
+    """Run a task's jobs in turn in this process; returns ``(job number, JobOutcome)`` pairs.
+
+    A job whose config cannot be derived is recorded as failed, like any other failure,
+    and the task goes on.
+    """
+    from pathlib import Path
+
+    from hydra.core.singleton import Singleton
+    from hydra.core.utils import setup_globals
+
+    from advirl.app import JobContext, JobOutcome, one_line, run_job
+    from advirl.sweep import SweepDir
+
+    if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
+        setup_globals()
+        Singleton.set_state(singleton_state)
+    composer = _COMPOSERS.get(sweep_dir)
+    if composer is None:
+        _COMPOSERS.clear()
+        composer = _COMPOSERS[sweep_dir] = Composer(config_loader, master_config)
+    results = []
+    for job in task.jobs:
+        try:
+            cfg, choices = composer.job_config(task.signature, job)
+        except Exception as err:  # a bad override value: this job fails, the others go on
+            message = one_line(err)
+            SweepDir(sweep_dir).record_job(job.num, "failed", None, message)
+            results.append((job.num, JobOutcome("failed", error=message)))
+            continue
+        ctx = JobContext(True, Path(launch_dir), Path(sweep_dir), job.num, choices)
+        results.append((job.num, run_job(cfg, ctx)))
+    return results

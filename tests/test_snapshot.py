@@ -1,0 +1,64 @@
+"""The arrays behind a point's figures, their npz file, and the compact picture drawn from them."""
+
+import numpy as np
+import pytest
+
+from advirl.attackers import QCLPAttacker
+from advirl.envs import cliffworld, fourrooms
+from advirl.evaluation import Evaluator
+from advirl.experiment import run_point
+from advirl.learners import MaxEntIRL
+from advirl.planning import occupancy
+from advirl.snapshot import CELL_PIXELS, GAP, KIND_COLOURS, VISITED, PointArrays, compact_image
+
+
+@pytest.fixture(scope="module")
+def point():
+    mdp = cliffworld()
+    return run_point(mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=10), delta=0.2, epsilon=2.0, n_demos=100,
+                     seed=0)  # fmt: skip
+
+
+def test_arrays_hold_the_points_visits_and_round_trip_through_npz(point, tmp_path):
+    arrays = PointArrays.of(point)
+    # Expected visits sum to the horizon (one state per step), and match the occupancy.
+    for name in VISITED:
+        assert arrays.visits[name].sum() == pytest.approx(point.mdp.horizon)
+    np.testing.assert_allclose(arrays.visits["deployed"], occupancy(point.mdp, point.deployed_policy)[0].sum(0))
+    arrays.save(tmp_path / "p.npz")
+    back = PointArrays.load(tmp_path / "p.npz")
+    assert back.name == "cliffworld" and back.grid.layout == point.mdp.grid.layout
+    np.testing.assert_array_equal(back.grid.cells, point.mdp.grid.cells)
+    for name in VISITED:
+        np.testing.assert_array_equal(back.visits[name], arrays.visits[name])
+    np.testing.assert_array_equal(back.learned_reward, point.learned.reward)
+    np.testing.assert_array_equal(back.trace, np.asarray(point.learned.trace))
+
+
+def _rgb(colour):
+    return [int(colour[i : i + 2], 16) for i in (1, 3, 5)]
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms])
+def test_compact_picture_shows_six_panels_cell_by_cell(make):
+    mdp = make()
+    uniform = np.full(mdp.n_states, 1.0)
+    arrays = PointArrays(mdp.name, mdp.grid, mdp.reward, -mdp.reward, {k: uniform * (i + 1) for i, k in
+                         enumerate(VISITED)}, np.zeros(3))  # fmt: skip
+    image = compact_image(arrays)
+    rows, cols = mdp.grid.shape
+    scale = -(-CELL_PIXELS // max(rows, cols))
+    assert image.shape == (rows * scale, 6 * cols * scale + 5 * GAP, 3) and image.dtype == np.uint8
+
+    def cell(panel, r, c):
+        return list(image[r * scale + scale // 2, panel * (cols * scale + GAP) + c * scale + scale // 2])
+
+    start = tuple(mdp.grid.cells[np.argmax(mdp.initial)])
+    goal_state = int(np.flatnonzero([mdp.grid.layout[r][c] == "G" for r, c in mdp.grid.cells])[0])
+    goal = tuple(mdp.grid.cells[goal_state])
+    assert cell(0, *start) == _rgb(KIND_COLOURS["S"]) and cell(0, *goal) == _rgb(KIND_COLOURS["G"])
+    # The goal has the largest true reward: the reddest cell of panel 1, the bluest of panel 2 (r̂ = −r).
+    red, blue = cell(1, *goal), cell(2, *goal)
+    assert red[0] > red[2] and blue[2] > blue[0]
+    # Visits: the deployed panel (the largest values) is the brightest.
+    assert sum(cell(5, *start)) > sum(cell(3, *start))

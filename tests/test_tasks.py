@@ -1,0 +1,86 @@
+"""Blocks of points: derived configs equal Hydra's, grouping by the δ-free part, the progress display."""
+
+import io
+import itertools
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf, open_dict, read_write
+
+from advirl.app import CONF_DIR
+from advirl.progress import SweepProgress
+from advirl.tasks import Composer, OverrideSplitter, group_jobs
+
+
+@pytest.fixture(scope="module")
+def hydra_env():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        master = compose("config", overrides=["+experiment=thesis_cliffworld"], return_hydra_config=True)
+        yield master, GlobalHydra.instance().config_loader()
+
+
+def _full(loader, master, overrides):
+    """Hydra's own composition of one job, as the joblib launcher does it, without the hydra node."""
+    cfg = loader.load_sweep_config(master, list(overrides))
+    choices = dict(cfg.hydra.runtime.choices)
+    with read_write(cfg), open_dict(cfg):
+        del cfg["hydra"]
+    return OmegaConf.to_container(cfg, resolve=True), choices
+
+
+JOBS = [
+    [f"delta={d}", f"epsilon={e}", f"attacker={a}", f"seed={s}", f"env.horizon={h}"]
+    for d, e, a, s, h in itertools.product([0, 0.25], [1.0, 5], ["qclp", "random"], [0, 7], [10, 6])
+] + [["delta=0.5", "+attacker.solver_options.max_iter=50", "evaluator.n_eval=3"], ["delta=0.1", "env=fourrooms"]]
+
+
+def test_derived_configs_equal_hydras_full_composition(hydra_env):
+    master, loader = hydra_env
+    splitter = OverrideSplitter(loader)
+    tasks = group_jobs(JOBS, 0, splitter)
+    composer = Composer(loader, master)
+    checked = 0
+    for task in tasks:
+        for job in task.jobs:
+            derived, choices = composer.job_config(task.signature, job)
+            expected, expected_choices = _full(loader, master, job.overrides)
+            assert OmegaConf.to_container(derived, resolve=True) == expected, job.overrides
+            assert choices == expected_choices
+            checked += 1
+    assert checked == len(JOBS)
+    # Four signatures: the two attackers, the +solver_options edit, and env=fourrooms.
+    assert len({t.signature for t in tasks}) == 4
+
+
+def test_jobs_that_differ_only_in_delta_share_a_task(hydra_env):
+    _, loader = hydra_env
+    jobs = [[f"delta={d}", f"seed={s}", f"epsilon={e}"] for s in range(3) for e in (1, 5) for d in (0, 0.1, 0.2)]
+    tasks = group_jobs(jobs, 10, OverrideSplitter(loader))
+    assert len(tasks) == 6 and all(len(t.jobs) == 3 for t in tasks)
+    for task in tasks:
+        rest = {tuple(o for o in j.overrides if not o.startswith("delta=")) for j in task.jobs}
+        assert len(rest) == 1
+    assert sorted(j.num for t in tasks for j in t.jobs) == list(range(10, 28))
+    small = group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=2)
+    assert sorted(len(t.jobs) for t in small) == [1] * 6 + [2] * 6
+    with pytest.raises(ValueError, match="points_per_task"):
+        group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=0)
+
+
+def test_progress_without_a_terminal_prints_a_line_every_five_percent():
+    out = io.StringIO()
+    progress = SweepProgress(40, workers=2, stream=out, tty=False)
+    for i in range(40):
+        progress.update(["finished", "failed", "skipped", "finished"][i % 4])
+    table = progress.close()
+    lines = out.getvalue().splitlines()
+    ticks = [line for line in lines if line.startswith("advirl sweep: ") and "/40 points" in line]
+    assert [int(line.split()[2].split("/")[0]) for line in ticks] == list(range(2, 41, 2))
+    assert "20 finished, 10 failed, 10 skipped" in ticks[-1]
+    assert table in out.getvalue() and "40 points in" in table
+    assert [line.split() for line in table.splitlines()[1:4]] == [
+        ["finished", "20"],
+        ["failed", "10"],
+        ["skipped", "10"],
+    ]
