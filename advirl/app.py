@@ -242,6 +242,8 @@ def tracked_point(
     failure: BaseException | None = None
     timing: dict[str, float] = {}
     point: PointResult | None = None
+    if not ctx.multirun and (age := process_age()) is not None:
+        timing["time_startup"] = age
     with tempfile.TemporaryDirectory(prefix="advirl-") as artifacts:
         try:
             start = time.perf_counter()
@@ -301,6 +303,17 @@ def tracked_point(
     if point is None:
         raise cast(BaseException, failure)
     return point
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (Linux ``/proc``, 10 ms resolution), else ``None``:
+    how long imports, composition and validation took before the point's work began."""
+    try:
+        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
 def compute(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path) -> tuple[PointResult, bool]:

@@ -2,15 +2,18 @@
 
     python scripts/bench.py            # full: Four Rooms T=50 attack, both learners, both worlds
     python scripts/bench.py --quick    # a short version (CI smoke test: checks agreement only)
-    python scripts/bench.py --sweep    # also the end-to-end thesis grids (about half an hour)
+    python scripts/bench.py --sweep    # also the end-to-end thesis grids
+    python scripts/bench.py --sweep --only-sweep --sweep-dir grids   # the grids alone, runs kept
 
 (a) learner: L-BFGS vs thesis Algorithm 1 with Adam (lr 0.01), both to ‖μ̂ − μ‖∞ ≤ 1e-3.
 (b) attack: the compiled, pruned, parametric QCLP vs a naive cvxpy build (one flow
     constraint per (t, s), no pruning, default Clarabel, rebuilt per solve).
 (c) baseline: the max-entropy random baseline by its L-BFGS dual vs the exponential-cone
     program in cvxpy.
-(d) sweep: wall time of a preset grid on 2 cores, with the per-job breakdown from MLflow.
+(d) sweep: wall time of a preset grid on 2 cores, with the per-point breakdown from MLflow
+    and the framework overhead per point.
 (e) memory: peak resident memory per worker, from the sweep's runs.
+(f) cli: wall time of help and bad input (median of 5), and a single run's start-up.
 
 Writes ``docs/bench/<name>.json``. Every comparison checks that both sides agree and
 prints the check; the exit status is non-zero if any check fails.
@@ -176,41 +179,78 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
     return rows
 
 
-def bench_sweep(preset: str) -> list[dict]:
-    """Run a preset grid in a scratch directory; read the per-job breakdown back from MLflow."""
+def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
+    """Run a preset grid end to end (the end-of-sweep report included) in ``folder`` (a
+    scratch directory by default), and read the per-point breakdown back from MLflow.
+
+    A run's duration (end − start) is its point, its figures and its logging; the
+    framework overhead per point is the core-seconds the sweep used per point minus the
+    point's own maths (``time_point``, the attack included, counted once per block).
+    """
     import mlflow
 
     with tempfile.TemporaryDirectory() as tmp:
+        where = folder or Path(tmp)
+        where.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
-        proc = subprocess.run(
-            [sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"],
-            cwd=tmp,
-            capture_output=True,
-            text=True,
-        )
+        proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"], cwd=where,
+                              capture_output=True, text=True)  # fmt: skip
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr[-2000:])
-        mlflow.set_tracking_uri(f"sqlite:///{tmp}/mlruns/mlflow.db")
+        mlflow.set_tracking_uri(f"sqlite:///{where}/mlruns/mlflow.db")
         df = mlflow.search_runs(experiment_names=[preset])
         jobs = df[df["tags.mlflow.parentRunId"].notna()]
         duration = (jobs.end_time - jobs.start_time).dt.total_seconds()
+        point, figures = jobs["metrics.time_point"], jobs["metrics.time_figures"]
+        workers = 2
         row = dict(
-            bench="sweep",
-            preset=preset,
-            jobs=len(jobs),
-            wall_s=wall,
-            finished=int((jobs.status == "FINISHED").sum()),
-            median_job_s=float(duration.median()),
-            median_point_s=float(jobs["metrics.time_point"].median()),
-            median_logging_s=float(jobs["metrics.time_logging"].median()),
-            median_figures_s=float(jobs["metrics.time_figures"].median()),
+            bench="sweep", preset=preset, jobs=len(jobs), wall_s=wall, finished=int((jobs.status == "FINISHED").sum()),
+            points_per_s=len(jobs) / wall,
+            core_s_per_point=workers * wall / len(jobs),
+            overhead_s_per_point=(workers * wall - point.sum()) / len(jobs),
+            median_job_s=float(duration.median()), median_point_s=float(point.median()),
+            mean_point_s=float(point.mean()), median_learner_s=float(jobs["metrics.learner_seconds"].median()),
+            median_attack_s=float(jobs["metrics.attack_solve_time"].median()),
+            median_figures_s=float(figures.median()),
+            median_logging_s=float((duration - point - figures).median()),
             cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
             peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()),
-        )
+        )  # fmt: skip
         row["agree"] = row["finished"] == row["jobs"]
         row["check"] = f"{row['finished']}/{row['jobs']} jobs FINISHED"
     return [row]
+
+
+#: Commands that must answer fast (issue: fast feedback), and the exit status each should give.
+CLI = [(["--help"], 0), (["--cfg", "job"], 0), (["delt=0.2"], 1), (["env=moon"], 1), (["delta=1.5"], 1)]
+
+
+def bench_cli(repeats: int = 5) -> list[dict]:
+    """Wall time of whole processes answering help and bad input (median of ``repeats``),
+    and, for a full single run, the seconds from process start to the point's first work."""
+    import mlflow
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for args, code in CLI:
+            times, codes = [], set()
+            for _ in range(repeats):
+                start = time.perf_counter()
+                proc = subprocess.run([sys.executable, "-m", "advirl", *args], cwd=tmp, capture_output=True)
+                times.append(time.perf_counter() - start)
+                codes.add(proc.returncode)
+            rows.append(dict(bench="cli", command=" ".join(args), median_s=statistics.median(times),
+                             agree=codes == {code}, check=f"exit status {sorted(codes)}, expected {code}"))  # fmt: skip
+        starts = []
+        for _ in range(repeats):
+            subprocess.run([sys.executable, "-m", "advirl", "figures=false"], cwd=tmp, capture_output=True, check=True)
+            mlflow.set_tracking_uri(f"sqlite:///{tmp}/mlruns/mlflow.db")
+            last = mlflow.search_runs(experiment_names=["advirl"], max_results=1, order_by=["start_time DESC"])
+            starts.append(float(last["metrics.time_startup"].iloc[0]))
+        rows.append(dict(bench="cli", command="figures=false (to first work)", median_s=statistics.median(starts),
+                         agree=True, check="time_startup of the run, from /proc"))  # fmt: skip
+    return rows
 
 
 def bench_compose(n: int = 50) -> list[dict]:
@@ -252,19 +292,24 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
     parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
+    parser.add_argument("--sweep-dir", type=Path, default=None, help="keep the grids' runs here (default: scratch)")
+    parser.add_argument("--only-sweep", action="store_true", help="with --sweep: skip the other benchmarks")
     args = parser.parse_args()
 
     cliff = cliffworld()
     rooms = fourrooms(horizon=10) if args.quick else fourrooms()
-    rows = bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
-    rows += bench_attack(
-        cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
-    )
-    rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
-    rows += bench_compose(10 if args.quick else 50)
+    rows: list[dict] = []
+    if not args.only_sweep:
+        rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
+        rows += bench_attack(
+            cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
+        )
+        rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
+        rows += bench_compose(10 if args.quick else 50)
+        rows += bench_cli(1 if args.quick else 5)
     if args.sweep or args.quick:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
-            rows += bench_sweep(preset)
+            rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset)
     print_table(rows)
     out = args.out or ROOT / "docs" / "bench" / ("quick.json" if args.quick else "full.json")
     out.parent.mkdir(parents=True, exist_ok=True)
