@@ -188,6 +188,7 @@ TIMING = {
     "time_point",
     "time_logging",
     "time_figures",
+    "time_startup",
     "cache_hit",
     "learner_seconds",
     "attack_solve_time",

@@ -2,11 +2,11 @@
 
 Hydra finds plugins only in the ``hydra_plugins`` namespace package, hence this module's home.
 
-The basic sweeper composes every job once to validate the batch, and the joblib
-launcher then composes every job again, in the main process, before it dispatches any
-(about 65 ms a composition here: 5.5 minutes of a 2520-point grid). The launcher's own
-composition already fails the sweep before any job runs, so this sweeper validates only
-the first job of each batch, which still catches a misspelt key at once.
+The basic sweeper composes every job once, in the main process, to validate the batch
+(about 70 ms a composition here: 3 minutes of a 2520-point grid), and the launcher then
+composes them again (the joblib launcher every job in its workers; advirl's launcher each
+signature once). A bad override value still fails that job, recorded as failed, so this
+sweeper validates only the first job of each batch, which catches a misspelt key at once.
 """
 
 from collections.abc import Sequence
