@@ -88,6 +88,7 @@ class TabularMDP:
     name: str = "mdp"
     _transitions_sparse: sp.csr_matrix = field(init=False, repr=False)
     _transitions_sparse_t: sp.csr_matrix = field(init=False, repr=False)
+    _transitions_by_action: sp.csr_matrix = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         P = np.asarray(self.transitions, dtype=float)
@@ -140,6 +141,7 @@ class TabularMDP:
         sparse = sp.csr_matrix(P.reshape(S * A, S))
         object.__setattr__(self, "_transitions_sparse", sparse)
         object.__setattr__(self, "_transitions_sparse_t", sparse.T.tocsr())
+        object.__setattr__(self, "_transitions_by_action", sp.csr_matrix(P.transpose(1, 0, 2).reshape(A * S, S)))
 
     @property
     def n_states(self) -> int:
@@ -162,6 +164,12 @@ class TabularMDP:
     def transitions_sparse(self) -> sp.csr_matrix:
         """Transitions as a sparse ``(S·A, S)`` matrix, row ``s·A + a``."""
         return self._transitions_sparse
+
+    @property
+    def transitions_by_action(self) -> sp.csr_matrix:
+        """Transitions as a sparse ``(A·S, S)`` matrix, row ``a·S + s``: backups in the
+        action-major layout ``(A, S)``, whose reductions over actions run along rows."""
+        return self._transitions_by_action
 
     @property
     def transitions_sparse_t(self) -> sp.csr_matrix:

@@ -41,15 +41,20 @@ Backup = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 def _backward_induction(mdp: TabularMDP, rewards: np.ndarray, backup: Backup, discount: float) -> Plan:
     """``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``, where
     ``Q_t(s, a) = r_t(s) + discount · Σ_s' P(s'|s,a) V_{t+1}(s')`` and ``rewards`` is
-    ``(S,)`` (the same every step) or ``(T, S)``."""
+    ``(S,)`` (the same every step) or ``(T, S)``.
+
+    ``Q_t`` is held action-major, ``(A, S)``: numpy reduces over the actions of every state
+    three to four times faster along rows than along the short last axis of ``(S, A)``.
+    The policy is handed back in the public ``(T, S, A)`` layout.
+    """
     T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
     per_step = np.broadcast_to(rewards, (T, S))
     values = np.zeros((T + 1, S))
-    policy = np.empty((T, S, A))
+    policy = np.empty((T, A, S))
     for t in range(T - 1, -1, -1):
-        expected = (mdp.transitions_sparse @ values[t + 1]).reshape(S, A)
-        values[t], policy[t] = backup(per_step[t][:, None] + discount * expected)
-    return Plan(policy, values)
+        expected = (mdp.transitions_by_action @ values[t + 1]).reshape(A, S)
+        values[t], policy[t] = backup(per_step[t][None, :] + discount * expected)
+    return Plan(np.ascontiguousarray(policy.transpose(0, 2, 1)), values)
 
 
 def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
@@ -59,10 +64,10 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
     go to the lowest action index. ``reward`` defaults to the true reward.
     """
 
-    def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        best = q.max(axis=1, keepdims=True)
-        action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=1)
-        return q[np.arange(len(q)), action], np.eye(q.shape[1])[action]
+    def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S)
+        best = q.max(axis=0, keepdims=True)
+        action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=0)
+        return q[action, np.arange(q.shape[1])], np.eye(q.shape[0])[:, action]
 
     return _backward_induction(mdp, _reward(mdp, reward), greedy, mdp.discount)
 
@@ -81,12 +86,12 @@ def _soft_backward_induction(mdp: TabularMDP, rewards: np.ndarray, alpha: float,
     if not alpha > 0:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
 
-    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S)
         # A stable logsumexp that reuses its exponentials for the policy.
-        q_max = q.max(axis=1, keepdims=True)
+        q_max = q.max(axis=0, keepdims=True)
         e = np.exp((q - q_max) / alpha)
-        total = e.sum(axis=1, keepdims=True)
-        return (q_max + alpha * np.log(total))[:, 0], e / total
+        total = e.sum(axis=0, keepdims=True)
+        return (q_max + alpha * np.log(total))[0], e / total
 
     return _backward_induction(mdp, rewards, soft, discount)
 

@@ -3,7 +3,8 @@
     python scripts/bench.py            # full: Four Rooms T=50 attack, both learners, both worlds
     python scripts/bench.py --quick    # a short version (CI smoke test: checks agreement only)
     python scripts/bench.py --sweep    # also the end-to-end thesis grids
-    python scripts/bench.py --sweep --only-sweep --sweep-dir grids   # the grids alone, runs kept
+    python scripts/bench.py --sweep --only sweep --sweep-dir grids   # the grids alone, runs kept
+    python scripts/bench.py --only learner cli                      # some benchmarks only
 
 (a) learner: L-BFGS vs thesis Algorithm 1 with Adam (lr 0.01), both to ‖μ̂ − μ‖∞ ≤ 1e-3.
 (b) attack: the compiled, pruned, parametric QCLP vs a naive cvxpy build (one flow
@@ -287,27 +288,35 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
+BENCHES = ("learner", "attack", "baseline", "compose", "cli", "sweep")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
     parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
     parser.add_argument("--sweep-dir", type=Path, default=None, help="keep the grids' runs here (default: scratch)")
-    parser.add_argument("--only-sweep", action="store_true", help="with --sweep: skip the other benchmarks")
+    parser.add_argument("--only", nargs="+", choices=BENCHES, help="run only these benchmarks")
     args = parser.parse_args()
 
     cliff = cliffworld()
     rooms = fourrooms(horizon=10) if args.quick else fourrooms()
+    only = set(args.only or BENCHES)
     rows: list[dict] = []
-    if not args.only_sweep:
+    if "learner" in only:
         rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
+    if "attack" in only:
         rows += bench_attack(
             cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
         )
+    if "baseline" in only:
         rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
+    if "compose" in only:
         rows += bench_compose(10 if args.quick else 50)
+    if "cli" in only:
         rows += bench_cli(1 if args.quick else 5)
-    if args.sweep or args.quick:
+    if (args.sweep or args.quick) and "sweep" in only:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
             rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset)
     print_table(rows)
