@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cvxpy as cp
 import numpy as np
+
+if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its import costs ~1 s
+    import cvxpy as cp
 
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.errors import InfeasibleBudgetError, SolverError
@@ -52,6 +55,22 @@ def parse_norm(norm: float | int | str) -> float:
     if p not in (1.0, 2.0, np.inf):
         raise ValueError(f"norm: must be 1, 2 or inf, got {norm!r}")
     return p
+
+
+#: cvxpy solvers and the module behind each, to check the common ones without importing cvxpy.
+SOLVER_MODULES = {"CLARABEL": "clarabel", "SCS": "scs", "OSQP": "osqp", "ECOS": "ecos", "HIGHS": "highspy"}
+
+
+def check_solver(name: str) -> None:
+    """Raise ``ValueError`` unless cvxpy can use solver ``name``; asks cvxpy (and imports it)
+    only for a solver whose module is not found by the fast check."""
+    module = SOLVER_MODULES.get(name)
+    if module is not None and importlib.util.find_spec(module) is not None:
+        return
+    import cvxpy as cp
+
+    if name not in cp.installed_solvers():
+        raise ValueError(f"solver: {name!r} is not installed; installed are {cp.installed_solvers()}")
 
 
 def cvxpy_norm(p: float) -> int | str:
@@ -185,8 +204,7 @@ class OccupancyAttacker(Attacker):
     def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
         self.norm = parse_norm(norm)
         self.solver = str(solver).upper()
-        if self.solver not in cp.installed_solvers():
-            raise ValueError(f"solver: {solver!r} is not installed; installed are {cp.installed_solvers()}")
+        check_solver(self.solver)
         # Clarabel's default KKT solver (faer) runs two threads; single-threaded QDLDL is
         # faster here (2.6 s against 4.6 s on Four Rooms) and leaves the second core to
         # the other joblib worker.
@@ -206,6 +224,8 @@ class OccupancyAttacker(Attacker):
         return (type(self).__name__, self.norm)
 
     def _program(self, mdp: TabularMDP) -> OccupancyProgram:
+        import cvxpy as cp
+
         def build() -> OccupancyProgram:
             poly = polytope(mdp)
             x = cp.Variable(poly.n_vars, nonneg=True)
@@ -218,6 +238,8 @@ class OccupancyAttacker(Attacker):
         return _PROGRAMS.get((mdp.fingerprint(), *self._cache_key()), build)
 
     def _solve(self, problem: cp.Problem) -> tuple[str, float]:
+        import cvxpy as cp
+
         start = time.perf_counter()
         try:
             problem.solve(solver=self.solver, **self.solver_options)
@@ -227,6 +249,8 @@ class OccupancyAttacker(Attacker):
 
     def epsilon_min(self, mdp: TabularMDP, mu_expert: np.ndarray) -> float:
         """``min ‖F x − μ̂_E‖_p`` over the flow polytope: the smallest feasible ``ε``."""
+        import cvxpy as cp
+
         poly = polytope(mdp)
         x = cp.Variable(poly.n_vars, nonneg=True)
         problem = cp.Problem(
@@ -246,6 +270,8 @@ class OccupancyAttacker(Attacker):
         expert_policy: np.ndarray | None,
         rng: np.random.Generator,
     ) -> AttackResult:
+        import cvxpy as cp
+
         program = self._program(mdp)
         program.mu_expert.value = mu_expert
         program.epsilon.value = epsilon

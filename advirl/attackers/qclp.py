@@ -13,10 +13,13 @@ under which the worst occupancy in the ball looks good.
 
 from __future__ import annotations
 
-import cvxpy as cp
+from typing import TYPE_CHECKING
 
 from advirl.attackers.base import OccupancyAttacker
 from advirl.attackers.flow import FlowPolytope
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 
 class QCLPAttacker(OccupancyAttacker):
@@ -25,4 +28,6 @@ class QCLPAttacker(OccupancyAttacker):
     name = "qclp"
 
     def _objective(self, poly: FlowPolytope, x: cp.Variable):
+        import cvxpy as cp
+
         return cp.Minimize(poly.cost @ x), {}

@@ -21,9 +21,8 @@ Modes:
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize
 
@@ -32,6 +31,9 @@ from advirl.attackers.flow import FlowPolytope
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
 from advirl.planning import SoftModel, occupancy, soft_model
+
+if TYPE_CHECKING:
+    import cvxpy as cp
 
 MODES = ("max_entropy", "random_objective")
 METHODS = ("auto", "dual", "conic")
@@ -157,6 +159,8 @@ class RandomAttacker(OccupancyAttacker):
         return (*super()._cache_key(), self.mode)
 
     def _objective(self, poly: FlowPolytope, x: cp.Variable):
+        import cvxpy as cp
+
         if self.mode == "max_entropy":
             return cp.Maximize(-cp.sum(cp.rel_entr(x, poly.state_sum @ x))), {}
         cost = cp.Parameter(poly.n_vars, name="random_cost")

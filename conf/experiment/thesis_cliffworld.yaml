@@ -1,7 +1,7 @@
 # @package _global_
 # Thesis Ch. 5, CliffWorld: python -m advirl --multirun +experiment=thesis_cliffworld
-# delta is listed first so it varies slowest: every attack is solved at delta=0 and
-# the later deltas find it in the cache.
+# The launcher hands each worker all 7 deltas of one (epsilon, attacker, seed): the
+# attack is solved once per block, whatever the order of the sweep's axes.
 defaults:
   - override /env: cliffworld
 
