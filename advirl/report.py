@@ -60,8 +60,10 @@ class MixedRunsError(ValueError):
     """The runs differ in a setting the report does not group by."""
 
 
-def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
+def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
     """One row per point (the latest FINISHED run of each), with the columns the report uses.
+
+    ``uri`` is a tracking store, or several: each is searched for the experiments it holds.
 
     A report averages over seeds within (world, attacker, δ, ε) cells, so it refuses runs
     that differ in anything else, such as ``attacker.norm``, ``n_demos``, the horizon or
@@ -71,8 +73,13 @@ def load_runs(experiments: list[str], uri: str) -> pd.DataFrame:
         MixedRunsError: the runs differ in a param other than δ, ε, the seed and the
             attacker's own settings, or come from more than one code version.
     """
-    mlflow.set_tracking_uri(uri)
-    raw = mlflow.search_runs(experiment_names=experiments, filter_string="attributes.status = 'FINISHED'")
+    frames = []
+    for store in [uri] if isinstance(uri, str) else uri:
+        mlflow.set_tracking_uri(store)
+        held = [e for e in experiments if mlflow.get_experiment_by_name(e) is not None]
+        if held:
+            frames.append(mlflow.search_runs(experiment_names=held, filter_string="attributes.status = 'FINISHED'"))
+    raw = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     if raw.empty:
         raise ValueError(f"no FINISHED runs in experiments {experiments} at {uri}")
     if "tags.advirl.sweep" in raw:
@@ -521,7 +528,7 @@ def _matches(claim_list: list[Claim]) -> str:
     )
 
 
-def build_report(experiments: list[str], uri: str, out: Path) -> list[Path]:
+def build_report(experiments: list[str], uri: str | list[str], out: Path) -> list[Path]:
     """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
     df = load_runs(experiments, uri)

@@ -14,9 +14,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--experiment", action="append", required=True, help="MLflow experiment (repeatable)")
     parser.add_argument("--out", type=Path, default=Path("report"), help="output directory (default: report/)")
-    parser.add_argument("--tracking-uri", default="sqlite:///mlruns/mlflow.db")
+    parser.add_argument("--tracking-uri", action="append", help="tracking store (repeatable; default: "
+                        "sqlite:///mlruns/mlflow.db); each is searched for the experiments it holds")  # fmt: skip
     args = parser.parse_args()
-    for path in build_report(args.experiment, resolve_uri(args.tracking_uri, Path.cwd()), args.out):
+    uris = [resolve_uri(uri, Path.cwd()) for uri in args.tracking_uri or ["sqlite:///mlruns/mlflow.db"]]
+    for path in build_report(args.experiment, uris, args.out):
         print(path)
 
 

@@ -53,3 +53,20 @@ def test_the_import_probe_sees_the_heavy_libraries_of_a_real_run(tmp_path):
     proc, modules, stderr = imported(tmp_path, "n_demos=20", "evaluator.n_eval=5", "figures=false")
     assert proc.returncode == 0, stderr
     assert {"mlflow", "cvxpy"} <= modules
+
+
+DRIVER = "import sys; from advirl.help_speedup import apply_if_asked; {apply}from advirl.app import main; main()"
+
+
+@pytest.mark.parametrize("flag", ["--help", "--hydra-help"])
+def test_the_help_speedup_prints_hydras_own_text(tmp_path, flag):
+    def text(apply):
+        code = DRIVER.format(apply="apply_if_asked(sys.argv[1:]); " if apply else "")
+        proc = subprocess.run([sys.executable, "-c", code, flag], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=120, check=True)  # fmt: skip
+        return proc.stdout
+
+    stock, fast = text(False), text(True)
+    assert fast == stock
+    # The text lists config groups (the part the speed-up memoises): the app's or Hydra's own.
+    assert ("env: cliffworld, fourrooms, grid" if flag == "--help" else "hydra/launcher: ") in stock
