@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
@@ -16,6 +16,9 @@ from omegaconf import DictConfig
 from advirl import tracking
 from advirl.provenance import code_version
 from advirl.sweep import SweepDir
+
+if TYPE_CHECKING:
+    from mlflow.tracking import MlflowClient
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +74,7 @@ class ParentRun(Callback):
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
 
     @staticmethod
-    def _report(client: Any, parent: dict[str, str], experiment: str, out: Path) -> None:
+    def _report(client: MlflowClient, parent: dict[str, Any], experiment: str, out: Path) -> None:
         """Sweep figures and claims, logged to the parent run; a report failure does not fail the sweep."""
         from advirl.report import build_report  # seaborn and pandas only when a sweep ends
 
