@@ -51,7 +51,7 @@ def test_compact_picture_shows_six_panels_cell_by_cell(make):
     assert image.shape == (rows * scale, 6 * cols * scale + 5 * GAP, 3) and image.dtype == np.uint8
 
     def cell(panel, r, c):
-        return list(image[r * scale + scale // 2, panel * (cols * scale + GAP) + c * scale + scale // 2])
+        return [int(v) for v in image[r * scale + scale // 2, panel * (cols * scale + GAP) + c * scale + scale // 2]]
 
     start = tuple(mdp.grid.cells[np.argmax(mdp.initial)])
     goal_state = int(np.flatnonzero([mdp.grid.layout[r][c] == "G" for r, c in mdp.grid.cells])[0])
