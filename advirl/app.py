@@ -278,30 +278,25 @@ def tracked_point(
         )
         run_id.append(run.info.run_id)
         try:
-            if point is None:
-                message = one_line(cast(BaseException, failure))
-                tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved), tags={"error": message})
-            else:
-                tags = {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
-                tracking.log_batch(
-                    client,
-                    run.info.run_id,
-                    params=tracking.flatten(resolved),
-                    metrics=point.metrics | timing,
-                    tags=tags,
-                )
+            # A point that computed keeps its metrics even if its figures then failed.
+            metrics = point.metrics | timing if point is not None else {}
+            tags = {"error": one_line(failure)} if failure is not None else {}
+            if point is not None:
+                tags |= {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
+            tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved), metrics=metrics, tags=tags)
             tracking.upload_artifacts(run.info.artifact_uri, artifacts)
-            if point is not None and cfg.detect is not None:
+            if failure is None and point is not None and cfg.detect is not None:
                 log_detection(cfg, client, run.info.run_id, point)
         except BaseException as err:
             message = one_line(err)
             tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", message))
             tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FAILED"))
             raise
-    status = "FAILED" if point is None else "FINISHED"
+    status = "FINISHED" if failure is None else "FAILED"
     tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status=status))
-    if point is None:
-        raise cast(BaseException, failure)
+    if failure is not None:
+        raise failure
+    assert point is not None
     return point
 
 

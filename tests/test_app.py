@@ -224,3 +224,19 @@ def test_every_experiment_preset_composes_with_a_sweep_grid(preset):
     params = cfg.hydra.sweeper.params
     assert {"delta", "epsilon", "attacker", "seed"} <= set(params)
     assert cfg.tracking.experiment == preset
+
+
+def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_path, monkeypatch):
+    import advirl.app as app
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("figure backend exploded")
+
+    monkeypatch.setattr(app, "write_figures", broken)
+    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    cfg = compose_cfg(["n_demos=30", "evaluator.n_eval=5", f"tracking.uri={uri}", "tracking.experiment=broken"])
+    outcome = app.run_job(cfg, app.JobContext(multirun=True, launch_dir=tmp_path))
+    assert outcome.outcome == "failed" and "figure backend exploded" in outcome.error
+    (run,) = runs(tmp_path, "broken")
+    assert run.info.status == "FAILED" and "figure backend exploded" in run.data.tags["error"]
+    assert "return_deployed" in run.data.metrics  # the point itself was computed
