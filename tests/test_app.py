@@ -186,7 +186,6 @@ def test_out_of_range_values_exit_non_zero_naming_the_key(tmp_path, override, me
 
 TIMING = {
     "time_point",
-    "time_logging",
     "time_figures",
     "time_startup",
     "cache_hit",
