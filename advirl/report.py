@@ -263,9 +263,10 @@ def interval(values: pd.Series | np.ndarray) -> tuple[float, float, float, int]:
     return mean, mean - half, mean + half, n
 
 
-def _fmt(iv: tuple[float, float, float, int]) -> str:
+def _fmt(iv: tuple[float, float, float, int], digits: int = 2) -> str:
+    """``mean [low, high]`` of an :func:`interval`."""
     mean, low, high, _ = iv
-    return f"{mean:.2f} [{low:.2f}, {high:.2f}]"
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def by_seed(df: pd.DataFrame, metric: str) -> pd.DataFrame:
@@ -427,17 +428,12 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                     "both",
                     metric,
                     "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "
-                    f"seeds]: cliffworld {_fmt3(drops['cliffworld'])}, "
-                    f"fourrooms {_fmt3(drops['fourrooms'])}",
+                    f"seeds]: cliffworld {_fmt(drops['cliffworld'], 3)}, "
+                    f"fourrooms {_fmt(drops['fourrooms'], 3)}",
                     "holds" if drops["fourrooms"][0] < drops["cliffworld"][0] else "does not hold",
                 )
             )
     return sorted(out, key=lambda c: (c.number, c.world, c.metric))
-
-
-def _fmt3(iv: tuple[float, float, float, int]) -> str:
-    mean, low, high, _ = iv
-    return f"{mean:.3f} [{low:.3f}, {high:.3f}]"
 
 
 def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:

@@ -146,37 +146,19 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
         conic = RandomAttacker(method="conic", solver_options={"direct_solve_method": "faer"})
         for eps in epsilons_by_world[mdp.name]:
             ours_t, ours = timed(1 if quick else 3, dual.attack, mdp, mu, eps)
+            row = dict(bench="baseline", world=mdp.name, epsilon=eps, ours_s=ours_t)
             start = time.perf_counter()
             try:
                 ref = conic.attack(mdp, mu, eps)
             except SolverError as err:
-                rows.append(
-                    dict(
-                        bench="baseline",
-                        world=mdp.name,
-                        epsilon=eps,
-                        ours_s=ours_t,
-                        reference_s=time.perf_counter() - start,
-                        ratio=float("nan"),
-                        agree=False,
-                        check=f"the conic reference failed: {err}",
-                    )
-                )
-                continue
-            ref_t = time.perf_counter() - start
-            rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
-            rows.append(
-                dict(
-                    bench="baseline",
-                    world=mdp.name,
-                    epsilon=eps,
-                    ours_s=ours_t,
-                    reference_s=ref_t,
-                    ratio=ref_t / ours_t,
-                    agree=bool(rel <= 1e-4),
-                    check=f"causal entropy {ours.objective:.6f} vs {ref.objective:.6f} (rel. diff {rel:.1e})",
-                )
-            )
+                row |= dict(reference_s=time.perf_counter() - start, ratio=float("nan"), agree=False,
+                            check=f"the conic reference failed: {err}")  # fmt: skip
+            else:
+                ref_t = time.perf_counter() - start
+                rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
+                check = f"causal entropy {ours.objective:.6f} vs {ref.objective:.6f} (rel. diff {rel:.1e})"
+                row |= dict(reference_s=ref_t, ratio=ref_t / ours_t, agree=bool(rel <= 1e-4), check=check)
+            rows.append(row)
     return rows
 
 
