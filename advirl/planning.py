@@ -158,11 +158,21 @@ def uniform_policy(mdp: TabularMDP) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SoftModel:
-    """Soft planning on ``r̂ = φŵ``: ``log Z``, the feature expectation and the policy."""
+    """Soft planning's answer: ``p0·V_0``, the feature expectation and the policy.
+
+    ``log_partition`` is ``log Z`` at temperature 1 and ``τ log Z`` at temperature ``τ``.
+    """
 
     log_partition: float
     features: np.ndarray
     policy: np.ndarray
+
+
+def _model(mdp: TabularMDP, plan: Plan) -> SoftModel:
+    # The soft policy is normalised by construction: skip the validation on this hot path
+    # (the learner checks its final policy, which is where divergence would show).
+    features = _features_of(mdp, _state_occupancy(mdp, plan.policy))
+    return SoftModel(float(mdp.initial @ plan.values[0]), features, plan.policy)
 
 
 def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:
@@ -174,15 +184,22 @@ def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool =
     * ``discount_entropy=True`` (soft value iteration with the MDP's γ, the MaxEnt IRL
       learner's model): the discounted causal entropy ``Σ_t γ^t E[−log π_t(a_t|s_t)]``;
     * ``discount_entropy=False``: the undiscounted causal entropy
-      ``Σ_t E[−log π_t(a_t|s_t)]``, from an undiscounted backup of the time-indexed reward
-      ``γ^t r̂(s)`` (the max-entropy baseline's program). Both agree when ``γ = 1``.
+      ``Σ_t E[−log π_t(a_t|s_t)]`` (:func:`entropy_regularised_model` at τ = 1, the
+      max-entropy baseline's program). Both agree when ``γ = 1``.
     """
     reward = mdp.features @ weights
-    if discount_entropy:
-        plan = _soft_backward_induction(mdp, reward, 1.0, mdp.discount)
-    else:
-        plan = _soft_backward_induction(mdp, mdp.discounts[:, None] * reward[None], 1.0, 1.0)
-    # The soft policy is normalised by construction: skip the validation on this hot path
-    # (the learner checks its final policy, which is where divergence would show).
-    features = _features_of(mdp, _state_occupancy(mdp, plan.policy))
-    return SoftModel(float(mdp.initial @ plan.values[0]), features, plan.policy)
+    if not discount_entropy:
+        return entropy_regularised_model(mdp, reward)
+    return _model(mdp, _soft_backward_induction(mdp, reward, 1.0, mdp.discount))
+
+
+def entropy_regularised_model(mdp: TabularMDP, state_reward: np.ndarray, temperature: float = 1.0) -> SoftModel:
+    """``max_π E_π[Σ_t γ^t r(s_t)] + τ·H(π)`` with ``H(π) = Σ_t E[−log π_t(a_t|s_t)]`` the
+    undiscounted causal entropy, solved by an undiscounted soft backup of the time-indexed
+    reward ``γ^t r(s)`` at temperature ``τ``.
+
+    Returns the optimal value (``log_partition``), the maximiser's discounted feature
+    expectation and the maximiser ``π_t(a|s) ∝ exp(Q_t(s,a)/τ)``.
+    """
+    reward = _reward(mdp, state_reward)
+    return _model(mdp, _soft_backward_induction(mdp, mdp.discounts[:, None] * reward[None], temperature, 1.0))

@@ -3,7 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
-from advirl.attackers import NoAttacker, QCLPAttacker, RandomAttacker
+from advirl.attackers import NoAttacker, QCLPAttacker, RandomAttacker, SplitAttacker
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy, reachable
 from advirl.data import mean_feature_counts, sample_trajectories, trajectory_returns
 from advirl.envs import cliffworld
@@ -158,6 +158,8 @@ def test_max_entropy_returns_uniform_when_the_ball_holds_it(discount, method, at
         RandomAttacker(method="conic"),
         RandomAttacker(mode="random_objective"),
         QCLPAttacker(norm=1),
+        QCLPAttacker(entropy=1.0),
+        QCLPAttacker(entropy=1.0, method="conic"),
     ],
     ids=repr,
 )
@@ -243,3 +245,92 @@ def test_policy_from_occupancy_is_uniform_on_empty_states():
     pi = policy_from_occupancy(x)
     np.testing.assert_allclose(pi[0, 1], [0.25, 0, 0.25, 0.5])
     np.testing.assert_allclose(pi[1, 2], 0.25)
+
+
+# --- the entropy-regularised (adaptive) attacker and the budget-splitting attacker ---
+
+
+@pytest.mark.parametrize("epsilon", [1.0, 5.0])
+def test_entropy_attacker_is_bounded_by_the_qclp_and_the_baseline(cliff, epsilon):
+    # Optimality of x_tau against x_0 (the QCLP) and x_inf (the max-entropy baseline) gives
+    # return(x_0) <= return(x_tau) <= return(x_0) + tau*T*log(A)   (tau -> 0: the QCLP), and
+    # H(x_inf) - H(x_tau) <= (return(x_inf) - return(x_0)) / tau   (tau -> inf: the baseline).
+    mdp, _, mu = cliff
+    qclp = QCLPAttacker().attack(mdp, mu, epsilon)
+    baseline = RandomAttacker().attack(mdp, mu, epsilon)
+    bonus = mdp.horizon * np.log(mdp.n_actions)
+    for tau in [1e-3, 1e-2, 0.1, 1.0, 10.0, 100.0, 1e3]:
+        res = QCLPAttacker(entropy=tau).attack(mdp, mu, epsilon)
+        entropy = _causal_entropy(mdp, res.policy)
+        assert res.distance <= epsilon * (1 + 1e-6)
+        # (the dual is feasible to ~1e-7 relative, worth ~1e-5 of return at small tau)
+        assert qclp.true_return - 1e-5 <= res.true_return <= qclp.true_return + tau * bonus + 1e-6
+        assert res.true_return <= baseline.true_return + 1e-6
+        assert baseline.objective - entropy <= (baseline.true_return - qclp.true_return) / tau + 1e-6
+        assert res.objective == pytest.approx(res.true_return - tau * entropy, rel=1e-8, abs=1e-8)
+    # The bounds squeeze: the return onto the QCLP's as tau -> 0, and the entropy onto the
+    # baseline's (a strictly concave maximum, so the occupancy too) as tau -> inf.
+    small = QCLPAttacker(entropy=1e-3).attack(mdp, mu, epsilon)
+    assert small.true_return == pytest.approx(qclp.true_return, abs=1e-2)
+    large = QCLPAttacker(entropy=1e4).attack(mdp, mu, epsilon)
+    assert _causal_entropy(mdp, large.policy) == pytest.approx(baseline.objective, abs=1e-2)
+
+
+@pytest.mark.parametrize("discount", [1.0, 0.9])
+@pytest.mark.parametrize("tau", [0.1, 1.0])
+def test_entropy_attacker_dual_agrees_with_the_conic_program(discount, tau):
+    mdp = cliffworld(discount=discount)
+    _, mu = _expert_data(mdp)
+    dual = QCLPAttacker(entropy=tau).attack(mdp, mu, 1.0)
+    # (Clarabel's tightest settings end "inaccurate" at small tau; its defaults stop at a 1e-8 gap.)
+    conic = QCLPAttacker(entropy=tau, method="conic").attack(mdp, mu, 1.0)
+    assert dual.objective == pytest.approx(conic.objective, rel=1e-6)
+    np.testing.assert_allclose(dual.occupancy, conic.occupancy, atol=1e-4)
+    assert _flow_residual(mdp, dual.occupancy) <= 1e-9
+
+
+@pytest.mark.parametrize("harm_share", [0.25, 0.5, 1.0])
+def test_split_attacker_mixes_the_expert_and_a_wider_qclp(cliff, harm_share):
+    mdp, expert, mu = cliff
+    res = SplitAttacker(harm_share=harm_share).attack(mdp, mu, 2.0, expert_policy=expert)
+    (lam, harm), (rest, kept) = res.components
+    assert (lam, rest) == pytest.approx((harm_share, 1 - harm_share)) and kept is expert
+    # The mixture's features are the convex combination, and they stay within epsilon.
+    mixed = lam * feature_expectation(mdp, harm) + rest * feature_expectation(mdp, expert)
+    np.testing.assert_allclose(feature_expectation(mdp, res.policy), mixed, atol=1e-9)
+    assert res.distance <= 2.0 * (1 + 1e-6)
+    assert _flow_residual(mdp, res.occupancy) <= 1e-9
+    # At least as harmless as the QCLP (it is a feasible point of the QCLP's program), equal at lambda = 1.
+    qclp = QCLPAttacker().attack(mdp, mu, 2.0)
+    assert res.true_return >= qclp.true_return - 1e-6
+    if harm_share == 1.0:
+        assert res.true_return == pytest.approx(qclp.true_return, abs=1e-6)
+    # Its demonstrations are drawn from the components, round(lambda * n) of them harmful.
+    demos = res.sample(mdp, 200, np.random.default_rng(0))
+    assert len(demos) == 200
+    harmful = sample_trajectories(mdp, harm, int(np.floor(lam * 200 + 0.5)), np.random.default_rng(0))
+    np.testing.assert_array_equal(demos.states[: len(harmful)], harmful.states)
+
+
+def test_split_and_entropy_attackers_reject_bad_settings(cliff):
+    mdp, _, mu = cliff
+    for bad in [0.0, 1.5, -0.1]:
+        with pytest.raises(ValueError, match=r"attacker.harm_share: .* must lie in \(0, 1\]"):
+            SplitAttacker(harm_share=bad)
+    with pytest.raises(ValueError, match=r"attacker.entropy: .* >= 0"):
+        QCLPAttacker(entropy=-1.0)
+    with pytest.raises(ValueError, match=r"'dual' needs attacker\.entropy > 0"):
+        QCLPAttacker(method="dual")
+    with pytest.raises(ValueError, match="needs the expert's policy"):
+        SplitAttacker().attack(mdp, mu, 1.0)
+    with pytest.raises(InfeasibleBudgetError, match="is infeasible"):
+        SplitAttacker().attack(mdp, mu, 1e-3, expert_policy=soft_value_iteration(mdp).policy)
+
+
+def test_solver_options_of_one_attacker_do_not_leak_into_another(cliff):
+    # Both attackers compile the same program; cvxpy warm-starts Clarabel with the settings
+    # of the previous solve unless the program is its own.
+    mdp, _, mu = cliff
+    with pytest.raises(SolverError):
+        QCLPAttacker(solver_options={"max_iter": 1}).attack(mdp, mu, 1.0)
+    assert QCLPAttacker().attack(mdp, mu, 1.0).status == "optimal"

@@ -2,7 +2,7 @@
 
 from advirl.attackers.base import Attacker, AttackResult
 from advirl.attackers.none import NoAttacker
-from advirl.attackers.qclp import QCLPAttacker
+from advirl.attackers.qclp import QCLPAttacker, SplitAttacker
 from advirl.attackers.random import RandomAttacker
 
-__all__ = ["AttackResult", "Attacker", "NoAttacker", "QCLPAttacker", "RandomAttacker"]
+__all__ = ["AttackResult", "Attacker", "NoAttacker", "QCLPAttacker", "RandomAttacker", "SplitAttacker"]

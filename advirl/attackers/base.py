@@ -13,7 +13,9 @@ import numpy as np
 if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its import costs ~1 s
     import cvxpy as cp
 
+from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.data import Trajectories, sample_trajectories
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
 from advirl.memo import BoundedCache
@@ -35,6 +37,9 @@ class AttackResult:
         true_return: the exact true return of ``policy``.
         epsilon: the budget ``ε``.
         norm: ``p``.
+        components: for an adversary that mixes policies, its ``(share, policy)`` pairs;
+            its demonstrations come from them (:meth:`sample`), and ``policy`` is the
+            Markov policy with the mixture's occupancy. Empty: one policy.
     """
 
     attacker: str
@@ -47,6 +52,25 @@ class AttackResult:
     true_return: float
     epsilon: float
     norm: float
+    components: tuple[tuple[float, np.ndarray], ...] = ()
+
+    def sample(self, mdp: TabularMDP, n: int, rng: np.random.Generator) -> Trajectories:
+        """``n`` demonstrations of the adversary; a mixture gives ``⌊share·n + ½⌋`` to each
+        component but the last, which takes the rest."""
+        if not self.components:
+            return sample_trajectories(mdp, self.policy, n, rng)
+        counts = [int(np.floor(share * n + 0.5)) for share, _ in self.components[:-1]]
+        counts.append(n - sum(counts))
+        parts = [
+            sample_trajectories(mdp, policy, count, rng)
+            for (_, policy), count in zip(self.components, counts, strict=True)
+            if count > 0
+        ]
+        return Trajectories.concatenate(*parts)
+
+
+#: How an entropy-regularised program is solved: by its dual (p = 2), a conic program, or the dual where it applies.
+METHODS = ("auto", "dual", "conic")
 
 
 def parse_norm(norm: float | int | str) -> float:
@@ -201,6 +225,9 @@ class OccupancyAttacker(Attacker):
             its settings; ``direct_solve_method`` defaults to ``"qdldl"``).
     """
 
+    #: L-BFGS gradient tolerance of the entropy dual (attackers that have one).
+    dual_gtol: float = 1e-9
+
     def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
         self.norm = parse_norm(norm)
         self.solver = str(solver).upper()
@@ -221,7 +248,9 @@ class OccupancyAttacker(Attacker):
         """Give the objective's parameters their values for one solve."""
 
     def _cache_key(self) -> tuple:
-        return (type(self).__name__, self.norm)
+        # The solver and its options are part of the key: cvxpy warm-starts Clarabel from
+        # the solver it cached on the problem, keeping every setting not passed again.
+        return (type(self).__name__, self.norm, self.solver, repr(sorted(self.solver_options.items())))
 
     def _program(self, mdp: TabularMDP) -> OccupancyProgram:
         import cvxpy as cp
@@ -261,6 +290,29 @@ class OccupancyAttacker(Attacker):
             raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
         return float(problem.value)
 
+    def _raise_if_infeasible(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float) -> None:
+        """Raise :class:`InfeasibleBudgetError` when ``ε < ε_min`` (computed by the conic solver)."""
+        eps_min = self.epsilon_min(mdp, mu_expert)
+        if epsilon < eps_min:
+            raise InfeasibleBudgetError(epsilon, eps_min, self.norm)
+
+    def _solve_dual(
+        self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, objective: np.ndarray, temperature: float
+    ) -> tuple[DualSolution, float]:
+        """The entropy-regularised program by its dual (:mod:`advirl.attackers.dual`), and
+        the seconds it took. A certificate of infeasibility, or a dual that does not
+        converge, is checked against the conic ``ε_min``."""
+        start = time.perf_counter()
+        try:
+            solution = solve_entropy_dual(mdp, mu_expert, epsilon, objective, temperature, self.dual_gtol)
+        except (InfeasibleCertificate, DualNotConverged) as err:
+            self._raise_if_infeasible(mdp, mu_expert, epsilon)
+            why = "certified infeasibility, which the conic epsilon_min contradicts" if not str(err) else str(err)
+            raise SolverError(
+                f"the entropy dual failed at epsilon={epsilon:g}: {why}; use attacker.method=conic"
+            ) from None
+        return solution, time.perf_counter() - start
+
     def _attack(
         self,
         mdp: TabularMDP,
@@ -276,7 +328,11 @@ class OccupancyAttacker(Attacker):
         program.mu_expert.value = mu_expert
         program.epsilon.value = epsilon
         self._set_parameters(program, rng)
-        status, solve_time = self._solve(program.problem)
+        try:
+            status, solve_time = self._solve(program.problem)
+        except SolverError:  # interior-point solvers may fail, not certify, on an empty set
+            self._raise_if_infeasible(mdp, mu_expert, epsilon)
+            raise
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise InfeasibleBudgetError(epsilon, self.epsilon_min(mdp, mu_expert), self.norm)
         if status != cp.OPTIMAL:

@@ -10,7 +10,10 @@ from advirl.planning import occupancy, policy_return
 
 
 class NoAttacker(Attacker):
-    """Returns the expert's own policy; ``ε`` is recorded but does not constrain anything."""
+    """Returns the expert's own policy; ``ε`` is recorded but does not constrain anything.
+
+    What it knows: the expert's policy, and nothing else.
+    """
 
     name = "none"
 
