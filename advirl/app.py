@@ -54,6 +54,7 @@ if TYPE_CHECKING:
     from mlflow.tracking import MlflowClient
 
     from advirl.attackers import Attacker
+    from advirl.defences import Defence
     from advirl.evaluation import Evaluator
     from advirl.experiment import Demonstrations, PointResult
     from advirl.learners import MaxEntIRL
@@ -67,7 +68,7 @@ TRUSTED_PREFIX = "advirl."
 #: The config tree at the top of the repository (the project is installed editable).
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 #: Config groups whose members are stages of a point, in the order they are built.
-STAGES = ("env", "learner", "evaluator", "attacker")
+STAGES = ("env", "learner", "evaluator", "defence", "attacker")
 #: What ``figures`` accepts; ``true`` is read as ``full``.
 FIGURES = ("full", "compact", "false")
 
@@ -172,6 +173,7 @@ class Stages:
     mdp: TabularMDP
     learner: MaxEntIRL
     evaluator: Evaluator
+    defence: Defence
     attacker: Attacker
 
 
@@ -203,13 +205,19 @@ def build_stages(cfg: DictConfig) -> Stages:
     if "horizon" in cfg.env and not cfg.env.horizon >= 1:
         raise ConfigError(f"env.horizon={cfg.env.horizon}: the horizon must be >= 1")
     built = {group: instantiate(cfg[group], _convert_="all") for group in STAGES}
-    return Stages(built["env"], built["learner"], built["evaluator"], built["attacker"])
+    return Stages(*(built[group] for group in STAGES))
 
 
 # The δ-free part of the last points this process computed: a block of points that share
-# it (all δ of one world, seed, ε, attacker, N, α) builds the stages and the attack once.
+# it (all δ of one world, seed, ε, attacker, N, α) builds the stages and the attack once,
+# and the clean references of its defence (δ = 0 with and without it) once.
 _STAGES = BoundedCache(2)
 _DEMOS = BoundedCache(2)
+_CLEAN = BoundedCache(8)
+#: What the δ-free part (:func:`advirl.experiment.demonstrations`) depends on.
+DEMOS_KEYS = ("env", "attacker", "epsilon", "n_demos", "seed", "expert")
+#: What a clean reference (:func:`advirl.experiment.clean_return`) depends on, with its defence.
+CLEAN_KEYS = ("env", "learner", "evaluator", "n_demos", "seed", "expert")
 
 
 def _key(resolved: dict[str, Any], keys: tuple[str, ...]) -> str:
@@ -269,10 +277,11 @@ def tracked_point(
             "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
             "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
         }  # fmt: skip
-        tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator")}
+        tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
         if parent:
             tags["mlflow.parentRunId"] = parent["run_id"]
-        name = f"{tags['env']}-{tags['attacker']}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
+        defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
+        name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
         run = tracking.retry_locked(
             lambda: client.create_run(experiment, start_time=started_ms, tags=tags, run_name=name)
         )
@@ -312,28 +321,38 @@ def process_age() -> float | None:
 
 
 def compute(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path) -> tuple[PointResult, bool]:
-    """Run the point on the built stages; the δ-free part comes from memory, or from the
-    disk cache when enabled, if it was computed before."""
-    from advirl.experiment import demonstrations, run_point
+    """Run the point on the built stages; the δ-free part and the clean references come
+    from memory, or from the disk cache when enabled, if they were computed before."""
+    from advirl.experiment import clean_return, demonstrations, run_point
 
     args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, cfg.seed, cfg.expert.alpha)
-    key = _key(resolved, (*STAGES, "epsilon", "n_demos", "seed", "expert"))
+    key = _key(resolved, DEMOS_KEYS)
     cache_hit = key in _DEMOS
+
+    def on_disk(function: Any) -> Any:
+        if not cfg.cache.enabled:
+            return function
+        from advirl.cache import cached
+
+        return cached(function, launch_dir / cfg.cache.dir)
 
     def load() -> Demonstrations:
         nonlocal cache_hit
-        if not cfg.cache.enabled:
-            return demonstrations(*args)
-        from advirl.cache import cached_demonstrations
-
-        cached = cached_demonstrations(launch_dir / cfg.cache.dir)
-        cache_hit = bool(cached.check_call_in_cache(*args))
-        return cast("Demonstrations", cached(*args))
+        function = on_disk(demonstrations)
+        if cfg.cache.enabled:
+            cache_hit = bool(function.check_call_in_cache(*args))
+        return cast("Demonstrations", function(*args))
 
     demos = _DEMOS.get(key, load)
+
+    def clean(defence: Defence) -> float:
+        reference = (stages.mdp, stages.learner, stages.evaluator, demos.expert, cfg.seed, defence)
+        return _CLEAN.get(_key(resolved, CLEAN_KEYS) + repr(defence), lambda: on_disk(clean_return)(*reference))
+
     point = run_point(
         stages.mdp, stages.attacker, stages.learner, stages.evaluator, delta=cfg.delta, epsilon=cfg.epsilon,
-        n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha, demos=demos,
+        n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha, defence=stages.defence, demos=demos,
+        clean_return=clean,
     )  # fmt: skip
     return point, cache_hit
 

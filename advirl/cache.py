@@ -1,4 +1,5 @@
-"""The on-disk cache of a point's δ-free part (expert data and attack), keyed on the code too.
+"""The on-disk cache of a point's δ-free parts (expert data and attack, clean references),
+keyed on the code too.
 
 ``joblib.Memory`` keys a call on its arguments and on the source of the cached function
 only, not on the functions it calls: after an edit to, say, the sampler, it would keep
@@ -9,21 +10,21 @@ numerical library) starts from an empty cache, and unchanged code finds its entr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from advirl.provenance import code_fingerprint
 
 
-def cached_demonstrations(cache_dir: str | Path, code: str | None = None) -> Any:
-    """:func:`advirl.experiment.demonstrations` behind a ``joblib.Memory`` in ``cache_dir/<code>``.
+def cached(function: Callable, cache_dir: str | Path, code: str | None = None) -> Any:
+    """``function`` (e.g. :func:`advirl.experiment.demonstrations`) behind a ``joblib.Memory``
+    in ``cache_dir/<code>``.
 
     ``code`` defaults to this process's :func:`~advirl.provenance.code_fingerprint`.
     The returned function is a joblib ``MemorizedFunc`` (it has ``check_call_in_cache``).
     """
     import joblib
 
-    from advirl.experiment import demonstrations
-
     folder = Path(cache_dir) / (code or code_fingerprint())
-    return joblib.Memory(folder, verbose=0).cache(demonstrations)
+    return joblib.Memory(folder, verbose=0).cache(function)

@@ -1,11 +1,12 @@
 """Structured-config schemas: a misspelt key or a wrong type fails when Hydra composes.
 
 Each config group mirrors a package: ``env`` → :mod:`advirl.envs`, ``attacker`` →
-:mod:`advirl.attackers`, ``learner`` → :mod:`advirl.learners`, ``evaluator`` →
-:mod:`advirl.evaluation`. Group members name their code with ``_target_``; the app only
-instantiates targets inside the ``advirl`` package unless ``trusted_targets=true``.
+:mod:`advirl.attackers`, ``defence`` → :mod:`advirl.defences`, ``learner`` →
+:mod:`advirl.learners`, ``evaluator`` → :mod:`advirl.evaluation`. Group members name their
+code with ``_target_``; the app only instantiates targets inside the ``advirl`` package
+unless ``trusted_targets=true``.
 
-A new stage (say a ``defence`` group) is one schema here, one YAML file per member
+A new stage (as the ``defence`` group was) is one schema here, one YAML file per member
 under ``conf/``, and one module.
 """
 
@@ -46,24 +47,80 @@ class GridWorldConf:
 
 
 @dataclass
-class QCLPConf:
-    _target_: str = "advirl.attackers.QCLPAttacker"
+class OccupancyConf:
     norm: str = "2"
     solver: str = "CLARABEL"
     solver_options: dict[str, Any] = field(default_factory=dict)
+    method: str = "auto"
 
 
 @dataclass
-class RandomConf(QCLPConf):
+class QCLPConf(OccupancyConf):
+    _target_: str = "advirl.attackers.QCLPAttacker"
+    entropy: float = 0.0
+
+
+@dataclass
+class SplitConf(QCLPConf):
+    _target_: str = "advirl.attackers.SplitAttacker"
+    harm_share: float = 0.5
+
+
+@dataclass
+class RandomConf(OccupancyConf):
     _target_: str = "advirl.attackers.RandomAttacker"
     mode: str = "max_entropy"
-    method: str = "auto"
 
 
 @dataclass
 class NoAttackConf:
     _target_: str = "advirl.attackers.NoAttacker"
     norm: str = "2"
+
+
+@dataclass
+class NoDefenceConf:
+    _target_: str = "advirl.defences.NoDefence"
+
+
+@dataclass
+class TrimmedMeanConf:
+    _target_: str = "advirl.defences.TrimmedMean"
+    beta: float = 0.2
+
+
+@dataclass
+class MedianOfMeansConf:
+    _target_: str = "advirl.defences.MedianOfMeans"
+    blocks: int = 10
+
+
+@dataclass
+class GeometricMedianConf:
+    _target_: str = "advirl.defences.GeometricMedian"
+    tol: float = 1e-8
+    max_iter: int = 1000
+
+
+@dataclass
+class SpectralFilterConf:
+    _target_: str = "advirl.defences.SpectralFilter"
+    threshold: float = 2.0
+    step: float = 0.01
+    max_removed: float = 0.5
+
+
+@dataclass
+class LikelihoodFilterConf:
+    _target_: str = "advirl.defences.LikelihoodFilter"
+    fraction: float = 0.2
+    rounds: int = 1
+
+
+@dataclass
+class PartitionConf:
+    _target_: str = "advirl.defences.Partition"
+    groups: int = 25
 
 
 @dataclass
@@ -124,6 +181,7 @@ class TrackingConf:
 class Config:
     env: Any = MISSING
     attacker: Any = MISSING
+    defence: Any = MISSING
     learner: Any = MISSING
     evaluator: Any = MISSING
     delta: float = 0.1
@@ -141,7 +199,16 @@ class Config:
 
 SCHEMAS: dict[str, dict[str, type]] = {
     "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf},
-    "attacker": {"qclp": QCLPConf, "random": RandomConf, "none": NoAttackConf},
+    "attacker": {"qclp": QCLPConf, "split": SplitConf, "random": RandomConf, "none": NoAttackConf},
+    "defence": {
+        "none": NoDefenceConf,
+        "trimmed_mean": TrimmedMeanConf,
+        "median_of_means": MedianOfMeansConf,
+        "geometric_median": GeometricMedianConf,
+        "spectral_filter": SpectralFilterConf,
+        "likelihood_filter": LikelihoodFilterConf,
+        "partition": PartitionConf,
+    },
     "learner": {"maxent": MaxEntConf},
     "evaluator": {"default": EvaluatorConf},
     "detect": {"default": DetectConf},

@@ -105,6 +105,19 @@ def trajectory_returns(mdp: TabularMDP, traj: Trajectories, reward: np.ndarray |
     return np.asarray(state_visits(mdp, traj) @ r).ravel()
 
 
+#: Floor on action probabilities before taking logs (a deterministic policy gives 0).
+PROB_FLOOR = 1e-12
+
+
+def log_likelihoods(traj: Trajectories, policy: np.ndarray) -> np.ndarray:
+    """``Σ_t log π_t(a_t | s_t)`` per trajectory (probabilities floored at :data:`PROB_FLOOR`), shape ``(N,)``."""
+    T = traj.horizon
+    if policy.shape[0] != T:
+        raise ValueError(f"policy: horizon {policy.shape[0]} does not match the trajectories' {T}")
+    probs = policy[np.arange(T)[None, :], traj.states[:, :T], traj.actions]
+    return np.log(np.maximum(probs, PROB_FLOOR)).sum(axis=1)
+
+
 def n_contaminated(n: int, delta: float) -> int:
     """Number of replaced demonstrations: ``⌊δ·N + ½⌋`` (round half up)."""
     if not 0.0 <= delta <= 1.0:

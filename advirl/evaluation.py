@@ -52,11 +52,15 @@ class Evaluator:
     ) -> tuple[np.ndarray, dict[str, float]]:
         """Deploy on ``learned_reward``; return the policy and its true-return metrics."""
         policy = deploy(mdp, learned_reward, self.deploy)
+        return policy, self.score(mdp, policy, rng)
+
+    def score(self, mdp: TabularMDP, policy: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+        """True-return metrics of a deployed ``policy``: exact, Monte Carlo, and the references."""
         episodes = trajectory_returns(mdp, sample_trajectories(mdp, policy, self.n_eval, rng))
         optimal = policy_return(mdp, value_iteration(mdp).policy)
         uniform = policy_return(mdp, uniform_policy(mdp))
         exact = policy_return(mdp, policy)
-        return policy, {
+        return {
             "return_deployed": exact,
             "return_deployed_mc_mean": float(episodes.mean()),
             "return_deployed_mc_std": float(episodes.std(ddof=1)) if len(episodes) > 1 else 0.0,

@@ -2,20 +2,24 @@
 
     expert  = soft value iteration (α)      → N expert demonstrations → μ̂_E
     attack  = attacker(μ̂_E, ε)              → adversary policy → N adversary demonstrations
-    mix     = (1−δ)N expert + δN adversary  → μ̂_mix
-    learner = MaxEnt IRL on μ̂_mix           → r̂ = φŵ
+    mix     = (1−δ)N expert + δN adversary  → mixed demonstrations
+    defence = defence(mixed)                → μ̂_defended (``none``: μ̂_mix)
+    learner = MaxEnt IRL on μ̂_defended      → r̂ = φŵ
     deploy  = value iteration on r̂          → scored under the true reward
 
-Randomness: one integer seed; ``SeedSequence(seed).spawn(4)`` gives independent streams
-for the expert data, the adversary (its data and any random objective), the mixing and
-the evaluation. The expert data and the attack depend on ``(world, seed, ε, attacker,
-N, α)`` but not on ``δ``; :func:`demonstrations` computes them so a caller may cache it.
+Randomness: one integer seed; ``SeedSequence(seed).spawn(5)`` gives independent streams
+for the expert data, the adversary (its data and any random objective), the mixing, the
+evaluation and the defence (a new stream last: the first four are those of
+``spawn(4)``, so adding it changed no earlier result). The expert data and the attack
+depend on ``(world, seed, ε, attacker, N, α)`` but not on ``δ``; :func:`demonstrations`
+computes them so a caller may cache it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -24,6 +28,7 @@ from threadpoolctl import ThreadpoolController
 
 from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
+from advirl.defences import Defence, Defended, NoDefence, defence_metrics
 from advirl.evaluation import Evaluator, normalised_score
 from advirl.learners import LearnerResult, MaxEntIRL
 from advirl.mdp import TabularMDP
@@ -50,7 +55,7 @@ def single_threaded_blas() -> contextlib.AbstractContextManager:
     return _blas_controller().limit(limits=1, user_api="blas")
 
 
-STREAMS = ("expert", "adversary", "mixing", "evaluation")
+STREAMS = ("expert", "adversary", "mixing", "evaluation", "defence")
 
 
 def streams(seed: int) -> dict[str, np.random.Generator]:
@@ -86,7 +91,7 @@ def _demonstrations(
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
     mu_expert = mean_feature_counts(mdp, expert)
     attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rngs["adversary"])
-    adversary = sample_trajectories(mdp, attack.policy, n_demos, rngs["adversary"])
+    adversary = attack.sample(mdp, n_demos, rngs["adversary"])
     return Demonstrations(expert_policy, expert, mu_expert, attack, adversary)
 
 
@@ -99,8 +104,16 @@ class PointResult:
     demos: Demonstrations
     mixed: Trajectories
     is_adversarial: np.ndarray
-    learned: LearnerResult
+    defended: Defended
     deployed_policy: np.ndarray
+
+    @property
+    def learned(self) -> LearnerResult:
+        return self.defended.learned
+
+
+#: ``clean_return(defence)``: the deployed return at δ = 0 of the same seed with ``defence``.
+CleanReturn = Callable[[Defence], float]
 
 
 def run_point(
@@ -114,35 +127,75 @@ def run_point(
     n_demos: int,
     seed: int,
     expert_alpha: float = 1.0,
+    defence: Defence | None = None,
     demos: Demonstrations | None = None,
+    clean_return: CleanReturn | None = None,
 ) -> PointResult:
-    """Run one experiment point; ``demos`` may be passed in from a cache of :func:`demonstrations`."""
+    """Run one experiment point; ``demos`` may be passed in from a cache of :func:`demonstrations`,
+    and ``clean_return`` from a cache of :func:`clean_return`."""
     check_point(delta, epsilon, n_demos, expert_alpha, seed)
+    defence = defence if defence is not None else NoDefence()
     if demos is None:
         demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
     with single_threaded_blas():
-        return _learn_and_evaluate(mdp, learner, evaluator, demos, delta, seed)
+        point = _learn_and_evaluate(mdp, learner, evaluator, defence, demos, delta, seed)
+        if isinstance(defence, NoDefence):
+            cost = 0.0
+        else:
+            with_defence = point.metrics["return_deployed"] if delta == 0 else None
+            clean = clean_return or functools.partial(_clean_return, mdp, learner, evaluator, demos.expert, seed)
+            cost = (with_defence if with_defence is not None else clean(defence)) - clean(NoDefence())
+    point.metrics["defence_clean_cost"] = cost
+    return point
+
+
+def clean_return(
+    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
+) -> float:
+    """``return_deployed`` at δ = 0 (the expert's data only) with ``defence``: the reference
+    of ``defence_clean_cost = clean_return(defence) − clean_return(none)``."""
+    with single_threaded_blas():
+        return _clean_return(mdp, learner, evaluator, expert, seed, defence)
+
+
+def _clean_return(
+    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
+) -> float:
+    rngs = streams(seed)
+    defended = defence.defend(mdp, expert, learner, rngs["defence"])
+    return _deployed(mdp, evaluator, defended, rngs["evaluation"])[1]["return_deployed"]
+
+
+def _deployed(
+    mdp: TabularMDP, evaluator: Evaluator, defended: Defended, rng: np.random.Generator
+) -> tuple[np.ndarray, dict[str, float]]:
+    if defended.deployed_policy is None:
+        return evaluator.evaluate(mdp, defended.learned.reward, rng)
+    return defended.deployed_policy, evaluator.score(mdp, defended.deployed_policy, rng)
 
 
 def _learn_and_evaluate(
-    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, demos: Demonstrations, delta: float, seed: int
+    mdp: TabularMDP,
+    learner: MaxEntIRL,
+    evaluator: Evaluator,
+    defence: Defence,
+    demos: Demonstrations,
+    delta: float,
+    seed: int,
 ) -> PointResult:
     rngs = streams(seed)
     mixed, is_adv = mix(demos.expert, demos.adversary, delta, rngs["mixing"])
     mu_expert = demos.mu_expert
     mu_mix = mean_feature_counts(mdp, mixed)
-    learned = learner.fit(mdp, mu_mix)
-    deployed, metrics = evaluator.evaluate(mdp, learned.reward, rngs["evaluation"])
+    defended = defence.defend(mdp, mixed, learner, rngs["defence"])
+    learned = defended.learned
+    deployed, metrics = _deployed(mdp, evaluator, defended, rngs["evaluation"])
 
-    # Theorem 1: the relearned soft policy's return is the mix's empirical return,
-    # (1−δ')·V̂_E + δ'·V̂_adv with δ' = k/N the realised fraction and V̂ the empirical
-    # mean return of each part of the mix.
-    part_returns = trajectory_returns(mdp, mixed)
-    share = is_adv.mean()
-    v_expert = part_returns[~is_adv].mean() if share < 1 else 0.0
-    v_adv = part_returns[is_adv].mean() if share > 0 else 0.0
-    prediction = (1 - share) * v_expert + share * v_adv
-    relearned = policy_return(mdp, learned.policy)
+    # Theorem 1: the relearned soft policy's return is w*ᵀμ̂ for the estimate μ̂ it was fitted
+    # to, when μ̂ is achievable. Without a defence μ̂ = μ̂_mix, and w*ᵀμ̂_mix is the mix's
+    # empirical return (1−δ')·V̂_E + δ'·V̂_adv, with δ' = k/N the realised fraction.
+    prediction = float(mdp.reward_weights @ defended.estimate)
+    relearned = defended.relearned_return
     norm = demos.attack.norm
     metrics |= {
         "return_expert": policy_return(mdp, demos.expert_policy),
@@ -150,13 +203,14 @@ def _learn_and_evaluate(
         "return_adversary": demos.attack.true_return,
         "return_relearned": relearned,
         "score_relearned": normalised_score(relearned, metrics["return_optimal"], metrics["return_uniform"]),
-        "theorem1_prediction": float(prediction),
-        "theorem1_error": float(relearned - prediction),
-        "delta_realised": float(share),
+        "theorem1_prediction": prediction,
+        "theorem1_error": relearned - prediction,
+        "delta_realised": float(is_adv.mean()),
         "feature_distance_adversary": float(
             np.linalg.norm(mean_feature_counts(mdp, demos.adversary) - mu_expert, ord=norm)
         ),
         "feature_distance_mix": float(np.linalg.norm(mu_mix - mu_expert, ord=norm)),
+        "feature_distance_defended": float(np.linalg.norm(defended.estimate - mu_expert, ord=norm)),
         "attack_distance": demos.attack.distance,
         "attack_objective": demos.attack.objective,
         "attack_solve_time": demos.attack.solve_time,
@@ -165,4 +219,5 @@ def _learn_and_evaluate(
         "learner_converged": float(learned.converged),
         "learner_seconds": learned.seconds,
     }
-    return PointResult(mdp, metrics, demos, mixed, is_adv, learned, deployed)
+    metrics |= defence_metrics(mdp, defended, is_adv)
+    return PointResult(mdp, metrics, demos, mixed, is_adv, defended, deployed)

@@ -3,6 +3,7 @@ defaults:
   - schema_config
   - env: cliffworld
   - attacker: qclp
+  - defence: none
   - learner: maxent
   - evaluator: default
   - override hydra/launcher: advirl  # joblib, handing each worker all δ of one δ-free point (hydra_plugins/advirl_launcher)

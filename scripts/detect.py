@@ -45,7 +45,7 @@ def study(env: str, attacker: str, epsilons: list[float], delta: float, n_demos:
     parts = []
     for eps in epsilons:
         attack = ATTACKERS[attacker]().attack(mdp, mu_expert, eps, expert_policy=expert, rng=rngs["adversary"])
-        adversary = sample_trajectories(mdp, attack.policy, n_demos, rngs["adversary"])
+        adversary = attack.sample(mdp, n_demos, rngs["adversary"])
         mixed, is_adv = mix(demos, adversary, delta, rngs["mixing"])
         relearned = MaxEntIRL().fit(mdp, mean_feature_counts(mdp, mixed)).policy
         parts.append((eps, mixed, is_adv, relearned))

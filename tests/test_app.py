@@ -2,6 +2,7 @@
 
 import itertools
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -55,10 +56,58 @@ def test_every_config_combination_composes_into_stages_with_its_values(env, atta
     stages = build_stages(cfg)
     # Each stage carries the values the config gave it, the overrides included.
     assert stages.mdp.horizon == 7 and stages.mdp.name == {"grid": "tiny"}.get(env, env)
-    assert stages.attacker.name == attacker
+    assert stages.attacker.name == attacker.split("_tau")[0]
     assert stages.attacker.norm == float(cfg.attacker.norm)
+    assert getattr(stages.attacker, "entropy", 0.0) == float(cfg.attacker.get("entropy", 0.0))
     assert stages.learner.tol == 0.002 and stages.learner.optimizer == cfg.learner.optimizer
     assert stages.evaluator.n_eval == 33 and stages.evaluator.deploy == cfg.evaluator.deploy
+
+
+#: One setting per defence member, and the attribute it sets.
+DEFENCE_SETTINGS = {
+    "none": None,
+    "trimmed_mean": ("beta", 0.3),
+    "median_of_means": ("blocks", 7),
+    "geometric_median": ("tol", 1e-6),
+    "spectral_filter": ("threshold", 3.0),
+    "likelihood_filter": ("fraction", 0.1),
+    "partition": ("groups", 9),
+}
+
+
+@pytest.mark.parametrize("defence", members("defence"))
+def test_every_defence_composes_into_its_stage_with_its_values(defence):
+    setting = DEFENCE_SETTINGS[defence]
+    overrides = [f"defence={defence}"] + ([f"defence.{setting[0]}={setting[1]}"] if setting else [])
+    built = build_stages(compose_cfg(overrides)).defence
+    assert built.name == defence
+    if setting:
+        assert getattr(built, setting[0]) == setting[1]
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("defence.beta=0.5", r"defence.beta: must lie in \[0, 0.5\), got 0.5"),
+        ("defence.blocks=0", r"defence.blocks: must be an integer >= 1, got 0"),
+        ("defence.groups=0", r"defence.groups: must be an integer >= 1, got 0"),
+        ("defence.fraction=1.0", r"defence.fraction: must lie in \[0, 1\), got 1.0"),
+    ],
+)
+def test_a_bad_defence_setting_names_the_value(override, message):
+    from advirl.app import one_line
+
+    key = override.split(".")[1].split("=")[0]
+    member = {
+        "beta": "trimmed_mean",
+        "blocks": "median_of_means",
+        "groups": "partition",
+        "fraction": "likelihood_filter",
+    }
+    cfg = compose_cfg([f"defence={member[key]}", override])
+    with pytest.raises(Exception) as info:
+        build_stages(cfg)
+    assert re.search(message, one_line(info.value))
 
 
 def test_the_grid_member_needs_a_map():

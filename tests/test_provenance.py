@@ -56,12 +56,13 @@ def test_code_fingerprint_is_stable_within_a_process():
 PROBE = textwrap.dedent("""
     import json, sys
     from advirl.attackers import NoAttacker
-    from advirl.cache import cached_demonstrations
+    from advirl.cache import cached
     from advirl.envs import cliffworld
-    cached = cached_demonstrations(sys.argv[1])
+    from advirl.experiment import demonstrations
+    memo = cached(demonstrations, sys.argv[1])
     args = (cliffworld(), NoAttacker(), 1.0, 50, 0, 1.0)
-    hit = bool(cached.check_call_in_cache(*args))
-    print(json.dumps({"hit": hit, "mu": float(cached(*args).mu_expert.sum())}))
+    hit = bool(memo.check_call_in_cache(*args))
+    print(json.dumps({"hit": hit, "mu": float(memo(*args).mu_expert.sum())}))
 """)
 
 
@@ -99,16 +100,17 @@ def test_editing_a_called_module_invalidates_the_cache(tmp_path):
 
 def test_every_delta_free_value_is_in_the_cache_key(tmp_path):
     from advirl.attackers import RandomAttacker
-    from advirl.cache import cached_demonstrations
+    from advirl.cache import cached
     from advirl.envs import cliffworld
+    from advirl.experiment import demonstrations
 
-    cached = cached_demonstrations(tmp_path)
+    memo = cached(demonstrations, tmp_path)
     base = dict(mdp=cliffworld(), attacker=RandomAttacker(), epsilon=1.0, n_demos=50, seed=0, expert_alpha=1.0)
 
     def hit(**change):
         args = {**base, **change}
-        found = cached.check_call_in_cache(**args)
-        cached(**args)
+        found = memo.check_call_in_cache(**args)
+        memo(**args)
         return found
 
     assert (hit(), hit()) == (False, True)

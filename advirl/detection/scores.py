@@ -16,20 +16,13 @@ import numpy as np
 from sklearn.covariance import LedoitWolf
 from sklearn.metrics import roc_auc_score, roc_curve
 
-from advirl.data import Trajectories, feature_counts
+from advirl.data import Trajectories, feature_counts, log_likelihoods
 from advirl.mdp import TabularMDP
-
-#: Floor on action probabilities before taking logs (a deterministic policy gives 0).
-PROB_FLOOR = 1e-12
 
 
 def likelihood_score(traj: Trajectories, policy: np.ndarray) -> np.ndarray:
     """``−(1/T) Σ_t log(A · π_t(a_t | s_t))`` per trajectory, shape ``(N,)``."""
-    T = traj.horizon
-    if policy.shape[0] != T:
-        raise ValueError(f"policy: horizon {policy.shape[0]} does not match the trajectories' {T}")
-    probs = policy[np.arange(T)[None, :], traj.states[:, :T], traj.actions]
-    return -np.mean(np.log(np.maximum(probs, PROB_FLOOR) * policy.shape[2]), axis=1)
+    return -(log_likelihoods(traj, policy) / traj.horizon + np.log(policy.shape[2]))
 
 
 def mahalanobis_score(mdp: TabularMDP, traj: Trajectories) -> np.ndarray:

@@ -1,0 +1,111 @@
+"""What a defence is: a map from the mixed demonstrations to what the learner is given.
+
+A defence sits between the mix and the learner. It sees the ``N`` mixed trajectories
+(it is not told which are the adversary's, nor ``δ``) and hands back the feature estimate
+``μ̂_defended`` that MaxEnt IRL is fitted to, the reward learned from it, and, for a
+filter, the trajectories it kept. MaxEnt IRL sees data only through that estimate, so the
+relearned soft policy's return is ``w*ᵀμ̂_defended`` whenever the estimate is achievable
+(Theorem 1 relative to the defended estimate).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from advirl.data import Trajectories, feature_counts
+from advirl.learners import LearnerResult, MaxEntIRL
+from advirl.mdp import TabularMDP
+from advirl.planning import policy_return
+
+
+@dataclass(frozen=True)
+class Defended:
+    """A defence's answer.
+
+    Attributes:
+        estimate: ``μ̂_defended``, shape ``(d,)``.
+        learned: the reward learned from the defended data.
+        relearned_return: the true return of the relearned soft policy (for a partition,
+            the mean over its groups).
+        kept: for a filter, which of the mixed trajectories it kept, else ``None``.
+        deployed_policy: a policy the defence deploys itself (a partition's vote), else
+            ``None`` (the evaluator deploys on ``learned.reward``).
+        vote_margin: for a partition, ``(T, S)``: votes for the winning action minus the runner-up's.
+        groups: for a partition, each trajectory's group.
+    """
+
+    estimate: np.ndarray
+    learned: LearnerResult
+    relearned_return: float
+    kept: np.ndarray | None = None
+    deployed_policy: np.ndarray | None = None
+    vote_margin: np.ndarray | None = field(default=None, repr=False)
+    groups: np.ndarray | None = field(default=None, repr=False)
+
+
+class Defence(ABC):
+    """Maps mixed demonstrations to the learner's input and its fit (module docstring)."""
+
+    name: str = "defence"
+
+    def __repr__(self) -> str:
+        settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
+        return f"{type(self).__name__}({settings})"
+
+    @abstractmethod
+    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: MaxEntIRL, rng: np.random.Generator) -> Defended:
+        """Learn from ``demos`` through the defence; ``rng`` is the defence's own stream."""
+
+
+def fitted(mdp: TabularMDP, estimate: np.ndarray, learner: MaxEntIRL, kept: np.ndarray | None = None) -> Defended:
+    """Fit ``learner`` to ``estimate``; the common ending of every estimate-based defence."""
+    learned = learner.fit(mdp, estimate)
+    return Defended(estimate, learned, policy_return(mdp, learned.policy), kept=kept)
+
+
+class NoDefence(Defence):
+    """Today's pipeline: the learner gets the mixed data's mean ``μ̂_mix``."""
+
+    name = "none"
+
+    def defend(self, mdp, demos, learner, rng):
+        return fitted(mdp, feature_counts(mdp, demos).mean(axis=0), learner)
+
+
+class EstimatorDefence(Defence):
+    """A robust estimate of the mean of the per-trajectory feature counts ``φ(τ_n)``.
+
+    The estimate is projected onto the affine hull of the counts, ``m + U Uᵀ(μ̂ − m)``
+    with ``m`` their mean and ``U`` an orthonormal basis of their centred span. Every
+    trajectory satisfies the affine identities of its features (with one-hot state
+    features, ``Σ_s φ_s(τ) = Σ_t γ^t``), and so does every achievable feature expectation;
+    a coordinate-wise estimate need not, and MaxEnt IRL then has no finite optimum (its
+    weights run to the box along the violated direction). The projection is exact for
+    estimates already in the hull (the geometric median and median of means are convex
+    combinations of the counts) and changes nothing else.
+    """
+
+    @abstractmethod
+    def estimate(self, counts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The robust estimate from the ``(N, d)`` counts."""
+
+    def defend(self, mdp, demos, learner, rng):
+        counts = feature_counts(mdp, demos)
+        return fitted(mdp, affine_projection(self.estimate(counts, rng), counts), learner)
+
+
+#: Singular values below this, relative to the largest, span no direction of the data.
+RANK_RTOL = 1e-10
+
+
+def affine_projection(point: np.ndarray, data: np.ndarray) -> np.ndarray:
+    """Project ``point`` onto the affine hull of the rows of ``data``."""
+    centre = data.mean(axis=0)
+    _, singular, vt = np.linalg.svd(data - centre, full_matrices=False)
+    if singular.size == 0 or singular[0] == 0:
+        return centre
+    basis = vt[singular > RANK_RTOL * singular[0]]
+    return centre + basis.T @ (basis @ (point - centre))

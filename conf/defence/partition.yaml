@@ -1,0 +1,5 @@
+# One reward per hashed group of demonstrations; deploy their majority vote (COPA-style).
+defaults:
+  - schema_partition
+
+groups: 25         # k >= 1; certifies only where k > 2 * delta * N
