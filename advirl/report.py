@@ -93,6 +93,7 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
             "run_id": raw["run_id"],
             "env": raw["tags.env"],
             "attacker": raw["tags.attacker"],
+            "defence": raw["tags.defence"].fillna("none") if "tags.defence" in raw else "none",
             "delta": raw["params.delta"].astype(float),
             "epsilon": raw["params.epsilon"].astype(float),
             "seed": raw["params.seed"].astype(int),
@@ -106,9 +107,10 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
 
 
 def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
-    """Within each (world, attacker), only δ, ε and the seed may vary; one code version overall."""
+    """Within each (world, attacker, defence), only δ, ε and the seed may vary; one code version overall."""
     varying: dict[str, set[str]] = {}
-    for _, part in raw.groupby(["tags.env", "tags.attacker"]):
+    keys = ["tags.env", "tags.attacker"] + (["tags.defence"] if "tags.defence" in raw else [])
+    for _, part in raw.groupby(keys, dropna=False):
         for column in identity:
             if column not in CELL_PARAMS and part[column].nunique(dropna=False) > 1:
                 values = sorted(map(str, part[column].unique()))
@@ -525,9 +527,16 @@ def _matches(claim_list: list[Claim]) -> str:
 
 
 def build_report(experiments: list[str], uri: str | list[str], out: Path) -> list[Path]:
-    """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths."""
+    """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths.
+
+    Runs of more than one defence get the defence report instead
+    (:func:`advirl.report_defences.defence_report`)."""
     out.mkdir(parents=True, exist_ok=True)
     df = load_runs(experiments, uri)
+    if df.defence.nunique() > 1:
+        from advirl.report_defences import defence_report
+
+        return defence_report(df, out)
     cells = cell_table(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)

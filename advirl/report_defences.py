@@ -1,0 +1,174 @@
+"""The defence study's report, built from the runs of ``+experiment=defences_<world>``.
+
+Every comparison is paired by seed: the points of one seed share the expert data, the
+adversary's data and the mixing subsets, and differ only in the defence. For each
+(world, attacker, δ > 0, ε, defence) the report takes the per-seed difference
+``return(defence) − return(none)`` (positive: the defence helps) and its Student-t 95%
+interval, and the same for ``defence_clean_cost`` (the defence's effect at δ = 0).
+
+Written to ``out``:
+
+* ``fig_defences_<env>_<metric>.png`` — return against δ, one line per defence (mean and
+  95% interval over seeds), one panel per attacker, one row per ε;
+* ``defences.csv`` — every (world, metric, attacker, δ, ε, defence) cell: mean return,
+  the paired gain over ``none`` with its interval, the clean cost with its interval, and
+  the filter and partition metrics;
+* ``defences.md`` — the best defence per (δ, ε, attacker) with its gain and clean cost,
+  and the verdicts (rules in :data:`VERDICT_RULES`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import seaborn as sns
+
+from advirl.report import METRICS, _fmt, interval
+
+#: The order of the defences in tables and legends; others follow, sorted.
+DEFENCES = (
+    "none", "trimmed_mean", "median_of_means", "geometric_median", "spectral_filter", "likelihood_filter", "partition",
+)  # fmt: skip
+#: The attackers that know nothing of the defence; the others adapt to it.
+NON_ADAPTIVE = ("qclp",)
+#: Per-point metrics averaged into ``defences.csv`` where a defence logs them.
+EXTRA = ("filter_precision", "filter_recall", "kept_fraction", "certified_fraction", "theorem1_error")
+CELL = ["env", "attacker", "delta", "epsilon"]
+VERDICT_RULES = (
+    "A defence **helps** against an attacker when the paired 95% interval of its gain over "
+    "`none` lies above zero in at least half of the (δ > 0, ε) cells and below zero in none; "
+    "it **hurts** when the interval lies below zero in at least half and above in none; "
+    "**mixed** when both occur; otherwise **no clear effect**. An adaptive attack **breaks** "
+    "a defence that helps against the non-adaptive QCLP (`qclp`) when, with that defence on, "
+    "it lowers the return below the QCLP's (paired by seed) in at least half of the cells, "
+    "with the interval below zero."
+)
+
+
+def ordered(defences: list[str]) -> list[str]:
+    return [d for d in DEFENCES if d in defences] + sorted(set(defences) - set(DEFENCES))
+
+
+def gains(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per (world, metric, attacker, δ, ε, defence): see the module docstring."""
+    rows = []
+    extras = [m for m in EXTRA if m in df]
+    for metric in METRICS:
+        table = df.pivot_table(index=[*CELL, "seed"], columns="defence", values=metric)
+        cost = df.pivot_table(index=[*CELL, "seed"], columns="defence", values="defence_clean_cost")
+        means = df.groupby([*CELL, "defence"])[[metric, *extras]].mean()
+        for cell, part in table.groupby(level=CELL):
+            for defence in ordered(list(table.columns)):
+                if part[defence].isna().all():
+                    continue
+                gain = interval(part[defence] - part["none"]) if "none" in part else (np.nan,) * 3 + (0,)
+                clean = interval(cost.loc[part.index, defence])
+                row = dict(zip(CELL, cell, strict=True)) | {"metric": metric, "defence": defence}
+                row |= {"return": means.loc[(*cell, defence), metric], "gain": gain[0], "gain_low": gain[1]}
+                row |= {"gain_high": gain[2], "clean_cost": clean[0], "clean_low": clean[1], "clean_high": clean[2]}
+                row |= {"seeds": gain[3]} | {m: means.loc[(*cell, defence), m] for m in extras}
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def figure_defences(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
+    part = df[df.env == env]
+    defences = ordered(list(part.defence.unique()))
+    grid = sns.relplot(
+        data=part, x="delta", y=metric, hue="defence", hue_order=defences, col="attacker",
+        col_order=sorted(part.attacker.unique()), row="epsilon", kind="line", errorbar=("ci", 95), marker="o",
+        height=2.5, aspect=1.1, palette=dict(zip(defences, sns.color_palette("tab10", len(defences)), strict=True)),
+    )  # fmt: skip
+    grid.set_titles("{col_name}, ε = {row_name}")
+    grid.figure.suptitle(f"{env}: {metric} against δ per defence (mean and 95% interval over seeds)", y=1.02)
+    path = out / f"fig_defences_{env}_{metric}.png"
+    grid.savefig(path, dpi=90)
+    plt.close(grid.figure)
+    return path
+
+
+def verdict(part: pd.DataFrame) -> str:
+    """The verdict of one (defence, attacker) over its (δ > 0, ε) cells (:data:`VERDICT_RULES`)."""
+    above, below, n = int((part.gain_low > 0).sum()), int((part.gain_high < 0).sum()), len(part)
+    if above and below:
+        return f"mixed ({above} up, {below} down of {n})"
+    if above * 2 >= n and above:
+        return f"helps ({above}/{n})"
+    if below * 2 >= n and below:
+        return f"hurts ({below}/{n})"
+    return f"no clear effect ({above} up, {below} down of {n})"
+
+
+def breaks(df: pd.DataFrame, env: str, metric: str, defence: str, attacker: str) -> bool:
+    """Does ``attacker`` lower the defended return below the non-adaptive QCLP's (:data:`VERDICT_RULES`)?"""
+    part = df[(df.env == env) & (df.defence == defence) & (df.delta > 0)]
+    table = part.pivot_table(index=["delta", "epsilon", "seed"], columns="attacker", values=metric)
+    if attacker not in table or NON_ADAPTIVE[0] not in table:
+        return False
+    lower = [interval(cell[attacker] - cell[NON_ADAPTIVE[0]])[2] < 0 for _, cell in table.groupby(level=[0, 1])]
+    return 2 * sum(lower) >= len(lower) > 0
+
+
+def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
+    lines = []
+    for (env, metric), part in table[(table.delta > 0) & (table.defence != "none")].groupby(["env", "metric"]):
+        attackers = sorted(part.attacker.unique())
+        lines += [f"### {env}, `{metric}`", "", "| defence | " + " | ".join(attackers) + " |"]
+        lines.append("| --- |" + " --- |" * len(attackers))
+        found: list[str] = []
+        for defence in ordered(list(part.defence.unique())):
+            said = {a: verdict(part[(part.defence == defence) & (part.attacker == a)]) for a in attackers}
+            lines.append(f"| {defence} | " + " | ".join(said[a] for a in attackers) + " |")
+            if any(said.get(a, "").startswith("helps") for a in NON_ADAPTIVE):
+                beaten = [a for a in attackers if a not in NON_ADAPTIVE and breaks(df, env, metric, defence, a)]
+                found.append(f"- `{defence}` helps against `qclp`" + (
+                    f"; broken by {', '.join(f'`{a}`' for a in beaten)}." if beaten else "; no attack here breaks it."
+                ))  # fmt: skip
+        lines += ["", *(found or ["- No defence helps against the non-adaptive `qclp` here."]), ""]
+    return lines
+
+
+def best_table(table: pd.DataFrame) -> list[str]:
+    lines = []
+    for (env, metric), part in table[(table.delta > 0) & (table.defence != "none")].groupby(["env", "metric"]):
+        lines += [
+            f"### {env}, `{metric}`", "",
+            "| δ | ε | attacker | no defence | best defence | its return | gain over none [95%] | clean cost [95%] |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]  # fmt: skip
+        none = table[(table.defence == "none") & (table.metric == metric) & (table.env == env)].set_index(CELL)
+        for cell, rows in part.groupby(CELL):
+            best = rows.loc[rows.gain.idxmax()]
+            base = none.loc[cell, "return"] if cell in none.index else float("nan")
+            gain = (best.gain, best.gain_low, best.gain_high, best.seeds)
+            clean = (best.clean_cost, best.clean_low, best.clean_high, best.seeds)
+            lines.append(
+                f"| {cell[2]:g} | {cell[3]:g} | {cell[1]} | {base:.2f} | {best.defence} | {best['return']:.2f} | "
+                f"{_fmt(gain)} | {_fmt(clean)} |"
+            )
+        lines.append("")
+    return lines
+
+
+def defence_report(df: pd.DataFrame, out: Path) -> list[Path]:
+    """Write the figures, ``defences.csv`` and ``defences.md`` (module docstring) to ``out``."""
+    table = gains(df)
+    table.to_csv(out / "defences.csv", index=False)
+    paths = [out / "defences.csv"]
+    for env in sorted(df.env.unique()):
+        paths += [figure_defences(df, env, metric, out) for metric in METRICS]
+    seeds = df.groupby("env").seed.nunique().to_dict()
+    text = [
+        "# Defences against adaptive attackers, as measured", "",
+        "Seeds per world: " + ", ".join(f"{env} {n}" for env, n in seeds.items()) + ". "
+        "Gains and clean costs are paired by seed; positive gain: the defence raises the return.", "",
+        "## Verdicts", "", VERDICT_RULES, "", *verdicts(df, table),
+        "## Best defence per cell", "",
+        "The defence with the largest mean paired gain over `none`; its clean cost is its effect at δ = 0.", "",
+        *best_table(table),
+    ]  # fmt: skip
+    (out / "defences.md").write_text("\n".join(text))
+    return [*paths, out / "defences.md"]
