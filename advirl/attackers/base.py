@@ -19,7 +19,7 @@ from advirl.data import Trajectories, sample_trajectories
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
 from advirl.memo import BoundedCache
-from advirl.planning import feature_expectation, policy_return
+from advirl.planning import feature_expectation, occupancy, policy_return
 
 
 @dataclass(frozen=True)
@@ -227,6 +227,8 @@ class OccupancyAttacker(Attacker):
 
     #: L-BFGS gradient tolerance of the entropy dual (attackers that have one).
     dual_gtol: float = 1e-9
+    #: Whether :meth:`_attack` solves the entropy-regularised program by its dual.
+    use_dual: bool = False
 
     def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
         self.norm = parse_norm(norm)
@@ -313,6 +315,12 @@ class OccupancyAttacker(Attacker):
             ) from None
         return solution, time.perf_counter() - start
 
+    def _entropy_program(self, mdp: TabularMDP) -> tuple[np.ndarray, float, float]:
+        """For an attacker with a dual: ``(q, τ, sign)``, the program ``max Σ γ^t x·q + τ·H``
+        of :mod:`advirl.attackers.dual`, and the sign that turns its optimum into the
+        attacker's reported objective."""
+        raise NotImplementedError(f"{type(self).__name__} has no entropy-regularised program")
+
     def _attack(
         self,
         mdp: TabularMDP,
@@ -324,6 +332,15 @@ class OccupancyAttacker(Attacker):
     ) -> AttackResult:
         import cvxpy as cp
 
+        if self.use_dual:
+            q, tau, sign = self._entropy_program(mdp)
+            solution, seconds = self._solve_dual(mdp, mu_expert, epsilon, q, tau)
+            policy = solution.model.policy
+            value = sign * (solution.objective_return + tau * solution.entropy)
+            return make_result(
+                self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "optimal", value,
+                seconds,
+            )  # fmt: skip
         program = self._program(mdp)
         program.mu_expert.value = mu_expert
         program.epsilon.value = epsilon

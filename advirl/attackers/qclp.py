@@ -73,24 +73,9 @@ class QCLPAttacker(OccupancyAttacker):
         self.entropy = float(entropy)
         self.use_dual = self.entropy > 0 and self.norm == 2.0 and method != "conic"
 
-    def _attack(
-        self,
-        mdp: TabularMDP,
-        mu_expert: np.ndarray,
-        epsilon: float,
-        *,
-        expert_policy: np.ndarray | None,
-        rng: np.random.Generator,
-    ) -> AttackResult:
-        if not self.use_dual:
-            return super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
-        solution, seconds = self._solve_dual(mdp, mu_expert, epsilon, -mdp.reward, self.entropy)
-        policy = solution.model.policy
-        objective = -solution.objective_return - self.entropy * solution.entropy
-        return make_result(
-            self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "optimal",
-            objective, seconds,
-        )  # fmt: skip
+    def _entropy_program(self, mdp: TabularMDP) -> tuple[np.ndarray, float, float]:
+        # min return − τH = −max (−return + τH)
+        return -mdp.reward, self.entropy, -1.0
 
     def _cache_key(self) -> tuple:
         return (*super()._cache_key(), self.entropy > 0)

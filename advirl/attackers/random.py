@@ -25,10 +25,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from advirl.attackers.base import METHODS, AttackResult, OccupancyAttacker, OccupancyProgram, make_result
+from advirl.attackers.base import METHODS, OccupancyAttacker, OccupancyProgram
 from advirl.attackers.flow import FlowPolytope
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy
 
 if TYPE_CHECKING:
     import cvxpy as cp
@@ -65,23 +64,8 @@ class RandomAttacker(OccupancyAttacker):
         self.use_dual = mode == "max_entropy" and self.norm == 2.0 and method != "conic"
         self.dual_gtol = float(dual_gtol)
 
-    def _attack(
-        self,
-        mdp: TabularMDP,
-        mu_expert: np.ndarray,
-        epsilon: float,
-        *,
-        expert_policy: np.ndarray | None,
-        rng: np.random.Generator,
-    ) -> AttackResult:
-        if not self.use_dual:
-            return super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
-        solution, seconds = self._solve_dual(mdp, mu_expert, epsilon, np.zeros(mdp.n_states), 1.0)
-        policy = solution.model.policy
-        x = occupancy(mdp, policy)[1]
-        return make_result(
-            self.name, mdp, policy, x, mu_expert, epsilon, self.norm, "optimal", solution.entropy, seconds
-        )
+    def _entropy_program(self, mdp: TabularMDP) -> tuple[np.ndarray, float, float]:
+        return np.zeros(mdp.n_states), 1.0, 1.0  # max H
 
     def _cache_key(self) -> tuple:
         return (*super()._cache_key(), self.mode)
