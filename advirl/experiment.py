@@ -139,12 +139,12 @@ def run_point(
         demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
     with single_threaded_blas():
         point = _learn_and_evaluate(mdp, learner, evaluator, defence, demos, delta, seed)
-        if isinstance(defence, NoDefence):
-            cost = 0.0
-        else:
-            with_defence = point.metrics["return_deployed"] if delta == 0 else None
+        cost = 0.0
+        if not isinstance(defence, NoDefence):
             clean = clean_return or functools.partial(_clean_return, mdp, learner, evaluator, demos.expert, seed)
-            cost = (with_defence if with_defence is not None else clean(defence)) - clean(NoDefence())
+            # At δ = 0 the point is its own clean reference (the same data and streams).
+            defended = point.metrics["return_deployed"] if delta == 0 else clean(defence)
+            cost = defended - clean(NoDefence())
     point.metrics["defence_clean_cost"] = cost
     return point
 
