@@ -26,26 +26,31 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from advirl.report import METRICS, _fmt, interval
+from advirl.report import METRICS, MIN_DROP, _fmt, interval
 
 #: The order of the defences in tables and legends; others follow, sorted.
 DEFENCES = (
     "none", "trimmed_mean", "median_of_means", "geometric_median", "spectral_filter", "likelihood_filter", "partition",
 )  # fmt: skip
-#: The attackers that know nothing of the defence; the others adapt to it.
-NON_ADAPTIVE = ("qclp",)
+#: The thesis' attacker, which the adaptive ones are compared with.
+NON_ADAPTIVE = "qclp"
+#: Attackers that are neither the thesis' attacker nor adaptive: the baselines.
+BASELINES = ("random", "none")
 #: Per-point metrics averaged into ``defences.csv`` where a defence logs them.
 EXTRA = ("filter_precision", "filter_recall", "kept_fraction", "certified_fraction", "theorem1_error")
 CELL = ["env", "attacker", "delta", "epsilon"]
 VERDICT_RULES = (
-    "A defence **helps** against an attacker when the paired 95% interval of its gain over "
-    "`none` lies above zero in at least half of the (δ > 0, ε) cells and below zero in none; "
-    "it **hurts** when the interval lies below zero in at least half and above in none; "
-    "**mixed** when both occur; otherwise **no clear effect**. An adaptive attack **breaks** "
-    "a defence that helps against the non-adaptive QCLP (`qclp`) when, with that defence on, "
-    "it lowers the return below the QCLP's (paired by seed) in at least half of the cells, "
-    "with the interval below zero."
+    "A cell counts as **up** when the paired 95% interval of the defence's gain over `none` "
+    "lies above zero and the mean gain is at least 1% of the world's optimal − uniform span, "
+    "and **down** likewise below. A defence **helps** against an attacker when at least half "
+    "of the (δ > 0, ε) cells are up and none down; it **hurts** when at least half are down "
+    "and none up; **mixed** when both occur; otherwise **no clear effect**. An adaptive "
+    "attack (`qclp_tau*`, `split`) **breaks** a defence that helps against the thesis' QCLP "
+    "(`qclp`) when, with that defence on, its return is down against the QCLP's (paired by "
+    "seed, same two conditions) in at least half of the cells."
 )
+#: A difference smaller than this share of (optimal − uniform) is not counted, however tight its interval.
+MIN_EFFECT = MIN_DROP
 
 
 def ordered(defences: list[str]) -> list[str]:
@@ -56,6 +61,7 @@ def gains(df: pd.DataFrame) -> pd.DataFrame:
     """One row per (world, metric, attacker, δ, ε, defence): see the module docstring."""
     rows = []
     extras = [m for m in EXTRA if m in df]
+    spans = (df.return_optimal - df.return_uniform).groupby(df.env).mean().to_dict()
     for metric in METRICS:
         table = df.pivot_table(index=[*CELL, "seed"], columns="defence", values=metric)
         cost = df.pivot_table(index=[*CELL, "seed"], columns="defence", values="defence_clean_cost")
@@ -69,7 +75,7 @@ def gains(df: pd.DataFrame) -> pd.DataFrame:
                 row = dict(zip(CELL, cell, strict=True)) | {"metric": metric, "defence": defence}
                 row |= {"return": means.loc[(*cell, defence), metric], "gain": gain[0], "gain_low": gain[1]}
                 row |= {"gain_high": gain[2], "clean_cost": clean[0], "clean_low": clean[1], "clean_high": clean[2]}
-                row |= {"seeds": gain[3]} | {m: means.loc[(*cell, defence), m] for m in extras}
+                row |= {"seeds": gain[3], "span": spans[cell[0]]} | {m: means.loc[(*cell, defence), m] for m in extras}
                 rows.append(row)
     return pd.DataFrame(rows)
 
@@ -77,10 +83,12 @@ def gains(df: pd.DataFrame) -> pd.DataFrame:
 def figure_defences(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
     part = df[df.env == env]
     defences = ordered(list(part.defence.unique()))
+    palette = dict(zip(defences, sns.color_palette("tab10", len(defences)), strict=True)) | {"none": "black"}
     grid = sns.relplot(
-        data=part, x="delta", y=metric, hue="defence", hue_order=defences, col="attacker",
+        data=part, x="delta", y=metric, hue="defence", hue_order=defences, style="defence", style_order=defences,
+        dashes={d: (3, 2) if d == "none" else "" for d in defences}, col="attacker",
         col_order=sorted(part.attacker.unique()), row="epsilon", kind="line", errorbar=("ci", 95), marker="o",
-        height=2.5, aspect=1.1, palette=dict(zip(defences, sns.color_palette("tab10", len(defences)), strict=True)),
+        height=2.5, aspect=1.1, palette=palette,
     )  # fmt: skip
     grid.set_titles("{col_name}, ε = {row_name}")
     grid.figure.suptitle(f"{env}: {metric} against δ per defence (mean and 95% interval over seeds)", y=1.02)
@@ -90,9 +98,19 @@ def figure_defences(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
     return path
 
 
+def counted(mean: float, low: float, high: float, span: float) -> int:
+    """+1 for a cell that is up, −1 for one that is down, else 0 (:data:`VERDICT_RULES`)."""
+    if low > 0 and mean >= MIN_EFFECT * span:
+        return 1
+    if high < 0 and mean <= -MIN_EFFECT * span:
+        return -1
+    return 0
+
+
 def verdict(part: pd.DataFrame) -> str:
     """The verdict of one (defence, attacker) over its (δ > 0, ε) cells (:data:`VERDICT_RULES`)."""
-    above, below, n = int((part.gain_low > 0).sum()), int((part.gain_high < 0).sum()), len(part)
+    signs = [counted(r.gain, r.gain_low, r.gain_high, r.span) for r in part.itertuples()]
+    above, below, n = signs.count(1), signs.count(-1), len(signs)
     if above and below:
         return f"mixed ({above} up, {below} down of {n})"
     if above * 2 >= n and above:
@@ -105,11 +123,15 @@ def verdict(part: pd.DataFrame) -> str:
 def breaks(df: pd.DataFrame, env: str, metric: str, defence: str, attacker: str) -> bool:
     """Does ``attacker`` lower the defended return below the non-adaptive QCLP's (:data:`VERDICT_RULES`)?"""
     part = df[(df.env == env) & (df.defence == defence) & (df.delta > 0)]
+    span = float((part.return_optimal - part.return_uniform).mean())
     table = part.pivot_table(index=["delta", "epsilon", "seed"], columns="attacker", values=metric)
-    if attacker not in table or NON_ADAPTIVE[0] not in table:
+    if attacker not in table or NON_ADAPTIVE not in table:
         return False
-    lower = [interval(cell[attacker] - cell[NON_ADAPTIVE[0]])[2] < 0 for _, cell in table.groupby(level=[0, 1])]
-    return 2 * sum(lower) >= len(lower) > 0
+    down = [
+        counted(*interval(cell[attacker] - cell[NON_ADAPTIVE])[:3], span) == -1
+        for _, cell in table.groupby(level=[0, 1])
+    ]
+    return 2 * sum(down) >= len(down) > 0
 
 
 def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
@@ -122,8 +144,9 @@ def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
         for defence in ordered(list(part.defence.unique())):
             said = {a: verdict(part[(part.defence == defence) & (part.attacker == a)]) for a in attackers}
             lines.append(f"| {defence} | " + " | ".join(said[a] for a in attackers) + " |")
-            if any(said.get(a, "").startswith("helps") for a in NON_ADAPTIVE):
-                beaten = [a for a in attackers if a not in NON_ADAPTIVE and breaks(df, env, metric, defence, a)]
+            if said.get(NON_ADAPTIVE, "").startswith("helps"):
+                adaptive = [a for a in attackers if a != NON_ADAPTIVE and a not in BASELINES]
+                beaten = [a for a in adaptive if breaks(df, env, metric, defence, a)]
                 found.append(f"- `{defence}` helps against `qclp`" + (
                     f"; broken by {', '.join(f'`{a}`' for a in beaten)}." if beaten else "; no attack here breaks it."
                 ))  # fmt: skip

@@ -148,3 +148,79 @@ def test_report_keeps_the_latest_run_of_a_point_and_one_code_version(tmp_path):
     uri = _store_with(tmp_path / "b", [_point(0), _point(1)], code=["old", "new"])
     with pytest.raises(MixedRunsError, match="2 code versions"):
         load_runs(["e"], uri)
+
+
+def _defence_frame(effect):
+    """Runs of one world: ``effect(attacker, defence, delta)`` is added to a seed's base
+    return, which varies a lot between seeds (the paired comparison must remove it)."""
+    rows = []
+    for seed, base in enumerate([0.0, 30.0, -20.0, 10.0, 5.0]):
+        for attacker in ("qclp", "qclp_tau1", "random"):
+            for defence in ("none", "good", "tiny"):
+                for delta in (0.0, 0.1, 0.25):
+                    value = base + effect(attacker, defence, delta)
+                    rows.append(dict(
+                        env="w", attacker=attacker, defence=defence, delta=delta, epsilon=1.0, seed=seed,
+                        return_deployed=value, return_relearned=value, return_optimal=100.0, return_uniform=0.0,
+                        defence_clean_cost=effect(attacker, defence, 0.0) - effect(attacker, "none", 0.0),
+                    ))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_defence_gains_are_paired_by_seed_and_verdicts_need_a_real_effect():
+    from advirl.report_defences import breaks, gains, verdict
+
+    def effect(attacker, defence, delta):
+        harm = -40 * delta
+        if defence == "good":  # undoes the QCLP's harm, not the adaptive attacker's
+            return harm * (1.0 if attacker == "qclp_tau1" else 0.0)
+        if defence == "tiny":  # a certain but negligible gain: 0.1% of the span
+            return harm + 0.1
+        return harm
+
+    df = _defence_frame(effect)
+    table = gains(df)
+    good = table[(table.metric == "return_deployed") & (table.defence == "good") & (table.attacker == "qclp")]
+    at = good[good.delta == 0.25].iloc[0]
+    assert (at.gain, at.gain_low, at.gain_high, at.seeds) == pytest.approx((10.0, 10.0, 10.0, 5))
+    cells = table[(table.metric == "return_deployed") & (table.delta > 0)]
+    assert verdict(cells[(cells.defence == "good") & (cells.attacker == "qclp")]).startswith("helps (2/2)")
+    assert verdict(cells[(cells.defence == "tiny") & (cells.attacker == "qclp")]).startswith("no clear effect")
+    # With "good" on, the adaptive attacker's return is 4 and 10 below the QCLP's: it breaks it.
+    assert breaks(df, "w", "return_deployed", "good", "qclp_tau1")
+    assert not breaks(df, "w", "return_deployed", "tiny", "qclp_tau1")
+
+
+@pytest.mark.slow
+def test_defence_sweep_reports_paired_gains_from_its_runs(tmp_path):
+    # A small version of +experiment=defences_cliffworld; its parent run gets the defence report.
+    advirl(
+        tmp_path, "--multirun", "+experiment=defences_cliffworld", "seed=0,1", "delta=0,0.25", "epsilon=5",
+        "attacker=qclp,split", "defence=none,likelihood_filter", "n_demos=100", "evaluator.n_eval=10",
+    )  # fmt: skip
+    children = [r for r in runs(tmp_path, "defences_cliffworld") if "mlflow.parentRunId" in r.data.tags]
+    assert len(children) == 16 and all(r.info.status == "FINISHED" for r in children)
+    (report,) = tmp_path.glob("multirun/*/*/report")
+    for name in ["defences.csv", "defences.md", "fig_defences_cliffworld_return_deployed.png"]:
+        assert (report / name).stat().st_size > 0, name
+
+    def value(run, defence):
+        return next(
+            r.data.metrics["return_deployed"] for r in children
+            if r.data.tags["defence"] == defence and r.data.params["seed"] == run.data.params["seed"]
+            and r.data.tags["attacker"] == "qclp" and r.data.params["delta"] == "0.25"
+        )  # fmt: skip
+
+    filtered = [
+        r for r in children
+        if r.data.tags["defence"] == "likelihood_filter" and r.data.tags["attacker"] == "qclp"
+        and r.data.params["delta"] == "0.25"
+    ]  # fmt: skip
+    expected = np.mean([value(r, "likelihood_filter") - value(r, "none") for r in filtered])
+    table = pd.read_csv(report / "defences.csv")
+    row = table[
+        (table.metric == "return_deployed") & (table.defence == "likelihood_filter") & (table.attacker == "qclp")
+        & (table.delta == 0.25)
+    ]  # fmt: skip
+    assert row.gain.item() == pytest.approx(expected) and row.seeds.item() == 2
+    assert "## Verdicts" in (report / "defences.md").read_text()
