@@ -236,3 +236,14 @@ def test_bad_settings_raise_naming_the_value(make, message):
 def test_median_of_means_needs_as_many_points_as_blocks():
     with pytest.raises(ValueError, match="10 blocks need at least as many points, got 4"):
         median_of_means(np.zeros((4, 2)), 10, np.random.default_rng(0))
+
+
+def test_no_defence_hands_the_learner_the_mixed_mean_bit_for_bit(cliff_demos):
+    from advirl.data import mean_feature_counts
+
+    mdp, demos = cliff_demos
+    mixed, _ = mix(demos.expert, demos.adversary, 0.25, np.random.default_rng(0))
+    defended = NoDefence().defend(mdp, mixed, MaxEntIRL(), np.random.default_rng(0))
+    mu_mix = mean_feature_counts(mdp, mixed)
+    np.testing.assert_array_equal(defended.estimate, mu_mix)
+    np.testing.assert_array_equal(defended.learned.weights, MaxEntIRL().fit(mdp, mu_mix).weights)

@@ -330,8 +330,6 @@ class OccupancyAttacker(Attacker):
         expert_policy: np.ndarray | None,
         rng: np.random.Generator,
     ) -> AttackResult:
-        import cvxpy as cp
-
         if self.use_dual:
             q, tau, sign = self._entropy_program(mdp)
             solution, seconds = self._solve_dual(mdp, mu_expert, epsilon, q, tau)
@@ -341,6 +339,8 @@ class OccupancyAttacker(Attacker):
                 self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "optimal", value,
                 seconds,
             )  # fmt: skip
+        import cvxpy as cp
+
         program = self._program(mdp)
         program.mu_expert.value = mu_expert
         program.epsilon.value = epsilon

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from advirl.data import Trajectories, feature_counts
+from advirl.data import Trajectories, feature_counts, mean_feature_counts
 from advirl.learners import LearnerResult, MaxEntIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import policy_return
@@ -72,7 +72,7 @@ class NoDefence(Defence):
     name = "none"
 
     def defend(self, mdp, demos, learner, rng):
-        return fitted(mdp, feature_counts(mdp, demos).mean(axis=0), learner)
+        return fitted(mdp, mean_feature_counts(mdp, demos), learner)  # bit for bit the undefended input
 
 
 class EstimatorDefence(Defence):
