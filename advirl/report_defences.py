@@ -62,9 +62,9 @@ def gains(df: pd.DataFrame) -> pd.DataFrame:
     rows = []
     extras = [m for m in EXTRA if m in df]
     spans = (df.return_optimal - df.return_uniform).groupby(df.env).mean().to_dict()
+    cost = df.pivot_table(index=[*CELL, "seed"], columns="defence", values="defence_clean_cost")
     for metric in METRICS:
         table = df.pivot_table(index=[*CELL, "seed"], columns="defence", values=metric)
-        cost = df.pivot_table(index=[*CELL, "seed"], columns="defence", values="defence_clean_cost")
         means = df.groupby([*CELL, "defence"])[[metric, *extras]].mean()
         for cell, part in table.groupby(level=CELL):
             for defence in ordered(list(table.columns)):

@@ -67,7 +67,8 @@ class Partition(Defence):
         key = rng.bytes(16)
         group = hash_groups(demos, self.groups, key)
         counts = feature_counts(mdp, demos)
-        fits = [learner.fit(mdp, counts[group == g].mean(axis=0)) for g in np.unique(group)]
+        means = np.stack([counts[group == g].mean(axis=0) for g in np.unique(group)])
+        fits = [learner.fit(mdp, mean) for mean in means]
         deployed, margin = vote(np.stack([value_iteration(mdp, fit.reward).policy for fit in fits]))
         weights = np.mean([fit.weights for fit in fits], axis=0)
         learned = LearnerResult(
@@ -80,6 +81,6 @@ class Partition(Defence):
             trace=[],
             seconds=sum(fit.seconds for fit in fits),
         )
-        estimate = np.mean([counts[group == g].mean(axis=0) for g in np.unique(group)], axis=0)
+        estimate = means.mean(axis=0)
         relearned = float(np.mean([policy_return(mdp, fit.policy) for fit in fits]))
         return Defended(estimate, learned, relearned, deployed_policy=deployed, vote_margin=margin, groups=group)
