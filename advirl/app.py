@@ -89,6 +89,8 @@ class JobContext:
         sweep_dir: the sweep's directory (multirun only).
         job_num: the job's number in the sweep.
         choices: the config-group choices (``env``, ``attacker``, …).
+        block: the δ of every point in this job's task (all else equal), whose fits the
+            learner then runs in one batch; empty for a job run alone.
     """
 
     multirun: bool
@@ -96,6 +98,7 @@ class JobContext:
     sweep_dir: Path | None = None
     job_num: int = 0
     choices: dict[str, Any] = field(default_factory=dict)
+    block: tuple[float, ...] = ()
 
     @staticmethod
     def from_hydra() -> JobContext:
@@ -214,6 +217,7 @@ def build_stages(cfg: DictConfig) -> Stages:
 _STAGES = BoundedCache(2)
 _DEMOS = BoundedCache(2)
 _CLEAN = BoundedCache(8)
+_PREFITTED = BoundedCache(2)
 #: What the δ-free part (:func:`advirl.experiment.demonstrations`) depends on.
 DEMOS_KEYS = ("env", "attacker", "epsilon", "n_demos", "seed", "expert")
 #: What a clean reference (:func:`advirl.experiment.clean_return`) depends on, with its defence.
@@ -255,7 +259,7 @@ def tracked_point(
     with tempfile.TemporaryDirectory(prefix="advirl-") as artifacts:
         try:
             start = time.perf_counter()
-            point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir)
+            point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir, ctx.block)
             timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
             mode = figure_mode(cfg.figures, ctx.multirun)
             if mode != "false" and point.mdp.grid is not None:
@@ -320,10 +324,14 @@ def process_age() -> float | None:
     return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
-def compute(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path) -> tuple[PointResult, bool]:
+def compute(
+    cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path, block: tuple[float, ...] = ()
+) -> tuple[PointResult, bool]:
     """Run the point on the built stages; the δ-free part and the clean references come
-    from memory, or from the disk cache when enabled, if they were computed before."""
-    from advirl.experiment import clean_return, demonstrations, run_point
+    from memory, or from the disk cache when enabled, if they were computed before. The
+    first point of a ``block`` fits the learner for all of the block's δ in one batch
+    (its ``time_point`` carries that batch)."""
+    from advirl.experiment import clean_return, demonstrations, prefitted, run_point
 
     args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, cfg.seed, cfg.expert.alpha)
     key = _key(resolved, DEMOS_KEYS)
@@ -349,8 +357,14 @@ def compute(cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_di
         reference = (stages.mdp, stages.learner, stages.evaluator, demos.expert, cfg.seed, defence)
         return _CLEAN.get(_key(resolved, CLEAN_KEYS) + repr(defence), lambda: on_disk(clean_return)(*reference))
 
+    learner = stages.learner
+    if block:
+        learner = _PREFITTED.get(
+            _key(resolved, (*DEMOS_KEYS, "learner", "defence")) + repr(block),
+            lambda: prefitted(stages.mdp, stages.learner, stages.defence, demos, block, cfg.seed),
+        )
     point = run_point(
-        stages.mdp, stages.attacker, stages.learner, stages.evaluator, delta=cfg.delta, epsilon=cfg.epsilon,
+        stages.mdp, stages.attacker, learner, stages.evaluator, delta=cfg.delta, epsilon=cfg.epsilon,
         n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha, defence=stages.defence, demos=demos,
         clean_return=clean,
     )  # fmt: skip

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,8 +29,9 @@ from threadpoolctl import ThreadpoolController
 from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
 from advirl.defences import Defence, Defended, NoDefence, defence_metrics
+from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, normalised_score
-from advirl.learners import LearnerResult, MaxEntIRL
+from advirl.learners import LearnerResult, MaxEntIRL, PrefittedIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import policy_return, soft_value_iteration
 
@@ -174,6 +175,26 @@ def _deployed(
     return defended.deployed_policy, evaluator.score(mdp, defended.deployed_policy, rng)
 
 
+def prefitted(
+    mdp: TabularMDP, learner: MaxEntIRL, defence: Defence, demos: Demonstrations, deltas: Sequence[float], seed: int
+) -> MaxEntIRL:
+    """``learner`` with the fits that the points at ``deltas`` (all else equal) will ask for
+    done ahead in one batch, when ``defence`` finds its input without fitting; else, or if
+    any of those fits fails (that point then fails on its own), ``learner`` itself."""
+    inputs = [defence.learner_input(mdp, _mixture(demos, delta, seed)[0], streams(seed)["defence"]) for delta in deltas]
+    if len(inputs) < 2 or any(found is None for found in inputs):
+        return learner
+    try:
+        with single_threaded_blas():
+            return PrefittedIRL(learner, mdp, np.stack([found[0] for found in inputs if found is not None]))
+    except LearnerDivergedError:
+        return learner
+
+
+def _mixture(demos: Demonstrations, delta: float, seed: int) -> tuple[Trajectories, np.ndarray]:
+    return mix(demos.expert, demos.adversary, delta, streams(seed)["mixing"])
+
+
 def _learn_and_evaluate(
     mdp: TabularMDP,
     learner: MaxEntIRL,
@@ -184,7 +205,7 @@ def _learn_and_evaluate(
     seed: int,
 ) -> PointResult:
     rngs = streams(seed)
-    mixed, is_adv = mix(demos.expert, demos.adversary, delta, rngs["mixing"])
+    mixed, is_adv = _mixture(demos, delta, seed)
     mu_expert = demos.mu_expert
     mu_mix = mean_feature_counts(mdp, mixed)
     defended = defence.defend(mdp, mixed, learner, rngs["defence"])

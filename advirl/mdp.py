@@ -87,8 +87,10 @@ class TabularMDP:
     grid: GridInfo | None = None
     name: str = "mdp"
     _transitions_sparse: sp.csr_matrix = field(init=False, repr=False)
-    _transitions_sparse_t: sp.csr_matrix = field(init=False, repr=False)
     _transitions_by_action: sp.csr_matrix = field(init=False, repr=False)
+    _inflow_by_action: sp.csr_matrix = field(init=False, repr=False)
+    _features_t_sparse: sp.csr_matrix = field(init=False, repr=False)
+    _initial_sparse: sp.csr_matrix = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         P = np.asarray(self.transitions, dtype=float)
@@ -140,8 +142,11 @@ class TabularMDP:
         object.__setattr__(self, "discount", float(self.discount))
         sparse = sp.csr_matrix(P.reshape(S * A, S))
         object.__setattr__(self, "_transitions_sparse", sparse)
-        object.__setattr__(self, "_transitions_sparse_t", sparse.T.tocsr())
-        object.__setattr__(self, "_transitions_by_action", sp.csr_matrix(P.transpose(1, 0, 2).reshape(A * S, S)))
+        by_action = sp.csr_matrix(P.transpose(1, 0, 2).reshape(A * S, S))
+        object.__setattr__(self, "_transitions_by_action", by_action)
+        object.__setattr__(self, "_inflow_by_action", by_action.T.tocsr())
+        object.__setattr__(self, "_features_t_sparse", sp.csr_matrix(phi.T))
+        object.__setattr__(self, "_initial_sparse", sp.csr_matrix(p0[None]))
 
     @property
     def n_states(self) -> int:
@@ -172,9 +177,21 @@ class TabularMDP:
         return self._transitions_by_action
 
     @property
-    def transitions_sparse_t(self) -> sp.csr_matrix:
-        """The transpose ``(S, S·A)``, for pushing occupancies forward: ``D' = Pᵀ x``."""
-        return self._transitions_sparse_t
+    def inflow_by_action(self) -> sp.csr_matrix:
+        """The transpose ``(S, A·S)`` of :attr:`transitions_by_action`, for pushing
+        occupancies held action-major forward: ``D' = Pᵀ x``."""
+        return self._inflow_by_action
+
+    @property
+    def features_t_sparse(self) -> sp.csr_matrix:
+        """``φᵀ`` as a sparse ``(d, S)`` matrix: products with a batch of columns whose sums
+        run in the same order for any batch size (a dense BLAS product need not)."""
+        return self._features_t_sparse
+
+    @property
+    def initial_sparse(self) -> sp.csr_matrix:
+        """``p0`` as a sparse ``(1, S)`` row, for the same reason as :attr:`features_t_sparse`."""
+        return self._initial_sparse
 
     @property
     def discounts(self) -> np.ndarray:

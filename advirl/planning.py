@@ -39,22 +39,37 @@ Backup = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def _backward_induction(mdp: TabularMDP, rewards: np.ndarray, backup: Backup, discount: float) -> Plan:
-    """``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``, where
-    ``Q_t(s, a) = r_t(s) + discount · Σ_s' P(s'|s,a) V_{t+1}(s')`` and ``rewards`` is
-    ``(S,)`` (the same every step) or ``(T, S)``.
+    """Backward induction on a batch of ``K`` rewards at once.
 
-    ``Q_t`` is held action-major, ``(A, S)``: numpy reduces over the actions of every state
-    three to four times faster along rows than along the short last axis of ``(S, A)``.
-    The policy is handed back in the public ``(T, S, A)`` layout.
+    ``V_T = 0``, then ``(V_t, π_t) = backup(Q_t)`` for ``t = T-1, …, 0``, where
+    ``Q_t(s, a) = r_t(s) + discount · Σ_s' P(s'|s,a) V_{t+1}(s')``. ``rewards`` is
+    ``(1, S, K)`` (the same every step) or ``(T, S, K)``.
+
+    Internal layout: ``V`` is ``(T+1, S, K)`` and ``π`` is ``(T, A, S, K)``, action-major,
+    so that the reductions over actions run over the first axis, and a batch of ``K``
+    costs little more than one (numpy's per-call overhead dominates at these sizes).
+    Every operation is elementwise, a reduction over actions or a sparse product, whose
+    order of summation does not depend on ``K``: a column of a batch is bit for bit the
+    answer for that reward alone.
     """
     T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-    per_step = np.broadcast_to(rewards, (T, S))
-    values = np.zeros((T + 1, S))
-    policy = np.empty((T, A, S))
+    K = rewards.shape[-1]
+    per_step = np.broadcast_to(rewards, (T, S, K))
+    values = np.zeros((T + 1, S, K))
+    policy = np.empty((T, A, S, K))
     for t in range(T - 1, -1, -1):
-        expected = (mdp.transitions_by_action @ values[t + 1]).reshape(A, S)
-        values[t], policy[t] = backup(per_step[t][None, :] + discount * expected)
-    return Plan(np.ascontiguousarray(policy.transpose(0, 2, 1)), values)
+        expected = (mdp.transitions_by_action @ values[t + 1]).reshape(A, S, K)
+        values[t], policy[t] = backup(per_step[t] + discount * expected)
+    return Plan(policy, values)
+
+
+def _single(plan: Plan) -> Plan:
+    """A batch of one in the public layout: ``π`` of shape ``(T, S, A)``, ``V`` of ``(T+1, S)``."""
+    return Plan(np.ascontiguousarray(plan.policy[..., 0].transpose(0, 2, 1)), plan.values[..., 0])
+
+
+def _one(reward: np.ndarray) -> np.ndarray:
+    return reward[..., None] if reward.ndim == 2 else reward[None, :, None]
 
 
 def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
@@ -64,12 +79,12 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
     go to the lowest action index. ``reward`` defaults to the true reward.
     """
 
-    def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S)
+    def greedy(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S, K)
         best = q.max(axis=0, keepdims=True)
         action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=0)
-        return q[action, np.arange(q.shape[1])], np.eye(q.shape[0])[:, action]
+        return np.take_along_axis(q, action[None], axis=0)[0], np.arange(q.shape[0])[:, None, None] == action
 
-    return _backward_induction(mdp, _reward(mdp, reward), greedy, mdp.discount)
+    return _single(_backward_induction(mdp, _one(_reward(mdp, reward)), greedy, mdp.discount))
 
 
 def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
@@ -79,14 +94,14 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     As ``α → 0`` this tends to :func:`value_iteration`. ``Σ_s p0(s) V_0(s)`` is the
     log-partition function ``log Z`` of MaxEnt IRL when ``α = 1``.
     """
-    return _soft_backward_induction(mdp, _reward(mdp, reward), alpha, mdp.discount)
+    return _single(_soft_backward_induction(mdp, _one(_reward(mdp, reward)), alpha, mdp.discount))
 
 
 def _soft_backward_induction(mdp: TabularMDP, rewards: np.ndarray, alpha: float, discount: float) -> Plan:
     if not alpha > 0:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
 
-    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S)
+    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S, K)
         # A stable logsumexp that reuses its exponentials for the policy.
         q_max = q.max(axis=0, keepdims=True)
         e = np.exp((q - q_max) / alpha)
@@ -113,13 +128,27 @@ def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> n
 
 
 def _state_occupancy(mdp: TabularMDP, pi: np.ndarray) -> np.ndarray:
-    """``D`` of shape ``(T, S)`` for a policy already known to be valid."""
-    D = np.empty((mdp.horizon, mdp.n_states))
-    D[0] = mdp.initial
-    inflow = mdp.transitions_sparse_t
-    for t in range(mdp.horizon - 1):
-        D[t + 1] = inflow @ (D[t][:, None] * pi[t]).reshape(-1)
+    """``D`` of shape ``(T, S, K)`` for a batch of policies ``(T, A, S, K)`` (internal layout)
+    already known to be valid: ``D_{t+1} = Pᵀ x_t`` with ``x_t = D_t π_t``."""
+    T, A, S, K = pi.shape
+    D = np.empty((T, S, K))
+    D[0] = mdp.initial[:, None]
+    for t in range(T - 1):
+        D[t + 1] = mdp.inflow_by_action @ (D[t] * pi[t]).reshape(A * S, K)
     return D
+
+
+def _internal(pi: np.ndarray) -> np.ndarray:
+    """A public ``(T, S, A)`` policy as a batch of one, ``(T, A, S, 1)``."""
+    return pi.transpose(0, 2, 1)[..., None]
+
+
+def _discounted_visits(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
+    """``Σ_t γ^t D_t``, shape ``(S, K)``; a sum in ``t`` order, the same for any ``K``."""
+    visits = np.zeros(D.shape[1:])
+    for t, weight in enumerate(mdp.discounts):
+        visits += weight * D[t]
+    return visits
 
 
 def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,24 +160,25 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ``D`` of shape ``(T, S)`` and ``x`` of shape ``(T, S, A)``; each ``D_t`` sums to one.
     """
     pi = check_policy(mdp, policy)
-    D = _state_occupancy(mdp, pi)
+    D = _state_occupancy(mdp, _internal(pi))[..., 0]
     return D, D[:, :, None] * pi
 
 
 def _features_of(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
-    return (mdp.discounts @ D) @ mdp.features
+    """``μ`` of shape ``(d, K)`` from ``D`` of shape ``(T, S, K)``."""
+    return mdp.features_t_sparse @ _discounted_visits(mdp, D)
 
 
 def feature_expectation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     """``μ(π) = Σ_t γ^t Σ_s D_t(s) φ(s)``, shape ``(d,)``."""
-    return _features_of(mdp, _state_occupancy(mdp, check_policy(mdp, policy)))
+    return _features_of(mdp, _state_occupancy(mdp, _internal(check_policy(mdp, policy))))[:, 0]
 
 
 def policy_return(mdp: TabularMDP, policy: np.ndarray, reward: np.ndarray | None = None) -> float:
     """Exact expected return ``E[Σ_t γ^t r(s_t)]`` of ``policy`` (true reward by default)."""
     r = _reward(mdp, reward)
-    D = _state_occupancy(mdp, check_policy(mdp, policy))
-    return float(mdp.discounts @ D @ r)
+    D = _state_occupancy(mdp, _internal(check_policy(mdp, policy)))
+    return float(r @ _discounted_visits(mdp, D)[:, 0])
 
 
 def uniform_policy(mdp: TabularMDP) -> np.ndarray:
@@ -168,11 +198,35 @@ class SoftModel:
     policy: np.ndarray
 
 
-def _model(mdp: TabularMDP, plan: Plan) -> SoftModel:
+@dataclass(frozen=True)
+class SoftModels:
+    """:class:`SoftModel` for a batch of ``K`` rewards: ``log_partition`` ``(K,)``,
+    ``features`` ``(K, d)``; ``model(k)`` is the ``k``-th in full."""
+
+    log_partition: np.ndarray
+    features: np.ndarray
+    policies: np.ndarray  # (T, A, S, K), the internal layout of _backward_induction
+
+    def model(self, k: int) -> SoftModel:
+        policy = np.ascontiguousarray(self.policies[..., k].transpose(0, 2, 1))
+        return SoftModel(float(self.log_partition[k]), self.features[k], policy)
+
+
+def _models(mdp: TabularMDP, plan: Plan) -> SoftModels:
     # The soft policy is normalised by construction: skip the validation on this hot path
     # (the learner checks its final policy, which is where divergence would show).
     features = _features_of(mdp, _state_occupancy(mdp, plan.policy))
-    return SoftModel(float(mdp.initial @ plan.values[0]), features, plan.policy)
+    return SoftModels((mdp.initial_sparse @ plan.values[0])[0], np.ascontiguousarray(features.T), plan.policy)
+
+
+def soft_models(mdp: TabularMDP, weights: np.ndarray) -> SoftModels:
+    """:func:`soft_model` for a batch of weights ``(K, d)`` at once, column ``k`` bit for bit
+    equal to ``soft_model(mdp, weights[k])``; ``K`` of them cost far less than ``K`` calls."""
+    weights = np.asarray(weights, dtype=float)
+    if weights.ndim != 2 or weights.shape[1] != mdp.n_features:
+        raise ValueError(f"weights: expected shape (K, {mdp.n_features}), got {weights.shape}")
+    rewards = (mdp.features_t_sparse.T @ weights.T)[None]  # (1, S, K)
+    return _models(mdp, _soft_backward_induction(mdp, rewards, 1.0, mdp.discount))
 
 
 def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:
@@ -187,10 +241,9 @@ def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool =
       ``Σ_t E[−log π_t(a_t|s_t)]`` (:func:`entropy_regularised_model` at τ = 1, the
       max-entropy baseline's program). Both agree when ``γ = 1``.
     """
-    reward = mdp.features @ weights
     if not discount_entropy:
-        return entropy_regularised_model(mdp, reward)
-    return _model(mdp, _soft_backward_induction(mdp, reward, 1.0, mdp.discount))
+        return entropy_regularised_model(mdp, mdp.features @ weights)
+    return soft_models(mdp, np.asarray(weights, dtype=float)[None]).model(0)
 
 
 def entropy_regularised_model(mdp: TabularMDP, state_reward: np.ndarray, temperature: float = 1.0) -> SoftModel:
@@ -202,4 +255,5 @@ def entropy_regularised_model(mdp: TabularMDP, state_reward: np.ndarray, tempera
     expectation and the maximiser ``π_t(a|s) ∝ exp(Q_t(s,a)/τ)``.
     """
     reward = _reward(mdp, state_reward)
-    return _model(mdp, _soft_backward_induction(mdp, mdp.discounts[:, None] * reward[None], temperature, 1.0))
+    rewards = _one(mdp.discounts[:, None] * reward[None])
+    return _models(mdp, _soft_backward_induction(mdp, rewards, temperature, 1.0)).model(0)

@@ -24,7 +24,7 @@ import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import Any, cast
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -170,6 +170,9 @@ def run_task(
     if composer is None:
         _COMPOSERS.clear()
         composer = _COMPOSERS[sweep_dir] = Composer(config_loader, master_config)
+    deltas = [_parse(o).value() for job in task.jobs for o in job.overrides if _parse(o).key_or_group == BLOCK_KEY]
+    numbers = len(deltas) == len(task.jobs) and all(isinstance(d, (int, float)) for d in deltas)
+    block = tuple(float(cast(float, d)) for d in deltas) if numbers else ()  # a bad value fails its own job
     results = []
     for job in task.jobs:
         try:
@@ -179,6 +182,6 @@ def run_task(
             SweepDir(sweep_dir).record_job(job.num, "failed", None, message)
             results.append((job.num, JobOutcome("failed", error=message)))
             continue
-        ctx = JobContext(True, Path(launch_dir), Path(sweep_dir), job.num, choices)
+        ctx = JobContext(True, Path(launch_dir), Path(sweep_dir), job.num, choices, block)
         results.append((job.num, run_job(cfg, ctx)))
     return results

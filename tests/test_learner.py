@@ -1,13 +1,14 @@
 import numpy as np
 import pytest
 
-from advirl.attackers import QCLPAttacker
+from advirl.attackers import QCLPAttacker, RandomAttacker
 from advirl.data import mean_feature_counts, sample_trajectories
+from advirl.defences import LikelihoodFilter, NoDefence
 from advirl.envs import cliffworld, fourrooms
 from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, deploy
-from advirl.experiment import run_point
-from advirl.learners import MaxEntIRL
+from advirl.experiment import _mixture, demonstrations, prefitted, run_point
+from advirl.learners import MaxEntIRL, PrefittedIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import (
     feature_expectation,
@@ -26,12 +27,14 @@ def test_gradient_matches_central_differences(l2):
     mu_hat = feature_expectation(mdp, soft_value_iteration(mdp).policy) + 0.05
     learner = MaxEntIRL(l2=l2)
     w = np.random.default_rng(0).normal(size=3)
-    _, grad = learner._objective(mdp, mu_hat, w)
+
+    def objective(w):
+        model = soft_model(mdp, w)
+        return learner._objective(mu_hat, lambda _: (model.log_partition, model.features), w)
+
+    _, grad = objective(w)
     h = 1e-6
-    numeric = [
-        (learner._objective(mdp, mu_hat, w + h * e)[0] - learner._objective(mdp, mu_hat, w - h * e)[0]) / (2 * h)
-        for e in np.eye(3)
-    ]
+    numeric = [(objective(w + h * e)[0] - objective(w - h * e)[0]) / (2 * h) for e in np.eye(3)]
     np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-8)
 
 
@@ -152,3 +155,56 @@ def test_run_point_is_deterministic_and_the_attack_degrades_the_relearned_policy
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
     assert a["return_relearned"] < clean["return_relearned"]
     assert a["return_deployed"] <= clean["return_deployed"]
+
+
+def _mixture_inputs(mdp, deltas, seed=0):
+    """The learner's input at each δ of one CliffWorld point (random attacker: no cvxpy)."""
+    demos = demonstrations(mdp, RandomAttacker(), 2.5, 300, seed)
+    return demos, np.stack([mean_feature_counts(mdp, _mixture(demos, d, seed)[0]) for d in deltas])
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "gradient"])
+@pytest.mark.parametrize("make", [cliffworld, lambda: random_mdp(4, n_features=3, discount=0.9)])
+def test_fit_many_is_bit_for_bit_each_fit_alone(make, optimizer):
+    mdp = make()
+    learner = MaxEntIRL(optimizer=optimizer, max_iter=300)
+    if mdp.name == "cliffworld":
+        mu_hats = _mixture_inputs(mdp, [0, 0.1, 0.3, 0.5])[1]
+    else:
+        base = feature_expectation(mdp, soft_value_iteration(mdp).policy)
+        mu_hats = base + np.random.default_rng(1).normal(scale=0.05, size=(4, 3))
+    together = learner.fit_many(mdp, mu_hats)
+    if optimizer == "lbfgs":  # the runs stop at different iterations: the batch shrinks on the way
+        assert len({fit.iterations for fit in together}) > 1
+    for mu_hat, fit in zip(mu_hats, together, strict=True):
+        alone = learner.fit(mdp, mu_hat)
+        assert np.array_equal(fit.weights, alone.weights) and np.array_equal(fit.policy, alone.policy)
+        assert (fit.iterations, fit.gap, fit.converged, fit.trace) == (
+            alone.iterations, alone.gap, alone.converged, alone.trace
+        )  # fmt: skip
+
+
+def test_fit_many_raises_the_error_of_a_failing_fit_and_a_prefitted_learner_falls_back():
+    mdp = random_mdp(2)
+    good = feature_expectation(mdp, soft_value_iteration(mdp).policy)
+    learner = MaxEntIRL(optimizer="gradient", step="plain", lr=1e12, weight_bound=1e300, max_iter=50)
+    with pytest.raises(LearnerDivergedError):
+        learner.fit_many(mdp, np.stack([good, good + 0.5]))
+    with pytest.raises(ValueError, match="mu_hat"):
+        MaxEntIRL().fit_many(mdp, good[None, :2])
+
+
+def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
+    mdp = cliffworld()
+    demos, mu_hats = _mixture_inputs(mdp, [0, 0.25])
+    learner = MaxEntIRL()
+    ahead = prefitted(mdp, learner, NoDefence(), demos, [0, 0.25], seed=0)
+    assert isinstance(ahead, PrefittedIRL)
+    first = ahead.fit(mdp, mu_hats[1])
+    assert first is ahead.fit(mdp, mu_hats[1])  # from memory
+    assert np.array_equal(first.weights, learner.fit(mdp, mu_hats[1]).weights)
+    other = mu_hats[1] * 0.999
+    assert np.array_equal(ahead.fit(mdp, other).weights, learner.fit(mdp, other).weights)
+    # A defence that needs fits on the way (or a block of one) leaves the learner as it is.
+    assert prefitted(mdp, learner, LikelihoodFilter(), demos, [0, 0.25], seed=0) is learner
+    assert prefitted(mdp, learner, NoDefence(), demos, [0.25], seed=0) is learner

@@ -10,6 +10,8 @@ from advirl.planning import (
     feature_expectation,
     occupancy,
     policy_return,
+    soft_model,
+    soft_models,
     soft_value_iteration,
     uniform_policy,
     value_iteration,
@@ -123,3 +125,20 @@ def test_check_policy_rejects_bad_rows():
         check_policy(mdp, pi[:-1])
     with pytest.raises(ValueError, match="alpha"):
         soft_value_iteration(mdp, alpha=0.0)
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms, lambda: random_mdp(3, n_features=4, discount=0.9)])
+def test_a_batch_of_soft_models_is_bit_for_bit_each_alone(make):
+    mdp = make()
+    weights = np.random.default_rng(0).normal(scale=2.0, size=(5, mdp.n_features))
+    batch = soft_models(mdp, weights)
+    for k, w in enumerate(weights):
+        alone = soft_model(mdp, w)
+        assert alone.log_partition == batch.log_partition[k]
+        assert np.array_equal(alone.features, batch.features[k]) and np.array_equal(alone.policy, batch.model(k).policy)
+    # and the soft model is the dense recursion's: log Z = p0·V_0, μ = Σ_t γ^t D_t φ
+    plan = soft_value_iteration(mdp, mdp.features @ weights[0])
+    assert batch.log_partition[0] == pytest.approx(mdp.initial @ plan.values[0], rel=1e-12)
+    np.testing.assert_allclose(batch.features[0], feature_expectation(mdp, plan.policy), rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="weights"):
+        soft_models(mdp, weights[:, :-1])

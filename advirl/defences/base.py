@@ -46,7 +46,7 @@ class Defended:
     groups: np.ndarray | None = field(default=None, repr=False)
 
 
-class Defence(ABC):
+class Defence:
     """Maps mixed demonstrations to the learner's input and its fit (module docstring)."""
 
     name: str = "defence"
@@ -55,9 +55,22 @@ class Defence(ABC):
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
         return f"{type(self).__name__}({settings})"
 
-    @abstractmethod
+    def learner_input(
+        self, mdp: TabularMDP, demos: Trajectories, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The estimate the learner is fitted to, and the kept mask of a filter, when the
+        defence finds them from the data alone; ``None`` when it needs fits on the way.
+        A sweep then fits the inputs of a block of points in one batch
+        (:meth:`~advirl.learners.MaxEntIRL.fit_many`)."""
+        return None
+
     def defend(self, mdp: TabularMDP, demos: Trajectories, learner: MaxEntIRL, rng: np.random.Generator) -> Defended:
-        """Learn from ``demos`` through the defence; ``rng`` is the defence's own stream."""
+        """Learn from ``demos`` through the defence; ``rng`` is the defence's own stream.
+        By default: fit the learner to :meth:`learner_input`."""
+        found = self.learner_input(mdp, demos, rng)
+        if found is None:
+            raise NotImplementedError(f"{type(self).__name__}: define learner_input or defend")
+        return fitted(mdp, found[0], learner, found[1])
 
 
 def fitted(mdp: TabularMDP, estimate: np.ndarray, learner: MaxEntIRL, kept: np.ndarray | None = None) -> Defended:
@@ -71,11 +84,11 @@ class NoDefence(Defence):
 
     name = "none"
 
-    def defend(self, mdp, demos, learner, rng):
-        return fitted(mdp, mean_feature_counts(mdp, demos), learner)  # bit for bit the undefended input
+    def learner_input(self, mdp, demos, rng):
+        return mean_feature_counts(mdp, demos), None  # bit for bit the undefended input
 
 
-class EstimatorDefence(Defence):
+class EstimatorDefence(Defence, ABC):
     """A robust estimate of the mean of the per-trajectory feature counts ``φ(τ_n)``.
 
     The estimate is projected onto the affine hull of the counts, ``m + U Uᵀ(μ̂ − m)``
@@ -92,9 +105,9 @@ class EstimatorDefence(Defence):
     def estimate(self, counts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The robust estimate from the ``(N, d)`` counts."""
 
-    def defend(self, mdp, demos, learner, rng):
+    def learner_input(self, mdp, demos, rng):
         counts = feature_counts(mdp, demos)
-        return fitted(mdp, affine_projection(self.estimate(counts, rng), counts), learner)
+        return affine_projection(self.estimate(counts, rng), counts), None
 
 
 #: Singular values below this, relative to the largest, span no direction of the data.

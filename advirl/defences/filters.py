@@ -80,10 +80,10 @@ class SpectralFilter(Defence):
         self.threshold, self.step = float(threshold), float(step)
         self.max_removed = check_fraction("max_removed", max_removed, 1.0)
 
-    def defend(self, mdp, demos, learner, rng):
+    def learner_input(self, mdp, demos, rng):
         counts = feature_counts(mdp, demos)
         kept = spectral_filter(counts, self.threshold, self.step, self.max_removed)
-        return fitted(mdp, counts[kept].mean(axis=0), learner, kept)
+        return counts[kept].mean(axis=0), kept
 
 
 def least_extreme(scores: np.ndarray, fraction: float) -> np.ndarray:

@@ -68,7 +68,7 @@ class Partition(Defence):
         group = hash_groups(demos, self.groups, key)
         counts = feature_counts(mdp, demos)
         means = np.stack([counts[group == g].mean(axis=0) for g in np.unique(group)])
-        fits = [learner.fit(mdp, mean) for mean in means]
+        fits = learner.fit_many(mdp, means)
         deployed, margin = vote(np.stack([value_iteration(mdp, fit.reward).policy for fit in fits]))
         weights = np.mean([fit.weights for fit in fits], axis=0)
         learned = LearnerResult(

@@ -1,5 +1,5 @@
 """IRL learners: each maps demonstrations' feature expectations and dynamics to a reward."""
 
-from advirl.learners.maxent import LearnerResult, MaxEntIRL
+from advirl.learners.maxent import LearnerResult, MaxEntIRL, PrefittedIRL
 
-__all__ = ["LearnerResult", "MaxEntIRL"]
+__all__ = ["LearnerResult", "MaxEntIRL", "PrefittedIRL"]

@@ -21,20 +21,27 @@ optimum at ``ŵ(s) = −∞``. The weights are therefore kept in a box ``|ŵ_k| 
 
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
 
 from advirl.errors import LearnerDivergedError
+from advirl.learners.lockstep import lockstep
 from advirl.mdp import TabularMDP
-from advirl.planning import check_policy, soft_model
+from advirl.planning import SoftModel, check_policy, soft_models
 
 OPTIMIZERS = ("lbfgs", "gradient")
 #: Weights beyond this magnitude make soft value iteration meaningless in float64.
 EXPLODED = 1e8
 STEPS = ("adam", "plain")
+#: ``ask(ŵ) = (log Z(ŵ), μ(ŵ))``, answered by the batch a fit runs in.
+Objective = Callable[[np.ndarray], tuple[float, np.ndarray]]
+#: What an optimiser hands back: ``ŵ``, its iteration count and the objective per iteration.
+Fit = tuple[np.ndarray, int, list[float]]
 
 
 @dataclass(frozen=True)
@@ -118,44 +125,81 @@ class MaxEntIRL:
         Only the dynamics and features of ``mdp`` are used; its true reward is dropped
         before anything else happens.
         """
+        return self.fit_many(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
+
+    def fit_many(self, mdp: TabularMDP, mu_hats: np.ndarray) -> list[LearnerResult]:
+        """:meth:`fit` for each row of ``mu_hats`` ``(K, d)``, the ``K`` fits run in lockstep
+        with their soft value iterations batched (:mod:`advirl.learners.lockstep`). Each
+        result is bit for bit what :meth:`fit` gives alone; ``seconds`` is the batch's wall
+        time over ``K``. Raises the first fit's error, if any fails."""
         mdp = mdp.without_reward()
-        mu_hat = np.asarray(mu_hat, dtype=float)
-        if mu_hat.shape != (mdp.n_features,) or not np.all(np.isfinite(mu_hat)):
-            raise ValueError(f"mu_hat: expected {mdp.n_features} finite features, got shape {mu_hat.shape}")
+        mu_hats = np.asarray(mu_hats, dtype=float)
+        if mu_hats.ndim != 2 or mu_hats.shape[1] != mdp.n_features or not np.all(np.isfinite(mu_hats)):
+            raise ValueError(
+                f"mu_hat: expected {mdp.n_features} finite features per fit, got shape {mu_hats.shape[1:]}"
+            )
         start = time.perf_counter()
         fit = self._lbfgs if self.optimizer == "lbfgs" else self._gradient
-        weights, iterations, trace = fit(mdp, mu_hat)
+        runs = [functools.partial(fit, mu_hat) for mu_hat in mu_hats]
+        found = lockstep(runs, functools.partial(self._models, mdp))
+        for outcome in found:
+            if isinstance(outcome, Exception):
+                raise outcome
+        weights = np.stack([w for w, _, _ in found])
         if not np.all(np.isfinite(weights)):
             raise LearnerDivergedError(
                 "learner produced non-finite weights; lower `learner.lr` or use `learner.optimizer=lbfgs`"
             )
-        model = soft_model(mdp, weights)
+        models = soft_models(mdp, weights)
+        seconds = (time.perf_counter() - start) / len(mu_hats)
+        return [
+            self._result(mdp, mu_hat, w, models.model(k), iterations, trace, seconds)
+            for k, (mu_hat, w, (_, iterations, trace)) in enumerate(zip(mu_hats, weights, found, strict=True))
+        ]
+
+    def _result(
+        self, mdp: TabularMDP, mu_hat: np.ndarray, weights: np.ndarray, model: SoftModel, iterations: int,
+        trace: list[float], seconds: float,
+    ) -> LearnerResult:  # fmt: skip
         try:
             check_policy(mdp, model.policy, "relearned policy")
         except ValueError as err:
             raise LearnerDivergedError(f"learner diverged: {err}; lower `learner.lr`") from err
-        gap = float(np.abs(mu_hat - model.features).max())
         grad = mu_hat - model.features - self.l2 * weights
         return LearnerResult(
             weights=weights,
             reward=mdp.features @ weights,
             policy=model.policy,
             iterations=iterations,
-            gap=gap,
+            gap=float(np.abs(mu_hat - model.features).max()),
             converged=bool(self._stationary(grad, weights)),
             trace=trace,
-            seconds=time.perf_counter() - start,
+            seconds=seconds,
         )
 
-    def _objective(self, mdp: TabularMDP, mu_hat: np.ndarray, w: np.ndarray) -> tuple[float, np.ndarray]:
-        if not np.all(np.abs(w) < EXPLODED):
-            raise LearnerDivergedError(
+    @staticmethod
+    def _models(mdp: TabularMDP, indices: list[int], weights: np.ndarray) -> list[tuple[float, np.ndarray] | Exception]:
+        """``(log Z(ŵ), μ(ŵ))`` for each row of ``weights``, in one batch."""
+        finite = np.all(np.abs(weights) < EXPLODED, axis=1)
+        answers: list[tuple[float, np.ndarray] | Exception] = [
+            LearnerDivergedError(
                 f"learner weights exploded (max |w| = {np.abs(w).max():.3g}); lower `learner.lr` "
                 "or keep `learner.weight_bound` finite"
             )
-        model = soft_model(mdp, w)
-        value = w @ mu_hat - model.log_partition - 0.5 * self.l2 * w @ w
-        return value, mu_hat - model.features - self.l2 * w
+            for w in weights
+        ]
+        rows = np.flatnonzero(finite)
+        if len(rows):
+            models = soft_models(mdp, weights[rows])
+            for j, row in enumerate(rows):
+                answers[row] = (float(models.log_partition[j]), models.features[j])
+        return answers
+
+    def _objective(self, mu_hat: np.ndarray, ask: Objective, w: np.ndarray) -> tuple[float, np.ndarray]:
+        """``L(ŵ)`` and ``∇L(ŵ)``, with ``(log Z, μ)`` from the batch."""
+        log_partition, features = ask(w)
+        value = w @ mu_hat - log_partition - 0.5 * self.l2 * w @ w
+        return value, mu_hat - features - self.l2 * w
 
     def _stationary(self, grad: np.ndarray, w: np.ndarray) -> bool:
         """KKT test in the box: a coordinate at its bound only needs the gradient to push outward."""
@@ -164,7 +208,8 @@ class MaxEntIRL:
         projected = np.where(at_lower, np.maximum(grad, 0.0), np.where(at_upper, np.minimum(grad, 0.0), grad))
         return np.abs(projected).max() <= self.tol
 
-    def _lbfgs(self, mdp: TabularMDP, mu_hat: np.ndarray):
+    def _lbfgs(self, mu_hat: np.ndarray, ask: Objective) -> Fit:
+        objective = functools.partial(self._objective, mu_hat, ask)
         trace: list[float] = []
         last: dict[str, np.ndarray | float] = {}
         evaluations = 0
@@ -172,7 +217,7 @@ class MaxEntIRL:
         def negative(w):
             nonlocal evaluations
             evaluations += 1
-            value, grad = self._objective(mdp, mu_hat, w)
+            value, grad = objective(w)
             if not np.isfinite(value):
                 raise LearnerDivergedError("learner objective became non-finite")
             last.update(w=w.copy(), value=value)
@@ -181,13 +226,13 @@ class MaxEntIRL:
             return -value, -grad
 
         def record(w):
-            trace.append(float(last["value"]) if np.array_equal(w, last["w"]) else self._objective(mdp, mu_hat, w)[0])
+            trace.append(float(last["value"]) if np.array_equal(w, last["w"]) else objective(w)[0])
 
-        bounds = [(-self.weight_bound, self.weight_bound)] * mdp.n_features
+        bounds = [(-self.weight_bound, self.weight_bound)] * len(mu_hat)
         try:
             res = minimize(
                 negative,
-                np.zeros(mdp.n_features),
+                np.zeros(len(mu_hat)),
                 jac=True,
                 method="L-BFGS-B",
                 bounds=bounds,
@@ -204,14 +249,14 @@ class MaxEntIRL:
             trace.append(float(last["value"]))
             return np.asarray(last["w"]), iterations, trace
 
-    def _gradient(self, mdp: TabularMDP, mu_hat: np.ndarray):
-        w = np.zeros(mdp.n_features)
+    def _gradient(self, mu_hat: np.ndarray, ask: Objective) -> Fit:
+        w = np.zeros(len(mu_hat))
         m = np.zeros_like(w)
         v = np.zeros_like(w)
         beta1, beta2, eps = 0.9, 0.999, 1e-8
         trace: list[float] = []
         for it in range(1, self.max_iter + 1):
-            value, grad = self._objective(mdp, mu_hat, w)
+            value, grad = self._objective(mu_hat, ask, w)
             trace.append(float(value))
             if not np.isfinite(value) or not np.all(np.isfinite(grad)):
                 raise LearnerDivergedError(
@@ -227,3 +272,18 @@ class MaxEntIRL:
                 update = self.lr * grad
             w = np.clip(w + update, -self.weight_bound, self.weight_bound)
         return w, self.max_iter, trace
+
+
+class PrefittedIRL(MaxEntIRL):
+    """``learner``, with the fits of one world to the rows of ``mu_hats`` done ahead in one
+    batch (:meth:`MaxEntIRL.fit_many`): :meth:`fit` answers those from memory, bit for bit
+    what it would compute, and computes anything else. Raises what the batch raises."""
+
+    def __init__(self, learner: MaxEntIRL, mdp: TabularMDP, mu_hats: np.ndarray):
+        vars(self).update(vars(learner))
+        self._world = mdp
+        self._fits = {mu.tobytes(): fit for mu, fit in zip(mu_hats, learner.fit_many(mdp, mu_hats), strict=True)}
+
+    def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
+        found = self._fits.get(np.asarray(mu_hat, dtype=float).tobytes()) if mdp is self._world else None
+        return found if found is not None else super().fit(mdp, mu_hat)
