@@ -23,14 +23,16 @@ and never leaves a run behind:
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
 import resource
+import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -48,11 +50,10 @@ from advirl.checks import check_point
 from advirl.errors import AdvirlError, ConfigError
 from advirl.memo import BoundedCache
 from advirl.provenance import code_fingerprint, code_version
+from advirl.run_writer import RunRecord, RunWriter
 from advirl.sweep import SweepDir
 
 if TYPE_CHECKING:
-    from mlflow.tracking import MlflowClient
-
     from advirl.attackers import Attacker
     from advirl.defences import Defence
     from advirl.evaluation import Evaluator
@@ -116,12 +117,14 @@ class JobContext:
 
 @dataclass(frozen=True)
 class JobOutcome:
-    """How a job ended: ``finished``, ``failed`` or ``skipped``, its run, value and error."""
+    """How a job ended: ``finished``, ``failed`` or ``skipped``, its run, value and error;
+    ``pending``: the tracking URI and the run still to be written (:func:`write_pending`)."""
 
     outcome: str
     run_id: str | None = None
     value: float | None = None
     error: str | None = None
+    pending: tuple[str, RunRecord] | None = None
 
 
 def run(cfg: DictConfig) -> float | None:
@@ -130,10 +133,16 @@ def run(cfg: DictConfig) -> float | None:
     return run_job(cfg, JobContext.from_hydra()).value
 
 
-def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
-    """Run and track one point of a sweep or a single run (see the module docstring)."""
+def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome:
+    """Run and track one point of a sweep or a single run (see the module docstring).
+
+    With ``defer`` (the jobs of a task), a run bound for a database store is not written
+    here: the outcome carries it (``pending``), and the task writes its runs together and
+    then records their outcomes (:func:`write_pending`).
+    """
     sweep = SweepDir(ctx.sweep_dir) if ctx.sweep_dir is not None else None
-    run_id: list[str] = []
+    run_id: str | None = None
+    pending: tuple[str, RunRecord] | None = None
     try:
         resolved = validate(cfg)
         uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir)
@@ -148,16 +157,25 @@ def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
                 sweep.record_job(ctx.job_num, "skipped", done)
                 log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
                 return JobOutcome("skipped", done)
-        point = tracked_point(cfg, resolved, stages, uri, parent, chash, ctx, run_id)
-        if sweep:
-            sweep.record_job(ctx.job_num, "finished", run_id[0])
+        writer = run_writer(uri)
+        point, record, failure = point_record(cfg, resolved, stages, writer, parent, chash, ctx)
+        if defer and writer.direct:
+            pending = (uri, record)
+        else:
+            write_runs(uri, [record])
+        run_id = record.run_id  # the client path assigns it as it writes
+        if failure is not None:
+            raise failure
+        assert point is not None
+        if sweep and pending is None:
+            sweep.record_job(ctx.job_num, "finished", run_id)
         if not ctx.multirun or cfg.verbose:
-            print(summary(cfg, point, run_id[0], uri))
-        return JobOutcome("finished", run_id[0], float(point.metrics["return_deployed"]))
+            print(summary(cfg, point, run_id, uri))
+        return JobOutcome("finished", run_id, float(point.metrics["return_deployed"]), pending=pending)
     except Exception as err:
         message = one_line(err)
-        if sweep:
-            sweep.record_job(ctx.job_num, "failed", run_id[0] if run_id else None, message)
+        if sweep and pending is None:
+            sweep.record_job(ctx.job_num, "failed", run_id, message)
         if os.environ.get("HYDRA_FULL_ERROR") == "1" or not (ctx.multirun or isinstance(err, USER_ERRORS)):
             raise
         if not ctx.multirun:
@@ -166,7 +184,46 @@ def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
             raise SystemExit(1) from None
         if cfg.get("verbose", False):
             print(f"advirl: error in job {ctx.job_num}: {message}", file=sys.stderr)
-        return JobOutcome("failed", run_id[0] if run_id else None, error=message)
+        return JobOutcome("failed", run_id, error=message, pending=pending)
+
+
+#: One writer (MLflow client, database engine) per tracking URI and process.
+run_writer = functools.cache(RunWriter)
+
+
+def write_runs(uri: str, records: list[RunRecord]) -> None:
+    """Write the records to the store at ``uri``, then delete their artifact folders."""
+    try:
+        run_writer(uri).write(records)
+    finally:
+        for record in records:
+            if record.artifacts is not None:
+                shutil.rmtree(record.artifacts, ignore_errors=True)
+
+
+def write_pending(results: list[tuple[int, JobOutcome]], sweep_dir: Path) -> list[tuple[int, JobOutcome]]:
+    """Write the pending runs of a task's jobs, one transaction per store, then record every
+    such job's outcome in the sweep dir; a job whose run could not be written is failed."""
+    sweep = SweepDir(sweep_dir)
+    by_uri: dict[str, list[int]] = {}
+    for i, (_, outcome) in enumerate(results):
+        if outcome.pending is not None:
+            by_uri.setdefault(outcome.pending[0], []).append(i)
+    written = list(results)
+    for uri, indices in by_uri.items():
+        try:
+            write_runs(uri, [cast(tuple, results[i][1].pending)[1] for i in indices])
+            error = None
+        except Exception as err:
+            error = f"its run could not be written to {uri}: {one_line(err)}"
+        for i in indices:
+            num, outcome = results[i]
+            if error is not None:
+                outcome = JobOutcome("failed", error=error)
+            outcome = replace(outcome, pending=None)
+            sweep.record_job(num, outcome.outcome, outcome.run_id, outcome.error)
+            written[i] = (num, outcome)
+    return written
 
 
 @dataclass(frozen=True)
@@ -238,79 +295,70 @@ def _built(cfg: DictConfig, resolved: dict[str, Any]) -> tuple[Stages, str]:
     return _STAGES.get(_key(resolved, STAGES), build)
 
 
-def tracked_point(
+def point_record(
     cfg: DictConfig,
     resolved: dict[str, Any],
     stages: Stages,
-    uri: str,
+    writer: RunWriter,
     parent: dict[str, Any] | None,
     chash: str,
     ctx: JobContext,
-    run_id: list[str],
-) -> PointResult:
-    """Compute one point, then record it as one MLflow run; the run ends FAILED, with an
-    ``error`` tag, if the point or its figures raise."""
+) -> tuple[PointResult | None, RunRecord, Exception | None]:
+    """Compute one point and the run that records it, for the caller to write. The run is
+    FAILED, with an ``error`` tag, if the point, its figures or its detection raise; the
+    error is handed back, not raised."""
     started_ms = int(time.time() * 1000)
-    failure: BaseException | None = None
+    failure: Exception | None = None
     timing: dict[str, float] = {}
+    found: tuple[dict[str, float], dict[str, str]] = ({}, {})
     point: PointResult | None = None
     if not ctx.multirun and (age := process_age()) is not None:
         timing["time_startup"] = age
-    with tempfile.TemporaryDirectory(prefix="advirl-") as artifacts:
-        try:
+    artifacts = Path(tempfile.mkdtemp(prefix="advirl-"))
+    try:
+        start = time.perf_counter()
+        point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir, ctx.block)
+        timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
+        mode = figure_mode(cfg.figures, ctx.multirun)
+        if mode != "false" and point.mdp.grid is not None:
             start = time.perf_counter()
-            point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir, ctx.block)
-            timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
-            mode = figure_mode(cfg.figures, ctx.multirun)
-            if mode != "false" and point.mdp.grid is not None:
-                start = time.perf_counter()
-                write_figures(point, Path(artifacts), full=mode == "full")
-                timing["time_figures"] = time.perf_counter() - start
-        except Exception as err:  # recorded in the run below, then raised again
-            failure = err
-        # yaml.safe_dump of the plain resolved config: OmegaConf.to_yaml would rebuild a
-        # DictConfig first (23 ms a point).
-        Path(artifacts, "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
-        timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            write_figures(point, artifacts, full=mode == "full")
+            timing["time_figures"] = time.perf_counter() - start
+        if cfg.detect is not None:
+            found = detection(cfg, point, artifacts)
+    except Exception as err:  # recorded in the run
+        failure = err
+    # yaml.safe_dump of the plain resolved config: OmegaConf.to_yaml would rebuild a
+    # DictConfig first (23 ms a point).
+    Path(artifacts, "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
+    timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(uri)
-        experiment = parent["experiment_id"] if parent else tracking.experiment_id(client, cfg.tracking.experiment, uri)
-        tags = {
-            "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
-            "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
-        }  # fmt: skip
-        tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
-        if parent:
-            tags["mlflow.parentRunId"] = parent["run_id"]
-        defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
-        name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
-        run = tracking.retry_locked(
-            lambda: client.create_run(experiment, start_time=started_ms, tags=tags, run_name=name)
-        )
-        run_id.append(run.info.run_id)
-        try:
-            # A point that computed keeps its metrics even if its figures then failed.
-            metrics = point.metrics | timing if point is not None else {}
-            tags = {"error": one_line(failure)} if failure is not None else {}
-            if point is not None:
-                tags |= {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
-            tracking.log_batch(client, run.info.run_id, params=tracking.flatten(resolved), metrics=metrics, tags=tags)
-            tracking.upload_artifacts(run.info.artifact_uri, artifacts)
-            if failure is None and point is not None and cfg.detect is not None:
-                log_detection(cfg, client, run.info.run_id, point)
-        except BaseException as err:
-            message = one_line(err)
-            tracking.retry_locked(lambda: client.set_tag(run.info.run_id, "error", message))
-            tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status="FAILED"))
-            raise
-    status = "FINISHED" if failure is None else "FAILED"
-    tracking.retry_locked(lambda: client.set_terminated(run.info.run_id, status=status))
+    experiment = (
+        parent["experiment_id"]
+        if parent
+        else tracking.experiment_id(writer.client, cfg.tracking.experiment, writer.uri)
+    )
+    tags = {
+        "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
+        "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
+    }  # fmt: skip
+    tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
+    if parent:
+        tags["mlflow.parentRunId"] = parent["run_id"]
+    defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
+    name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
     if failure is not None:
-        raise failure
-    assert point is not None
-    return point
+        tags["error"] = one_line(failure)
+    # A point that computed keeps its metrics even if its figures then failed.
+    metrics = point.metrics | timing | found[0] if point is not None else {}
+    if point is not None:
+        tags |= {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
+    tags |= found[1]
+    record = RunRecord(
+        experiment, name, started_ms, int(time.time() * 1000), "FAILED" if failure else "FINISHED", tags,
+        tracking.flatten(resolved), metrics, artifacts,
+    )  # fmt: skip
+    return point, record, failure
 
 
 def process_age() -> float | None:
@@ -391,24 +439,25 @@ def write_figures(point: PointResult, folder: Path, full: bool) -> None:
         plt.close(fig)
 
 
-def log_detection(cfg: DictConfig, client: MlflowClient, run_id: str, point: PointResult) -> None:
-    """Score the point's mixed demonstrations with each detector; log AUROC and TPR at 5% FPR."""
+def detection(cfg: DictConfig, point: PointResult, folder: Path) -> tuple[dict[str, float], dict[str, str]]:
+    """Score the point's mixed demonstrations with each detector: AUROC and TPR at 5% FPR
+    as metrics (and ``figures/detection.png`` in ``folder``), or a tag saying why not."""
     import matplotlib.pyplot as plt
 
     from advirl.detection.run import detect_point  # the advirl[detect] extra
     from advirl.detection.settings import VAEConfig
 
     if not 0 < point.is_adversarial.mean() < 1:  # e.g. the delta=0 points of a sweep
-        tracking.log_batch(client, run_id, tags={"detection": "skipped: needs 0 < delta < 1"})
-        return
+        return {}, {"detection": "skipped: needs 0 < delta < 1"}
     vae = VAEConfig(**OmegaConf.to_container(cfg.detect.vae))  # type: ignore[arg-type]
     found, figure = detect_point(
         point, list(cfg.detect.detectors), vae, figures=figure_mode(cfg.figures, False) != "false"
     )
-    tracking.log_batch(client, run_id, metrics=found)
     if figure is not None:
-        client.log_figure(run_id, figure, "figures/detection.png")
+        (folder / "figures").mkdir(exist_ok=True)
+        figure.savefig(folder / "figures" / "detection.png")
         plt.close(figure)
+    return found, {}
 
 
 def check_targets(tree: Any, trusted: bool, path: str = "") -> None:

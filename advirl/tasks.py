@@ -160,7 +160,7 @@ def run_task(
     from hydra.core.singleton import Singleton
     from hydra.core.utils import setup_globals
 
-    from advirl.app import JobContext, JobOutcome, one_line, run_job
+    from advirl.app import JobContext, JobOutcome, one_line, run_job, write_pending
     from advirl.sweep import SweepDir
 
     if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
@@ -183,5 +183,5 @@ def run_task(
             results.append((job.num, JobOutcome("failed", error=message)))
             continue
         ctx = JobContext(True, Path(launch_dir), Path(sweep_dir), job.num, choices, block)
-        results.append((job.num, run_job(cfg, ctx)))
-    return results
+        results.append((job.num, run_job(cfg, ctx, defer=True)))
+    return write_pending(results, Path(sweep_dir))

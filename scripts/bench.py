@@ -15,6 +15,8 @@
     and the framework overhead per point.
 (e) memory: peak resident memory per worker, from the sweep's runs.
 (f) cli: wall time of help and bad input (median of 5), and a single run's start-up.
+(g) batch: the learner on one block of 7 δ, in lockstep (``fit_many``) vs one fit at a time.
+(h) tracking: a block of runs written in one transaction vs MLflow's client, run by run.
 
 Writes ``docs/bench/<name>.json``. Every comparison checks that both sides agree and
 prints the check; the exit status is non-zero if any check fails.
@@ -109,6 +111,75 @@ def bench_learner(worlds, quick: bool) -> list[dict]:
     return rows
 
 
+#: The δ of the thesis grids: one block of points, whose fits a sweep runs in one batch.
+DELTAS = (0, 0.1, 0.15, 0.25, 0.3, 0.4, 0.5)
+
+
+def one_at_a_time(learner: MaxEntIRL, mdp: TabularMDP, mus: np.ndarray) -> list:
+    return [learner.fit(mdp, mu) for mu in mus]
+
+
+def bench_batch(worlds, quick: bool) -> list[dict]:
+    """The learner on one block (the 7 δ of a random-attack point): ``fit_many`` in lockstep
+    vs 7 fits one after the other; agreement is bit for bit."""
+    from advirl.experiment import _mixture, demonstrations, single_threaded_blas
+
+    rows = []
+    for mdp in worlds:
+        demos = demonstrations(mdp, RandomAttacker(), 5.0, 1000, 0)
+        mus = np.stack([mean_feature_counts(mdp, _mixture(demos, delta, 0)[0]) for delta in DELTAS])
+        learner = MaxEntIRL()
+        with single_threaded_blas():
+            ours_t, together = timed(1 if quick else 3, learner.fit_many, mdp, mus)
+            ref_t, alone = timed(1 if quick else 3, one_at_a_time, learner, mdp, mus)
+        same = all(np.array_equal(a.weights, b.weights) and a.iterations == b.iterations
+                   for a, b in zip(together, alone, strict=True))  # fmt: skip
+        rows.append(dict(
+            bench="batch", world=mdp.name, points=len(mus), ours_s_per_point=ours_t / len(mus),
+            reference_s_per_point=ref_t / len(mus), ratio=ref_t / ours_t, agree=same,
+            check=f"weights bit for bit equal: {same}; iterations {[f.iterations for f in together]}",
+        ))  # fmt: skip
+    return rows
+
+
+def bench_tracking(runs: int) -> list[dict]:
+    """Writing a block of runs (45 params, 30 metrics, 3 artifacts each) to SQLite: one
+    transaction of the direct writer vs MLflow's client, run by run."""
+    from advirl import tracking
+    from advirl.run_writer import RunRecord, RunWriter
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp, "artifacts")
+        (folder / "figures").mkdir(parents=True)
+        (folder / "config.yaml").write_text("key: value\n" * 40)
+        (folder / "figures" / "compact.png").write_bytes(bytes(3000))
+        (folder / "figures" / "point.npz").write_bytes(bytes(20000))
+        times, seen = {}, {}
+        for direct in (True, False):
+            uri = tracking.resolve_uri(f"sqlite:///{tmp}/{direct}.db", Path(tmp))
+            writer = RunWriter(uri)
+            writer.direct = direct
+            experiment = tracking.experiment_id(writer.client, "bench", uri)
+            records = [
+                RunRecord(experiment, f"run-{i}", 0, 1, "FINISHED", {"config_hash": str(i)},
+                          {f"p{k}": str(k * i) for k in range(45)}, {f"m{k}": k / (i + 1) for k in range(30)}, folder)
+                for i in range(runs)
+            ]  # fmt: skip
+            start = time.perf_counter()
+            for block in range(0, runs, 7):
+                writer.write(records[block : block + 7])
+            times[direct] = (time.perf_counter() - start) / runs
+            found = writer.client.search_runs([experiment], max_results=runs + 1)
+            seen[direct] = sorted((r.info.run_name, sorted(r.data.params.items()), sorted(r.data.metrics.items()))
+                                  for r in found)  # fmt: skip
+    same = seen[True] == seen[False] and len(seen[True]) == runs
+    return [dict(
+        bench="tracking", runs=runs, ours_s_per_run=times[True], reference_s_per_run=times[False],
+        ratio=times[False] / times[True], agree=same,
+        check=f"{runs} runs each way, the same params and metrics through search_runs: {same}",
+    )]  # fmt: skip
+
+
 def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
     mu = expert_features(mdp)
     attacker = QCLPAttacker()
@@ -166,8 +237,7 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
     """Run a preset grid end to end (the end-of-sweep report included) in ``folder`` (a
     scratch directory by default), and read the per-point breakdown back from MLflow.
 
-    A run's duration (end − start) is its point, its figures and its logging; the
-    framework overhead per point is the core-seconds the sweep used per point minus the
+    The framework overhead per point is the core-seconds the sweep used per point minus the
     point's own maths (``time_point``, the attack included, counted once per block).
     """
     import mlflow
@@ -196,7 +266,6 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
             mean_point_s=float(point.mean()), median_learner_s=float(jobs["metrics.learner_seconds"].median()),
             median_attack_s=float(jobs["metrics.attack_solve_time"].median()),
             median_figures_s=float(figures.median()),
-            median_logging_s=float((duration - point - figures).median()),
             cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
             peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()),
         )  # fmt: skip
@@ -270,7 +339,7 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
-BENCHES = ("learner", "attack", "baseline", "compose", "cli", "sweep")
+BENCHES = ("learner", "batch", "attack", "baseline", "compose", "tracking", "cli", "sweep")
 
 
 def main() -> None:
@@ -288,6 +357,8 @@ def main() -> None:
     rows: list[dict] = []
     if "learner" in only:
         rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
+    if "batch" in only:
+        rows += bench_batch([cliff] if args.quick else [cliff, rooms], args.quick)
     if "attack" in only:
         rows += bench_attack(
             cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
@@ -296,6 +367,8 @@ def main() -> None:
         rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
     if "compose" in only:
         rows += bench_compose(10 if args.quick else 50)
+    if "tracking" in only:
+        rows += bench_tracking(14 if args.quick else 140)
     if "cli" in only:
         rows += bench_cli(1 if args.quick else 5)
     if (args.sweep or args.quick) and "sweep" in only:

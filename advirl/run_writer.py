@@ -1,0 +1,155 @@
+"""Writing finished points to MLflow: a block's runs in one transaction on a database store.
+
+A point's run is written once, complete, after the point is computed. Through the
+client, one run costs a create, a batch of params, metrics and tags, and a terminate:
+four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a database store (a
+``sqlite:`` or ``postgresql:`` tracking URI) :class:`RunWriter` instead inserts a whole
+block of runs in one transaction of plain INSERTs into MLflow's own tables (the ORM
+models of ``mlflow.store.tracking.dbmodels``, created and migrated by MLflow itself),
+rows exactly as the client writes them: the run, its tags with ``mlflow.runName``, its
+params, and each metric in both ``metrics`` and ``latest_metrics``. A tracking server
+(``http[s]:``) gets the client's calls, one run at a time. ``tests/test_run_writer.py``
+checks that both paths give the same runs through ``search_runs``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sqlite3
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from advirl import tracking
+
+if TYPE_CHECKING:
+    from sqlalchemy.engine import Engine
+
+#: MLflow stores a NaN metric as 0 with ``is_nan``, and ±inf as the largest float.
+LARGEST = 1.7976931348623157e308
+#: Tracking URIs whose database the writer inserts into directly.
+DATABASES = ("sqlite:", "postgresql:", "postgresql+psycopg2:", "mysql:")
+
+
+@dataclass
+class RunRecord:
+    """One finished (or failed) point's run, ready to be written."""
+
+    experiment_id: str
+    name: str
+    start_ms: int
+    end_ms: int
+    status: str
+    tags: dict[str, str]
+    params: dict[str, str]
+    metrics: dict[str, float]
+    artifacts: Path | None = None
+    run_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+
+
+def _metric_value(value: float) -> tuple[bool, float]:
+    if math.isnan(value):
+        return True, 0.0
+    if math.isinf(value):
+        return False, LARGEST if value > 0 else -LARGEST
+    return False, float(value)
+
+
+@functools.cache
+def _engine(uri: str) -> Engine:
+    import sqlalchemy
+
+    # SQLite: wait for another worker's transaction instead of failing at once.
+    connect_args = {"timeout": 60} if uri.startswith("sqlite:") else {}
+    return sqlalchemy.create_engine(uri, connect_args=connect_args, poolclass=sqlalchemy.pool.NullPool)
+
+
+class RunWriter:
+    """Writes :class:`RunRecord` s to the store at ``uri`` (module docstring)."""
+
+    def __init__(self, uri: str):
+        from mlflow.tracking import MlflowClient
+
+        self.uri = uri
+        self.client = MlflowClient(uri)
+        self.direct = uri.startswith(DATABASES)
+
+    @functools.cache  # noqa: B019 (one writer per store and process)
+    def _artifact_root(self, experiment_id: str) -> str:
+        return self.client.get_experiment(experiment_id).artifact_location
+
+    def artifact_uri(self, record: RunRecord) -> str:
+        from mlflow.utils.uri import append_to_uri_path
+
+        return append_to_uri_path(self._artifact_root(record.experiment_id), record.run_id, "artifacts")
+
+    def write(self, records: list[RunRecord]) -> None:
+        """Write every record: on a database, artifacts first, then all runs in one
+        transaction; else run by run through the client (which assigns the run ids)."""
+        if not records:
+            return
+        if not self.direct:
+            for record in records:
+                self._write_through_client(record)
+            return
+        for record in records:
+            if record.artifacts is not None:
+                tracking.upload_artifacts(self.artifact_uri(record), record.artifacts)
+        rows = self._rows(records)
+        tracking.retry_locked(functools.partial(self._insert, rows))
+
+    def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
+        import sqlalchemy
+        from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric, SqlParam, SqlRun, SqlTag
+
+        models: dict[str, Any] = dict(
+            runs=SqlRun, tags=SqlTag, params=SqlParam, metrics=SqlMetric, latest_metrics=SqlLatestMetric
+        )
+        try:
+            with _engine(self.uri).begin() as connection:  # runs first: the others refer to them
+                for name, model in models.items():
+                    if rows[name]:
+                        connection.execute(sqlalchemy.insert(model.__table__), rows[name])
+        except (sqlalchemy.exc.OperationalError, sqlite3.OperationalError) as err:
+            raise sqlite3.OperationalError(str(err)) from err  # retry_locked retries "locked"
+
+    def _rows(self, records: list[RunRecord]) -> dict[str, list[dict[str, Any]]]:
+        rows: dict[str, list[dict[str, Any]]] = {k: [] for k in ("runs", "tags", "params", "metrics")}
+        now = int(time.time() * 1000)
+        for r in records:
+            rows["runs"].append(
+                dict(
+                    run_uuid=r.run_id, name=r.name, source_type="UNKNOWN", source_name="", entry_point_name="",
+                    user_id="unknown", status=r.status, start_time=r.start_ms, end_time=r.end_ms,
+                    deleted_time=None, source_version="", lifecycle_stage="active",
+                    artifact_uri=self.artifact_uri(r), experiment_id=int(r.experiment_id),
+                )
+            )  # fmt: skip
+            tags = r.tags | {"mlflow.runName": r.name}
+            rows["tags"] += [dict(key=k, value=str(v), run_uuid=r.run_id) for k, v in tags.items()]
+            rows["params"] += [dict(key=k, value=str(v), run_uuid=r.run_id) for k, v in r.params.items()]
+            for key, value in r.metrics.items():
+                is_nan, stored = _metric_value(value)
+                rows["metrics"].append(
+                    dict(key=key, value=stored, timestamp=now, step=0, is_nan=is_nan, run_uuid=r.run_id)
+                )
+        rows["latest_metrics"] = rows["metrics"]
+        return rows
+
+    def _write_through_client(self, record: RunRecord) -> None:
+        client = self.client
+        run = tracking.retry_locked(
+            lambda: client.create_run(
+                record.experiment_id, start_time=record.start_ms, tags=record.tags, run_name=record.name
+            )
+        )
+        record.run_id = run.info.run_id
+        tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics)
+        if record.artifacts is not None:
+            tracking.upload_artifacts(run.info.artifact_uri, record.artifacts)
+        tracking.retry_locked(
+            lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
+        )

@@ -1,0 +1,82 @@
+"""The direct database writer against MLflow's own client, run for run."""
+
+import math
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from advirl import tracking
+from advirl.run_writer import RunRecord, RunWriter
+
+
+def _records(experiment_id, tmp_path):
+    folder = tmp_path / "artifacts"
+    (folder / "figures").mkdir(parents=True)
+    (folder / "config.yaml").write_text("delta: 0.1\n")
+    (folder / "figures" / "compact.png").write_bytes(b"\x89PNG not really")
+    metrics = {"return_deployed": -3.25, "gap": float("nan"), "huge": float("inf"), "tiny": -float("inf"), "n": 7}
+    return [
+        RunRecord(
+            experiment_id,
+            f"point-{i}",
+            start_ms=1_700_000_000_000 + i,
+            end_ms=1_700_000_000_500 + i,
+            status="FINISHED" if i else "FAILED",
+            tags={"config_hash": f"h{i}", "mlflow.parentRunId": "p"},
+            params={"delta": str(0.1 * i), "env.name": "cliffworld"},
+            metrics=metrics | {"i": i},
+            artifacts=folder,
+        )
+        for i in range(3)
+    ]
+
+
+def _seen(client, experiment_id):
+    """Everything a user sees of the runs, by name (run ids and artifact roots differ)."""
+    found = {}
+    for run in client.search_runs([experiment_id]):
+        metrics = {k: ("nan" if math.isnan(v) else v) for k, v in run.data.metrics.items()}
+        history = {k: [(m.value if not math.isnan(m.value) else "nan", m.step) for m in
+                       client.get_metric_history(run.info.run_id, k)] for k in run.data.metrics}  # fmt: skip
+        artifacts = sorted(
+            f.path for top in client.list_artifacts(run.info.run_id)
+            for f in ([top] if not top.is_dir else client.list_artifacts(run.info.run_id, top.path))
+        )  # fmt: skip
+        info = run.info
+        found[info.run_name] = (
+            info.status, info.start_time, info.end_time, info.lifecycle_stage, info.user_id,
+            run.data.params, metrics, run.data.tags, history, artifacts,
+        )  # fmt: skip
+    return found
+
+
+def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
+    seen = {}
+    for direct in (True, False):
+        uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/{direct}.db", tmp_path)
+        writer = RunWriter(uri)
+        writer.direct = direct
+        experiment_id = tracking.experiment_id(writer.client, "x", uri)
+        records = _records(experiment_id, tmp_path / str(direct))
+        writer.write(records)
+        seen[direct] = _seen(writer.client, experiment_id)
+        assert {r.run_id for r in records} == {r.info.run_id for r in writer.client.search_runs([experiment_id])}
+    assert len(seen[True]) == 3 and seen[True] == seen[False]
+    # Filters and ordering on metrics read latest_metrics, which the direct path fills too.
+    client = MlflowClient(tracking.resolve_uri(f"sqlite:///{tmp_path}/True.db", tmp_path))
+    experiment_id = client.get_experiment_by_name("x").experiment_id
+    found = client.search_runs(
+        [experiment_id], "metrics.i >= 1 and attributes.status = 'FINISHED'", order_by=["metrics.i DESC"]
+    )
+    assert [r.info.run_name for r in found] == ["point-2", "point-1"]
+
+
+def test_a_failed_transaction_writes_no_run(tmp_path):
+    uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path)
+    writer = RunWriter(uri)
+    experiment_id = tracking.experiment_id(writer.client, "x", uri)
+    records = _records(experiment_id, tmp_path)
+    records[2].run_id = records[0].run_id  # a duplicate primary key fails the whole block
+    with pytest.raises(Exception, match=r"(?i)unique"):
+        writer.write(records)
+    assert writer.client.search_runs([experiment_id]) == []
