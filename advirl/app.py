@@ -50,7 +50,7 @@ from advirl.checks import check_point
 from advirl.errors import AdvirlError, ConfigError
 from advirl.memo import BoundedCache
 from advirl.provenance import code_fingerprint, code_version
-from advirl.run_writer import RunRecord, RunWriter
+from advirl.run_store import RunRecord, RunWriter
 from advirl.sweep import SweepDir
 
 if TYPE_CHECKING:
@@ -328,9 +328,10 @@ def point_record(
             found = detection(cfg, point, artifacts)
     except Exception as err:  # recorded in the run
         failure = err
-    # yaml.safe_dump of the plain resolved config: OmegaConf.to_yaml would rebuild a
-    # DictConfig first (23 ms a point).
-    Path(artifacts, "config.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False, allow_unicode=True))
+    # The plain resolved config through libyaml's safe dumper, where PyYAML has it (1 ms;
+    # the pure-Python one takes 4 ms, and OmegaConf.to_yaml 23 ms, rebuilding a DictConfig).
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    Path(artifacts, "config.yaml").write_text(yaml.dump(resolved, Dumper=dumper, sort_keys=False, allow_unicode=True))
     timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     experiment = (

@@ -39,6 +39,7 @@ from hydra.utils import instantiate
 from scipy.stats import t as student_t
 
 from advirl.plots import draw_world
+from advirl.run_store import search_finished
 from advirl.tracking import UNHASHED_KEYS
 
 METRICS = ("return_deployed", "return_relearned")
@@ -75,6 +76,10 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
     """
     frames = []
     for store in [uri] if isinstance(uri, str) else uri:
+        found = search_finished(store, experiments)  # a database store: plain queries
+        if found is not None:
+            frames.append(found)
+            continue
         mlflow.set_tracking_uri(store)
         held = [e for e in experiments if mlflow.get_experiment_by_name(e) is not None]
         if held:
@@ -169,36 +174,49 @@ def figure_worlds(df: pd.DataFrame, out: Path) -> Path:
     return path
 
 
+#: Line colour of each kind of data in the figures.
+PALETTE = {"malicious": "tab:red", "random": "tab:blue"}
+
+
 def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: str, out: Path) -> Path:
-    """Return against ``x`` (δ or ε), one panel per value of the other, mean ± std bands."""
+    """Return against ``x`` (δ or ε), one panel per value of the other, mean ± std bands.
+
+    Drawn with matplotlib from the per-cell mean and std (``seaborn.relplot`` of the same
+    took ~3.5 s a figure, most of an end-of-sweep report)."""
     panel = "epsilon" if x == "delta" else "delta"
     part = _labelled(df[df.env == env])
     if x == "epsilon":
         part = part[part.delta > 0]
-    grid = sns.relplot(
-        data=part,
-        x=x,
-        y=metric,
-        hue="data",
-        col=panel,
-        col_wrap=min(3, part[panel].nunique()),
-        kind="line",
-        errorbar="sd",
-        marker="o",
-        height=2.6,
-        aspect=1.2,
-        hue_order=["malicious", "random"],
-        palette={"malicious": "tab:red", "random": "tab:blue"},
+    cells = part.groupby([panel, "data", x])[metric].agg(["mean", "std"]).reset_index()
+    panels = sorted(cells[panel].unique())
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(3.1 * cols, 2.6 * rows), sharex=True, sharey=True, squeeze=False, layout="constrained"
     )
-    for ax in grid.axes.flat:
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
+    for ax, value in zip(axes.flat, panels, strict=False):
+        for data, colour in PALETTE.items():
+            line = cells[(cells[panel] == value) & (cells.data == data)]
+            if line.empty:
+                continue
+            ax.plot(line[x], line["mean"], marker="o", color=colour, label=data)
+            spread = line["std"].fillna(0.0)
+            ax.fill_between(line[x], line["mean"] - spread, line["mean"] + spread, color=colour, alpha=0.2, lw=0)
         ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
+        ax.set_title(f"{panel} = {value:g}", fontsize=9)
         if x == "epsilon":
             ax.set_xscale("log")
-    grid.axes.flat[0].legend(fontsize=7)
-    grid.figure.suptitle(f"{env}: {metric} vs {'δ' if x == 'delta' else 'ε'} (mean ± std over seeds)", y=1.02)
+    for ax in axes[-1]:
+        ax.set_xlabel(x)
+    for ax in axes[:, 0]:
+        ax.set_ylabel(metric)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"{env}: {metric} vs {'δ' if x == 'delta' else 'ε'} (mean ± std over seeds)")
     path = out / f"fig_return_vs_{x}_{env}_{metric}.png"
-    grid.savefig(path, dpi=100)
-    plt.close(grid.figure)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
     return path
 
 

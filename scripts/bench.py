@@ -146,7 +146,7 @@ def bench_tracking(runs: int) -> list[dict]:
     """Writing a block of runs (45 params, 30 metrics, 3 artifacts each) to SQLite: one
     transaction of the direct writer vs MLflow's client, run by run."""
     from advirl import tracking
-    from advirl.run_writer import RunRecord, RunWriter
+    from advirl.run_store import RunRecord, RunWriter
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp, "artifacts")

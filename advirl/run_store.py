@@ -1,4 +1,5 @@
-"""Writing finished points to MLflow: a block's runs in one transaction on a database store.
+"""Runs on a database store, read and written without MLflow's ORM: a block's runs in one
+transaction, a sweep's runs in four queries.
 
 A point's run is written once, complete, after the point is computed. Through the
 client, one run costs a create, a batch of params, metrics and tags, and a terminate:
@@ -8,8 +9,12 @@ block of runs in one transaction of plain INSERTs into MLflow's own tables (the 
 models of ``mlflow.store.tracking.dbmodels``, created and migrated by MLflow itself),
 rows exactly as the client writes them: the run, its tags with ``mlflow.runName``, its
 params, and each metric in both ``metrics`` and ``latest_metrics``. A tracking server
-(``http[s]:``) gets the client's calls, one run at a time. ``tests/test_run_writer.py``
-checks that both paths give the same runs through ``search_runs``.
+(``http[s]:``) gets the client's calls, one run at a time.
+
+Reading a sweep's runs back through ``mlflow.search_runs`` loads every run as ORM objects
+(~3 ms a run, most of an end-of-sweep report); :func:`search_finished` reads the same
+columns with four plain queries. ``tests/test_run_store.py`` checks both against MLflow's
+own client.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 from advirl import tracking
 
 if TYPE_CHECKING:
+    import pandas as pd
     from sqlalchemy.engine import Engine
 
 #: MLflow stores a NaN metric as 0 with ``is_nan``, and ±inf as the largest float.
@@ -153,3 +159,38 @@ class RunWriter:
         tracking.retry_locked(
             lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
         )
+
+
+def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
+    """The active FINISHED runs of ``experiments`` as ``mlflow.search_runs`` gives them
+    (``run_id``, ``start_time`` and ``artifact_uri``, then ``params.*``, ``metrics.*`` and
+    ``tags.*``), read straight from a database store; ``None`` for any other store."""
+    if not uri.startswith(DATABASES):
+        return None
+    import numpy as np
+    import pandas as pd
+    import sqlalchemy
+
+    runs_query = sqlalchemy.text(
+        "SELECT r.run_uuid AS run_id, r.start_time, r.artifact_uri FROM runs r "
+        "JOIN experiments e ON r.experiment_id = e.experiment_id "
+        "WHERE e.name IN :names AND r.status = 'FINISHED' AND r.lifecycle_stage = 'active'"
+    ).bindparams(sqlalchemy.bindparam("names", expanding=True))
+    selected = "SELECT run_uuid AS run_id, key, value{} FROM {} WHERE run_uuid IN ({})"
+    ids = runs_query.text.replace("r.run_uuid AS run_id, r.start_time, r.artifact_uri", "r.run_uuid")
+    with _engine(uri).connect() as connection:
+        runs = pd.read_sql(runs_query, connection, params={"names": list(experiments)})
+        parts = {}
+        for prefix, table, extra in (("params", "params", ""), ("metrics", "latest_metrics", ", is_nan"),
+                                     ("tags", "tags", "")):  # fmt: skip
+            query = sqlalchemy.text(selected.format(extra, table, ids)).bindparams(
+                sqlalchemy.bindparam("names", expanding=True)
+            )
+            parts[prefix] = pd.read_sql(query, connection, params={"names": list(experiments)})
+    metrics = parts["metrics"]
+    metrics["value"] = np.where(metrics.pop("is_nan").astype(bool), np.nan, metrics["value"].astype(float))
+    found = runs.set_index("run_id")
+    for prefix, rows in parts.items():
+        wide = rows.pivot(index="run_id", columns="key", values="value")
+        found = found.join(wide.add_prefix(f"{prefix}."))
+    return found.reset_index()

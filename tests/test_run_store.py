@@ -2,11 +2,13 @@
 
 import math
 
+import mlflow
+import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
 
 from advirl import tracking
-from advirl.run_writer import RunRecord, RunWriter
+from advirl.run_store import RunRecord, RunWriter, search_finished
 
 
 def _records(experiment_id, tmp_path):
@@ -80,3 +82,21 @@ def test_a_failed_transaction_writes_no_run(tmp_path):
     with pytest.raises(Exception, match=r"(?i)unique"):
         writer.write(records)
     assert writer.client.search_runs([experiment_id]) == []
+
+
+def test_search_finished_reads_what_search_runs_reads(tmp_path):
+    uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path)
+    writer = RunWriter(uri)
+    experiment_id = tracking.experiment_id(writer.client, "x", uri)
+    tracking.experiment_id(writer.client, "other", uri)
+    writer.write(_records(experiment_id, tmp_path))
+    writer.client.delete_run(writer.client.search_runs([experiment_id], "metrics.i = 2")[0].info.run_id)
+    ours = search_finished(uri, ["x", "other"]).set_index("run_id").sort_index()
+    mlflow.set_tracking_uri(uri)
+    theirs = mlflow.search_runs(experiment_names=["x"], filter_string="attributes.status = 'FINISHED'")
+    theirs = theirs.set_index("run_id").sort_index()
+    assert list(ours.index) == list(theirs.index) and len(ours) == 1  # FINISHED, not deleted
+    columns = [c for c in theirs.columns if c.startswith(("params.", "metrics.", "tags."))] + ["artifact_uri"]
+    assert sorted(c for c in ours.columns if c != "start_time") == sorted(columns)
+    pd.testing.assert_frame_equal(ours[columns], theirs[columns], check_dtype=False)
+    assert search_finished("http://127.0.0.1:1", ["x"]) is None  # a server: the caller uses the client
