@@ -90,8 +90,9 @@ class JobContext:
         sweep_dir: the sweep's directory (multirun only).
         job_num: the job's number in the sweep.
         choices: the config-group choices (``env``, ``attacker``, …).
-        block: the δ of every point in this job's task (all else equal), whose fits the
-            learner then runs in one batch; empty for a job run alone.
+        block: ``(seed, δ)`` of every point in this job's task (all else equal; ``None``:
+            this job's seed), whose fits the learner then runs in one batch; empty for a
+            job run alone.
     """
 
     multirun: bool
@@ -99,7 +100,7 @@ class JobContext:
     sweep_dir: Path | None = None
     job_num: int = 0
     choices: dict[str, Any] = field(default_factory=dict)
-    block: tuple[float, ...] = ()
+    block: tuple[tuple[int | None, float], ...] = ()
 
     @staticmethod
     def from_hydra() -> JobContext:
@@ -241,14 +242,26 @@ def validate(cfg: DictConfig) -> dict[str, Any]:
     """Check what needs no import beyond Hydra: mandatory values, ``_target_`` names, the
     ranges of the top-level values and ``figures``. Returns the resolved config as plain
     containers."""
-    missing = sorted(OmegaConf.missing_keys(cfg))
+    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
+    missing = sorted(missing_keys(resolved))
     if missing:
         raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=...")
-    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
     check_targets(resolved, bool(cfg.trusted_targets))
     check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
     figure_mode(cfg.figures, multirun=False)
     return resolved
+
+
+def missing_keys(tree: Any, path: str = "") -> list[str]:
+    """The keys left ``???`` in a resolved config, as ``OmegaConf.missing_keys`` names them
+    (a walk over plain containers: that function costs 3 ms a job on the config itself)."""
+    if tree == "???":
+        return [path]
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, list) else ()
+    found = []
+    for key, value in items:
+        found += missing_keys(value, f"{path}[{key}]" if isinstance(tree, list) else f"{path}.{key}".lstrip("."))
+    return found
 
 
 def figure_mode(value: Any, multirun: bool) -> str:
@@ -272,7 +285,7 @@ def build_stages(cfg: DictConfig) -> Stages:
 # it (all δ of one world, seed, ε, attacker, N, α) builds the stages and the attack once,
 # and the clean references of its defence (δ = 0 with and without it) once.
 _STAGES = BoundedCache(2)
-_DEMOS = BoundedCache(2)
+_DEMOS = BoundedCache(32)  # the seeds of a task (hydra.launcher.seeds_per_task ≤ 31), and more
 _CLEAN = BoundedCache(8)
 _PREFITTED = BoundedCache(2)
 #: What the δ-free part (:func:`advirl.experiment.demonstrations`) depends on.
@@ -374,17 +387,14 @@ def process_age() -> float | None:
 
 
 def compute(
-    cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path, block: tuple[float, ...] = ()
-) -> tuple[PointResult, bool]:
+    cfg: DictConfig, resolved: dict[str, Any], stages: Stages, launch_dir: Path,
+    block: tuple[tuple[int | None, float], ...] = (),
+) -> tuple[PointResult, bool]:  # fmt: skip
     """Run the point on the built stages; the δ-free part and the clean references come
     from memory, or from the disk cache when enabled, if they were computed before. The
-    first point of a ``block`` fits the learner for all of the block's δ in one batch
-    (its ``time_point`` carries that batch)."""
+    first point of a ``block`` computes the δ-free part of each of the block's seeds and
+    fits the learner for all its points in one batch (its ``time_point`` carries both)."""
     from advirl.experiment import clean_return, demonstrations, prefitted, run_point
-
-    args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, cfg.seed, cfg.expert.alpha)
-    key = _key(resolved, DEMOS_KEYS)
-    cache_hit = key in _DEMOS
 
     def on_disk(function: Any) -> Any:
         if not cfg.cache.enabled:
@@ -393,14 +403,22 @@ def compute(
 
         return cached(function, launch_dir / cfg.cache.dir)
 
-    def load() -> Demonstrations:
-        nonlocal cache_hit
-        function = on_disk(demonstrations)
-        if cfg.cache.enabled:
-            cache_hit = bool(function.check_call_in_cache(*args))
-        return cast("Demonstrations", function(*args))
+    def demos_at(seed: int) -> tuple[Demonstrations, bool]:
+        """The δ-free part at ``seed`` (all else this point's), and whether it was cached."""
+        args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, seed, cfg.expert.alpha)
+        key = _key(resolved | {"seed": seed}, DEMOS_KEYS)
+        hit = key in _DEMOS
 
-    demos = _DEMOS.get(key, load)
+        def load() -> Demonstrations:
+            nonlocal hit
+            function = on_disk(demonstrations)
+            if cfg.cache.enabled:
+                hit = bool(function.check_call_in_cache(*args))
+            return cast("Demonstrations", function(*args))
+
+        return _DEMOS.get(key, load), hit
+
+    demos, cache_hit = demos_at(cfg.seed)
 
     def clean(defence: Defence) -> float:
         reference = (stages.mdp, stages.learner, stages.evaluator, demos.expert, cfg.seed, defence)
@@ -408,10 +426,15 @@ def compute(
 
     learner = stages.learner
     if block:
+        points = tuple((cfg.seed if seed is None else seed, delta) for seed, delta in block)
+        shared = tuple(k for k in (*DEMOS_KEYS, "learner", "defence") if k != "seed")
         learner = _PREFITTED.get(
-            _key(resolved, (*DEMOS_KEYS, "learner", "defence")) + repr(block),
-            lambda: prefitted(stages.mdp, stages.learner, stages.defence, demos, block, cfg.seed),
-        )
+            _key(resolved, shared) + repr(points),
+            lambda: prefitted(
+                stages.mdp, stages.learner, stages.defence,
+                [(demos_at(seed)[0], delta, seed) for seed, delta in points],
+            ),
+        )  # fmt: skip
     point = run_point(
         stages.mdp, stages.attacker, learner, stages.evaluator, delta=cfg.delta, epsilon=cfg.epsilon,
         n_demos=cfg.n_demos, seed=cfg.seed, expert_alpha=cfg.expert.alpha, defence=stages.defence, demos=demos,

@@ -176,12 +176,16 @@ def _deployed(
 
 
 def prefitted(
-    mdp: TabularMDP, learner: MaxEntIRL, defence: Defence, demos: Demonstrations, deltas: Sequence[float], seed: int
+    mdp: TabularMDP, learner: MaxEntIRL, defence: Defence, points: Sequence[tuple[Demonstrations, float, int]]
 ) -> MaxEntIRL:
-    """``learner`` with the fits that the points at ``deltas`` (all else equal) will ask for
-    done ahead in one batch, when ``defence`` finds its input without fitting; else, or if
-    any of those fits fails (that point then fails on its own), ``learner`` itself."""
-    inputs = [defence.learner_input(mdp, _mixture(demos, delta, seed)[0], streams(seed)["defence"]) for delta in deltas]
+    """``learner`` with the fits that the points ``(δ-free part, δ, seed)`` (all else
+    equal) will ask for done ahead in one batch, when ``defence`` finds its input without
+    fitting; else, or if any of those fits fails (that point then fails on its own),
+    ``learner`` itself."""
+    inputs = [
+        defence.learner_input(mdp, _mixture(demos, delta, seed)[0], streams(seed)["defence"])
+        for demos, delta, seed in points
+    ]
     if len(inputs) < 2 or any(found is None for found in inputs):
         return learner
     try:

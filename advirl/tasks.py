@@ -24,15 +24,17 @@ import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
-from typing import Any, cast
+from typing import Any
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override, OverrideType
 from omegaconf import DictConfig, open_dict, read_write
 
-#: The plain key whose values share a task: everything else in a task's jobs is equal.
+#: The plain key whose values share a block: everything else in a block's jobs is equal.
 BLOCK_KEY = "delta"
+#: Blocks that differ only in this key share a task: their fits run in one batch.
+SEED_KEY = "seed"
 
 
 @dataclass(frozen=True)
@@ -90,21 +92,37 @@ class OverrideSplitter:
 
 def group_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
-    points_per_task: int | None = None,
+    points_per_task: int | None = None, seeds_per_task: int = 5,
 ) -> list[Task]:  # fmt: skip
-    """Group jobs that differ only in ``delta`` into tasks, in the order of their first job;
-    ``points_per_task`` caps a task's size (a cluster may want smaller ones)."""
+    """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
+    blocks that differ only in ``seed`` into one task, in the order of their first job.
+    ``points_per_task`` instead caps a task's size, within one block (a cluster may want
+    smaller tasks)."""
     if points_per_task is not None and points_per_task < 1:
         raise ValueError(f"points_per_task: must be >= 1 or null, got {points_per_task}")
+    if seeds_per_task < 1:
+        raise ValueError(f"seeds_per_task: must be >= 1, got {seeds_per_task}")
+
+    def without(overrides: Sequence[str], *keys: str) -> tuple[str, ...]:
+        return tuple(o for o in overrides if not (splitter.is_plain(o) and _parse(o).key_or_group in keys))
+
     blocks: dict[tuple[Signature, tuple[str, ...]], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
-        rest = tuple(o for o in overrides if not (splitter.is_plain(o) and _parse(o).key_or_group == BLOCK_KEY))
-        blocks.setdefault((splitter.signature(overrides), rest), []).append(Job(initial_job_idx + i, tuple(overrides)))
-    size = points_per_task or max(len(jobs) for jobs in blocks.values())
+        key = (splitter.signature(overrides), without(overrides, BLOCK_KEY))
+        blocks.setdefault(key, []).append(Job(initial_job_idx + i, tuple(overrides)))
+    if points_per_task is not None:
+        return [
+            Task(signature, tuple(jobs[i : i + points_per_task]))
+            for (signature, _), jobs in blocks.items()
+            for i in range(0, len(jobs), points_per_task)
+        ]
+    merged: dict[tuple[Signature, tuple[str, ...]], list[list[Job]]] = {}
+    for (signature, rest), jobs in blocks.items():
+        merged.setdefault((signature, without(rest, SEED_KEY)), []).append(jobs)
     return [
-        Task(signature, tuple(jobs[i : i + size]))
-        for (signature, _), jobs in blocks.items()
-        for i in range(0, len(jobs), size)
+        Task(signature, tuple(job for jobs in runs[i : i + seeds_per_task] for job in jobs))
+        for (signature, _), runs in merged.items()
+        for i in range(0, len(runs), seeds_per_task)
     ]
 
 
@@ -142,6 +160,21 @@ class Composer:
         return task_cfg, choices
 
 
+def _block(task: Task) -> tuple[tuple[int | None, float], ...]:
+    """``(seed, δ)`` of each job (``None``: the config's seed), or ``()`` if a job has no
+    numeric δ (a bad value then fails its own job)."""
+    block = []
+    for job in task.jobs:
+        values = {_parse(o).key_or_group: _parse(o).value() for o in job.overrides}
+        delta, seed = values.get(BLOCK_KEY), values.get(SEED_KEY)
+        if isinstance(delta, bool) or not isinstance(delta, (int, float)):
+            return ()
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            return ()
+        block.append((seed, float(delta)))
+    return tuple(block)
+
+
 # One composer per sweep in each worker: it keeps the signatures it composed.
 _COMPOSERS: dict[str, Composer] = {}
 
@@ -170,9 +203,7 @@ def run_task(
     if composer is None:
         _COMPOSERS.clear()
         composer = _COMPOSERS[sweep_dir] = Composer(config_loader, master_config)
-    deltas = [_parse(o).value() for job in task.jobs for o in job.overrides if _parse(o).key_or_group == BLOCK_KEY]
-    numbers = len(deltas) == len(task.jobs) and all(isinstance(d, (int, float)) for d in deltas)
-    block = tuple(float(cast(float, d)) for d in deltas) if numbers else ()  # a bad value fails its own job
+    block = _block(task)
     results = []
     for job in task.jobs:
         try:

@@ -288,3 +288,17 @@ def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_p
     (run,) = runs(tmp_path, "broken")
     assert run.info.status == "FAILED" and "figure backend exploded" in run.data.tags["error"]
     assert "return_deployed" in run.data.metrics  # the point itself was computed
+
+
+def test_missing_keys_of_the_resolved_config_are_omegaconfs():
+    from omegaconf import OmegaConf
+
+    from advirl.app import missing_keys
+
+    for tree in [
+        {"env": {"layout": "???", "horizon": 50}, "a": [1, "???", {"b": "???", "c": [["???"]]}], "d": {}},
+        OmegaConf.to_container(compose_cfg(["env=grid"])),
+    ]:
+        cfg = OmegaConf.create(tree)
+        expected = sorted(OmegaConf.missing_keys(cfg))
+        assert expected and sorted(missing_keys(OmegaConf.to_container(cfg, resolve=True))) == expected

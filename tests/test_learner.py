@@ -198,7 +198,7 @@ def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
     mdp = cliffworld()
     demos, mu_hats = _mixture_inputs(mdp, [0, 0.25])
     learner = MaxEntIRL()
-    ahead = prefitted(mdp, learner, NoDefence(), demos, [0, 0.25], seed=0)
+    ahead = prefitted(mdp, learner, NoDefence(), [(demos, 0, 0), (demos, 0.25, 0)])
     assert isinstance(ahead, PrefittedIRL)
     first = ahead.fit(mdp, mu_hats[1])
     assert first is ahead.fit(mdp, mu_hats[1])  # from memory
@@ -206,5 +206,5 @@ def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
     other = mu_hats[1] * 0.999
     assert np.array_equal(ahead.fit(mdp, other).weights, learner.fit(mdp, other).weights)
     # A defence that needs fits on the way (or a block of one) leaves the learner as it is.
-    assert prefitted(mdp, learner, LikelihoodFilter(), demos, [0, 0.25], seed=0) is learner
-    assert prefitted(mdp, learner, NoDefence(), demos, [0.25], seed=0) is learner
+    assert prefitted(mdp, learner, LikelihoodFilter(), [(demos, 0, 0), (demos, 0.25, 0)]) is learner
+    assert prefitted(mdp, learner, NoDefence(), [(demos, 0.25, 0)]) is learner

@@ -53,19 +53,28 @@ def test_derived_configs_equal_hydras_full_composition(hydra_env):
     assert len({t.signature for t in tasks}) == 4
 
 
-def test_jobs_that_differ_only_in_delta_share_a_task(hydra_env):
+def _rest(job, *keys):
+    return tuple(o for o in job.overrides if o.split("=")[0] not in keys)
+
+
+def test_jobs_that_differ_only_in_delta_and_seed_share_a_task(hydra_env):
     _, loader = hydra_env
     jobs = [[f"delta={d}", f"seed={s}", f"epsilon={e}"] for s in range(3) for e in (1, 5) for d in (0, 0.1, 0.2)]
-    tasks = group_jobs(jobs, 10, OverrideSplitter(loader))
-    assert len(tasks) == 6 and all(len(t.jobs) == 3 for t in tasks)
-    for task in tasks:
-        rest = {tuple(o for o in j.overrides if not o.startswith("delta=")) for j in task.jobs}
-        assert len(rest) == 1
-    assert sorted(j.num for t in tasks for j in t.jobs) == list(range(10, 28))
+    for seeds, sizes in [(1, [3] * 6), (2, [6, 3] * 2), (5, [9, 9])]:
+        tasks = group_jobs(jobs, 10, OverrideSplitter(loader), seeds_per_task=seeds)
+        assert [len(t.jobs) for t in tasks] == sizes
+        for task in tasks:  # whole blocks of δ, which differ in nothing but the seed
+            assert len({_rest(j, "delta", "seed") for j in task.jobs}) == 1
+            blocks = {_rest(j, "delta") for j in task.jobs}
+            assert all(sum(_rest(j, "delta") == b for j in task.jobs) == 3 for b in blocks)
+        assert sorted(j.num for t in tasks for j in t.jobs) == list(range(10, 28))
     small = group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=2)
     assert sorted(len(t.jobs) for t in small) == [1] * 6 + [2] * 6
+    assert all(len({_rest(j, "delta") for j in t.jobs}) == 1 for t in small)
     with pytest.raises(ValueError, match="points_per_task"):
         group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=0)
+    with pytest.raises(ValueError, match="seeds_per_task"):
+        group_jobs(jobs, 0, OverrideSplitter(loader), seeds_per_task=0)
 
 
 def test_progress_without_a_terminal_prints_a_line_every_five_percent():

@@ -7,8 +7,10 @@ per-job output directory and log files, which would hold nothing new: each point
 config, metrics and figures go to its MLflow run. Per-job Hydra callbacks
 (``on_job_start``/``on_job_end``) are not called; multirun callbacks are.
 
-Settings: ``n_jobs`` (worker processes, loky), ``points_per_task`` (null: all δ of one
-δ-free key per task), ``progress`` (the progress display and summary).
+Settings: ``n_jobs`` (worker processes, loky), ``seeds_per_task`` (blocks of all δ of
+one δ-free key, differing only in the seed, per task: their learner fits run in one
+batch), ``points_per_task`` (null; else tasks of at most this many points, within one
+block), ``progress`` (the progress display and summary).
 """
 
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
@@ -34,14 +36,20 @@ class AdvirlLauncherConf:
     _target_: str = "hydra_plugins.advirl_launcher.launcher.AdvirlLauncher"
     n_jobs: int = 2
     points_per_task: Optional[int] = None  # noqa: UP045 (OmegaConf 2.3 reads Optional, not unions)
+    seeds_per_task: int = 5
     progress: bool = True
 
 
 class AdvirlLauncher(Launcher):
-    def __init__(self, n_jobs: int = 2, points_per_task: int | None = None, progress: bool = True) -> None:
+    def __init__(
+        self, n_jobs: int = 2, points_per_task: int | None = None, seeds_per_task: int = 5, progress: bool = True
+    ) -> None:
         if n_jobs == 0 or n_jobs < -1:
             raise ValueError(f"hydra.launcher.n_jobs: must be a positive number of workers or -1, got {n_jobs}")
+        if seeds_per_task < 1:
+            raise ValueError(f"hydra.launcher.seeds_per_task: must be >= 1, got {seeds_per_task}")
         self.n_jobs, self.points_per_task, self.progress = n_jobs, points_per_task, progress
+        self.seeds_per_task = seeds_per_task
         self.config: DictConfig | None = None
         self.hydra_context: HydraContext | None = None
 
@@ -60,7 +68,8 @@ class AdvirlLauncher(Launcher):
         launch_dir = Path(str(self.config.hydra.runtime.cwd))
         sweep_dir = launch_dir / str(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        tasks = group_jobs(job_overrides, initial_job_idx, OverrideSplitter(loader), self.points_per_task)
+        splitter = OverrideSplitter(loader)
+        tasks = group_jobs(job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task)
         log.info("advirl launcher: %d points in %d tasks on %d workers, sweep dir %s",
                  len(job_overrides), len(tasks), self.n_jobs, sweep_dir)  # fmt: skip
         progress = SweepProgress(len(job_overrides), self.n_jobs) if self.progress else None
