@@ -253,7 +253,8 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
             raise RuntimeError(proc.stderr[-2000:])
         mlflow.set_tracking_uri(f"sqlite:///{where}/mlruns/mlflow.db")
         df = mlflow.search_runs(experiment_names=[preset])
-        jobs = df[df["tags.mlflow.parentRunId"].notna()]
+        parent = df[df["tags.advirl.sweep"] == "true"].sort_values("start_time").run_id.iloc[-1]
+        jobs = df[df["tags.mlflow.parentRunId"] == parent]  # this sweep's, if the folder held others
         duration = (jobs.end_time - jobs.start_time).dt.total_seconds()
         point, figures = jobs["metrics.time_point"], jobs["metrics.time_figures"]
         workers = 2

@@ -100,3 +100,33 @@ def test_search_finished_reads_what_search_runs_reads(tmp_path):
     assert sorted(c for c in ours.columns if c != "start_time") == sorted(columns)
     pd.testing.assert_frame_equal(ours[columns], theirs[columns], check_dtype=False)
     assert search_finished("http://127.0.0.1:1", ["x"]) is None  # a server: the caller uses the client
+
+
+def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
+    from advirl.app import JobOutcome, write_pending
+    from advirl.sweep import SweepDir
+
+    good = tracking.resolve_uri(f"sqlite:///{tmp_path}/ok.db", tmp_path)
+    experiment_id = tracking.experiment_id(RunWriter(good).client, "x", good)
+    records = _records(experiment_id, tmp_path)
+    for record in records:  # each its own artifact folder, deleted once written (or not)
+        record.artifacts = tmp_path / record.run_id
+        record.artifacts.mkdir()
+        (record.artifacts / "config.yaml").write_text("delta: 0\n")
+    bad = f"sqlite:///{tmp_path}/missing-dir/no.db"  # no such folder: the store cannot open
+    results = [
+        (0, JobOutcome("finished", records[0].run_id, 1.0, pending=(good, records[0]))),
+        (1, JobOutcome("finished", records[1].run_id, 2.0, pending=(bad, records[1]))),
+        (2, JobOutcome("failed", records[2].run_id, error="the point raised", pending=(good, records[2]))),
+        (3, JobOutcome("skipped", "done-before")),
+    ]
+    written = dict(write_pending(results, tmp_path / "sweep"))
+    assert written[0].outcome == "finished" and written[2].error == "the point raised"
+    assert written[1].outcome == "failed" and "could not be written" in written[1].error and bad in written[1].error
+    assert written[3] == results[3][1] and all(o.pending is None for o in written.values())
+    # Outcomes are recorded for the jobs whose runs were pending (a skipped job records its own).
+    assert SweepDir(tmp_path / "sweep").outcomes() == {"finished": 1, "failed": 2}
+    assert {r.info.run_id for r in MlflowClient(good).search_runs([experiment_id])} == {
+        records[0].run_id, records[2].run_id
+    }  # fmt: skip
+    assert not any(r.artifacts.exists() for r in records)
