@@ -285,9 +285,9 @@ def build_stages(cfg: DictConfig) -> Stages:
 # it (all δ of one world, seed, ε, attacker, N, α) builds the stages and the attack once,
 # and the clean references of its defence (δ = 0 with and without it) once.
 _STAGES = BoundedCache(2)
-_DEMOS = BoundedCache(32)  # the seeds of a task (hydra.launcher.seeds_per_task ≤ 31), and more
+_DEMOS = BoundedCache(2)  # grown to the seeds of a task, and one more (compute)
 _CLEAN = BoundedCache(8)
-_PREFITTED = BoundedCache(2)
+_PREFITTED = BoundedCache(1)  # the current task's fits
 #: What the δ-free part (:func:`advirl.experiment.demonstrations`) depends on.
 DEMOS_KEYS = ("env", "attacker", "epsilon", "n_demos", "seed", "expert")
 #: What a clean reference (:func:`advirl.experiment.clean_return`) depends on, with its defence.
@@ -427,6 +427,7 @@ def compute(
     learner = stages.learner
     if block:
         points = tuple((cfg.seed if seed is None else seed, delta) for seed, delta in block)
+        _DEMOS.reserve(len({seed for seed, _ in points}) + 1)
         shared = tuple(k for k in (*DEMOS_KEYS, "learner", "defence") if k != "seed")
         learner = _PREFITTED.get(
             _key(resolved, shared) + repr(points),
@@ -445,14 +446,15 @@ def compute(
 
 def write_figures(point: PointResult, folder: Path, full: bool) -> None:
     """``figures/compact.png`` and ``figures/point.npz`` always, ``figures/point.png`` when ``full``."""
-    from matplotlib.image import imsave
+    from PIL import Image
 
     from advirl.snapshot import PointArrays, compact_image
 
     arrays = PointArrays.of(point)
     (folder / "figures").mkdir()
     arrays.save(folder / "figures" / "point.npz")
-    imsave(folder / "figures" / "compact.png", compact_image(arrays))
+    # Pillow directly: matplotlib's imsave of the same RGB array takes 6.5 ms, this 1.6 ms.
+    Image.fromarray(compact_image(arrays)).save(folder / "figures" / "compact.png")
     if full:
         import matplotlib.pyplot as plt
 

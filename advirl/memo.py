@@ -18,6 +18,10 @@ class BoundedCache:
         self.size = size
         self._store: dict[Hashable, object] = {}
 
+    def reserve(self, size: int) -> None:
+        """Hold at least ``size`` entries from now on."""
+        self.size = max(self.size, size)
+
     def __contains__(self, key: Hashable) -> bool:
         return key in self._store
 

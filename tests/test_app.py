@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import mlflow
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
@@ -181,7 +182,15 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
         assert tag in run.data.tags
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
     assert artifacts == {"figures/point.png", "figures/compact.png", "figures/point.npz"}
-    assert (tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts" / "config.yaml").is_file()
+    folder = tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts"
+    assert (folder / "config.yaml").is_file()
+    # The logged picture is the one drawn from the logged arrays, pixel for pixel.
+    from PIL import Image
+
+    from advirl.snapshot import PointArrays, compact_image
+
+    logged = np.asarray(Image.open(folder / "figures" / "compact.png").convert("RGB"))
+    assert np.array_equal(logged, compact_image(PointArrays.load(folder / "figures" / "point.npz")))
 
 
 @pytest.mark.slow
@@ -302,3 +311,18 @@ def test_missing_keys_of_the_resolved_config_are_omegaconfs():
         cfg = OmegaConf.create(tree)
         expected = sorted(OmegaConf.missing_keys(cfg))
         assert expected and sorted(missing_keys(OmegaConf.to_container(cfg, resolve=True))) == expected
+
+
+def test_a_bounded_cache_keeps_its_newest_entries_and_grows_on_request():
+    from advirl.memo import BoundedCache
+
+    cache = BoundedCache(2)
+    for key in "abc":
+        cache.get(key, lambda key=key: key.upper())
+    assert "a" not in cache and cache.get("c", lambda: "rebuilt") == "C"
+    cache.reserve(3)
+    cache.get("d", lambda: "D")
+    assert all(k in cache for k in "bcd")
+    cache.reserve(1)  # never shrinks
+    cache.get("e", lambda: "E")
+    assert "b" not in cache and all(k in cache for k in "cde")
