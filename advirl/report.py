@@ -191,9 +191,10 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
     panels = sorted(cells[panel].unique())
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(3.1 * cols, 2.6 * rows), sharex=True, sharey=True, squeeze=False, layout="constrained"
-    )
+    # Fixed margins: a layout engine (constrained or tight) doubles the drawing time.
+    height = 2.6 * rows + 0.8
+    fig, axes = plt.subplots(rows, cols, figsize=(3.1 * cols, height), sharex=True, sharey=True, squeeze=False)
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.45 / height, top=1 - 0.6 / height, wspace=0.08, hspace=0.3)
     for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     for ax, value in zip(axes.flat, panels, strict=False):
