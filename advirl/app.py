@@ -158,9 +158,8 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
                 sweep.record_job(ctx.job_num, "skipped", done)
                 log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
                 return JobOutcome("skipped", done)
-        writer = run_writer(uri)
-        point, record, failure = point_record(cfg, resolved, stages, writer, parent, chash, ctx)
-        if defer and writer.direct:
+        point, record, failure = point_record(cfg, resolved, stages, uri, parent, chash, ctx)
+        if defer and run_writer(uri).direct:
             pending = (uri, record)
         else:
             write_runs(uri, [record])
@@ -312,14 +311,14 @@ def point_record(
     cfg: DictConfig,
     resolved: dict[str, Any],
     stages: Stages,
-    writer: RunWriter,
+    uri: str,
     parent: dict[str, Any] | None,
     chash: str,
     ctx: JobContext,
 ) -> tuple[PointResult | None, RunRecord, Exception | None]:
     """Compute one point and the run that records it, for the caller to write. The run is
     FAILED, with an ``error`` tag, if the point, its figures or its detection raise; the
-    error is handed back, not raised."""
+    error is handed back, not raised. MLflow is imported only after the point is computed."""
     started_ms = int(time.time() * 1000)
     failure: Exception | None = None
     timing: dict[str, float] = {}
@@ -347,11 +346,10 @@ def point_record(
     Path(artifacts, "config.yaml").write_text(yaml.dump(resolved, Dumper=dumper, sort_keys=False, allow_unicode=True))
     timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    experiment = (
-        parent["experiment_id"]
-        if parent
-        else tracking.experiment_id(writer.client, cfg.tracking.experiment, writer.uri)
-    )
+    if parent:
+        experiment = parent["experiment_id"]
+    else:
+        experiment = tracking.experiment_id(run_writer(uri).client, cfg.tracking.experiment, uri)
     tags = {
         "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
         "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
