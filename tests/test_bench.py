@@ -22,5 +22,14 @@ def test_quick_benchmark_sides_agree(tmp_path):
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = json.loads(out.read_text())["rows"]
-    assert {r["bench"] for r in rows} == {"learner", "attack", "baseline", "compose", "cli", "sweep"}
+    assert {r["bench"] for r in rows} == {
+        "learner",
+        "batch",
+        "attack",
+        "baseline",
+        "compose",
+        "tracking",
+        "cli",
+        "sweep",
+    }
     assert all(r["agree"] for r in rows), [r["check"] for r in rows if not r["agree"]]
