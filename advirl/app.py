@@ -327,49 +327,55 @@ def point_record(
     if not ctx.multirun and (age := process_age()) is not None:
         timing["time_startup"] = age
     artifacts = Path(tempfile.mkdtemp(prefix="advirl-"))
-    try:
-        start = time.perf_counter()
-        point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir, ctx.block)
-        timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
-        mode = figure_mode(cfg.figures, ctx.multirun)
-        if mode != "false" and point.mdp.grid is not None:
+    try:  # the artifact folder goes with the record, or is deleted here
+        try:
             start = time.perf_counter()
-            write_figures(point, artifacts, full=mode == "full")
-            timing["time_figures"] = time.perf_counter() - start
-        if cfg.detect is not None:
-            found = detection(cfg, point, artifacts)
-    except Exception as err:  # recorded in the run
-        failure = err
-    # The plain resolved config through libyaml's safe dumper, where PyYAML has it (1 ms;
-    # the pure-Python one takes 4 ms, and OmegaConf.to_yaml 23 ms, rebuilding a DictConfig).
-    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
-    Path(artifacts, "config.yaml").write_text(yaml.dump(resolved, Dumper=dumper, sort_keys=False, allow_unicode=True))
-    timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            point, cache_hit = compute(cfg, resolved, stages, ctx.launch_dir, ctx.block)
+            timing |= {"time_point": time.perf_counter() - start, "cache_hit": float(cache_hit)}
+            mode = figure_mode(cfg.figures, ctx.multirun)
+            if mode != "false" and point.mdp.grid is not None:
+                start = time.perf_counter()
+                write_figures(point, artifacts, full=mode == "full")
+                timing["time_figures"] = time.perf_counter() - start
+            if cfg.detect is not None:
+                found = detection(cfg, point, artifacts)
+        except Exception as err:  # recorded in the run
+            failure = err
+        # The plain resolved config through libyaml's safe dumper, where PyYAML has it (1 ms;
+        # the pure-Python one takes 4 ms, and OmegaConf.to_yaml 23 ms, rebuilding a DictConfig).
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+        config_yaml = yaml.dump(resolved, Dumper=dumper, sort_keys=False, allow_unicode=True)
+        Path(artifacts, "config.yaml").write_text(config_yaml)
+        timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    if parent:
-        experiment = parent["experiment_id"]
-    else:
-        experiment = tracking.experiment_id(run_writer(uri).client, cfg.tracking.experiment, uri)
-    tags = {
-        "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
-        "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
-    }  # fmt: skip
-    tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
-    if parent:
-        tags["mlflow.parentRunId"] = parent["run_id"]
-    defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
-    name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
-    if failure is not None:
-        tags["error"] = one_line(failure)
-    # A point that computed keeps its metrics even if its figures then failed.
-    metrics = point.metrics | timing | found[0] if point is not None else {}
-    if point is not None:
-        tags |= {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
-    tags |= found[1]
-    record = RunRecord(
-        experiment, name, started_ms, int(time.time() * 1000), "FAILED" if failure else "FINISHED", tags,
-        tracking.flatten(resolved), metrics, artifacts,
-    )  # fmt: skip
+        if parent:
+            experiment = parent["experiment_id"]
+        else:
+            experiment = tracking.experiment_id(run_writer(uri).client, cfg.tracking.experiment, uri)
+        tags = {
+            "config_hash": chash, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
+            "hydra_job_num": str(ctx.job_num), "env": stages.mdp.name,
+        }  # fmt: skip
+        tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
+        if parent:
+            tags["mlflow.parentRunId"] = parent["run_id"]
+        defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
+        name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
+        if failure is not None:
+            tags["error"] = one_line(failure)
+        # A point that computed keeps its metrics even if its figures then failed.
+        metrics = point.metrics | timing | found[0] if point is not None else {}
+        if point is not None:
+            tags |= {"attack_status": point.demos.attack.status, "learner_converged": str(point.learned.converged)}
+        tags |= found[1]
+        status = "FAILED" if failure else "FINISHED"
+        params = tracking.flatten(resolved)
+        record = RunRecord(
+            experiment, name, started_ms, int(time.time() * 1000), status, tags, params, metrics, artifacts
+        )
+    except BaseException:
+        shutil.rmtree(artifacts, ignore_errors=True)
+        raise
     return point, record, failure
 
 

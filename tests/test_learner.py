@@ -192,6 +192,7 @@ def test_fit_many_raises_the_error_of_a_failing_fit_and_a_prefitted_learner_fall
         learner.fit_many(mdp, np.stack([good, good + 0.5]))
     with pytest.raises(ValueError, match="mu_hat"):
         MaxEntIRL().fit_many(mdp, good[None, :2])
+    assert MaxEntIRL().fit_many(mdp, np.empty((0, mdp.n_features))) == []
 
 
 def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():

@@ -138,6 +138,8 @@ class MaxEntIRL:
             raise ValueError(
                 f"mu_hat: expected {mdp.n_features} finite features per fit, got shape {mu_hats.shape[1:]}"
             )
+        if not len(mu_hats):
+            return []
         start = time.perf_counter()
         fit = self._lbfgs if self.optimizer == "lbfgs" else self._gradient
         runs = [functools.partial(fit, mu_hat) for mu_hat in mu_hats]
