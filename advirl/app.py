@@ -137,7 +137,7 @@ def run(cfg: DictConfig) -> float | None:
 def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome:
     """Run and track one point of a sweep or a single run (see the module docstring).
 
-    With ``defer`` (the jobs of a task), a run bound for a database store is not written
+    With ``defer`` (the jobs of a task), a run bound for a SQLite store is not written
     here: the outcome carries it (``pending``), and the task writes its runs together and
     then records their outcomes (:func:`write_pending`).
     """

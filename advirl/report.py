@@ -76,7 +76,7 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
     """
     frames = []
     for store in [uri] if isinstance(uri, str) else uri:
-        found = search_finished(store, experiments)  # a database store: plain queries
+        found = search_finished(store, experiments)  # SQLite: plain queries
         if found is not None:
             frames.append(found)
             continue

@@ -1,15 +1,16 @@
-"""Runs on a database store, read and written without MLflow's ORM: a block's runs in one
+"""Runs on a SQLite store, read and written without MLflow's ORM: a block's runs in one
 transaction, a sweep's runs in four queries.
 
 A point's run is written once, complete, after the point is computed. Through the
 client, one run costs a create, a batch of params, metrics and tags, and a terminate:
-four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a database store (a
-``sqlite:`` or ``postgresql:`` tracking URI) :class:`RunWriter` instead inserts a whole
+four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a SQLite store (a
+``sqlite:`` tracking URI) :class:`RunWriter` instead inserts a whole
 block of runs in one transaction of plain INSERTs into MLflow's own tables (the ORM
 models of ``mlflow.store.tracking.dbmodels``, created and migrated by MLflow itself),
 rows exactly as the client writes them: the run, its tags with ``mlflow.runName``, its
-params, and each metric in both ``metrics`` and ``latest_metrics``. A tracking server
-(``http[s]:``) gets the client's calls, one run at a time.
+params, and each metric in both ``metrics`` and ``latest_metrics``. Any other store (a
+tracking server, ``http[s]:``, or a database this is not tested on) gets the client's
+calls, one run at a time.
 
 Reading a sweep's runs back through ``mlflow.search_runs`` loads every run as ORM objects
 (~3 ms a run, most of an end-of-sweep report); :func:`search_finished` reads the same
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
 
 #: MLflow stores a NaN metric as 0 with ``is_nan``, and ±inf as the largest float.
 LARGEST = 1.7976931348623157e308
-#: Tracking URIs whose database the writer inserts into directly.
-DATABASES = ("sqlite:", "postgresql:", "postgresql+psycopg2:", "mysql:")
+#: Tracking URIs whose database the writer inserts into directly (the tested ones).
+DATABASES = ("sqlite:",)
 
 
 @dataclass
@@ -68,9 +69,8 @@ def _metric_value(value: float) -> tuple[bool, float]:
 def _engine(uri: str) -> Engine:
     import sqlalchemy
 
-    # SQLite: wait for another worker's transaction instead of failing at once.
-    connect_args = {"timeout": 60} if uri.startswith("sqlite:") else {}
-    return sqlalchemy.create_engine(uri, connect_args=connect_args, poolclass=sqlalchemy.pool.NullPool)
+    # Wait up to a minute for another worker's transaction instead of failing at once.
+    return sqlalchemy.create_engine(uri, connect_args={"timeout": 60}, poolclass=sqlalchemy.pool.NullPool)
 
 
 class RunWriter:
@@ -93,7 +93,7 @@ class RunWriter:
         return append_to_uri_path(self._artifact_root(record.experiment_id), record.run_id, "artifacts")
 
     def write(self, records: list[RunRecord]) -> None:
-        """Write every record: on a database, artifacts first, then all runs in one
+        """Write every record: on SQLite, artifacts first, then all runs in one
         transaction; else run by run through the client (which assigns the run ids)."""
         if not records:
             return
@@ -164,7 +164,7 @@ class RunWriter:
 def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     """The active FINISHED runs of ``experiments`` as ``mlflow.search_runs`` gives them
     (``run_id``, ``start_time`` and ``artifact_uri``, then ``params.*``, ``metrics.*`` and
-    ``tags.*``), read straight from a database store; ``None`` for any other store."""
+    ``tags.*``), read straight from a SQLite store; ``None`` for any other store."""
     if not uri.startswith(DATABASES):
         return None
     import numpy as np
