@@ -92,7 +92,7 @@ class OverrideSplitter:
 
 def group_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
-    points_per_task: int | None = None, seeds_per_task: int = 1,
+    points_per_task: int | None = None, seeds_per_task: int = 5,
 ) -> list[Task]:  # fmt: skip
     """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
     blocks that differ only in ``seed`` into one task, in the order of their first job.

@@ -158,7 +158,7 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
     variants = {
         "one": ["hydra.launcher.n_jobs=1", "cache.enabled=false"],
         "two": ["hydra.launcher.n_jobs=2"],
-        "seed_blocks": ["hydra.launcher.n_jobs=2", "hydra.launcher.seeds_per_task=2"],
+        "block_tasks": ["hydra.launcher.n_jobs=2", "hydra.launcher.seeds_per_task=1"],
         "single_point_tasks": ["hydra.launcher.points_per_task=1", "cache.enabled=false"],
         "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],  # Hydra's own: a job a point
     }

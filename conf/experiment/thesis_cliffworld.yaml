@@ -2,7 +2,7 @@
 # Thesis Ch. 5, CliffWorld: python -m advirl --multirun +experiment=thesis_cliffworld
 # The launcher hands each worker all 7 deltas of five seeds of one (epsilon, attacker):
 # the attack is solved once per seed, whatever the order of the sweep's axes, and the
-# learner fits all 35 points in one batch (needs hydra/launcher=advirl, the default).
+# learner fits all 35 points in one batch (hydra/launcher=advirl, the default).
 defaults:
   - override /env: cliffworld
 
@@ -10,8 +10,6 @@ tracking:
   experiment: thesis_cliffworld
 
 hydra:
-  launcher:
-    seeds_per_task: 5  # five seeds' blocks a task: their 35 learner fits run in one batch
   sweeper:
     params:
       delta: 0,0.1,0.15,0.25,0.3,0.4,0.5

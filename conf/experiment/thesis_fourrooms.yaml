@@ -7,8 +7,6 @@ tracking:
   experiment: thesis_fourrooms
 
 hydra:
-  launcher:
-    seeds_per_task: 5  # five seeds' blocks a task: their 35 learner fits run in one batch
   sweeper:
     params:
       delta: 0,0.1,0.15,0.25,0.3,0.4,0.5

@@ -9,7 +9,7 @@ config, metrics and figures go to its MLflow run. Per-job Hydra callbacks
 
 Settings: ``n_jobs`` (worker processes, loky), ``seeds_per_task`` (how many blocks of
 all δ of one δ-free key, differing only in the seed, a task holds: their learner fits
-run in one batch; 1, a task per block, by default; the thesis presets take 5),
+run in one batch; 5 by default, 1 for a task per block),
 ``points_per_task`` (null; else tasks of at most this many points, within one
 block), ``progress`` (the progress display and summary).
 """
@@ -37,13 +37,13 @@ class AdvirlLauncherConf:
     _target_: str = "hydra_plugins.advirl_launcher.launcher.AdvirlLauncher"
     n_jobs: int = 2
     points_per_task: Optional[int] = None  # noqa: UP045 (OmegaConf 2.3 reads Optional, not unions)
-    seeds_per_task: int = 1
+    seeds_per_task: int = 5
     progress: bool = True
 
 
 class AdvirlLauncher(Launcher):
     def __init__(
-        self, n_jobs: int = 2, points_per_task: int | None = None, seeds_per_task: int = 1, progress: bool = True
+        self, n_jobs: int = 2, points_per_task: int | None = None, seeds_per_task: int = 5, progress: bool = True
     ) -> None:
         if n_jobs == 0 or n_jobs < -1:
             raise ValueError(f"hydra.launcher.n_jobs: must be a positive number of workers or -1, got {n_jobs}")
