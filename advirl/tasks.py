@@ -92,12 +92,13 @@ class OverrideSplitter:
 
 def group_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
-    points_per_task: int | None = None, seeds_per_task: int = 5,
+    points_per_task: int | None = None, seeds_per_task: int = 5, min_tasks: int = 1,
 ) -> list[Task]:  # fmt: skip
     """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
-    blocks that differ only in ``seed`` into one task, in the order of their first job.
-    ``points_per_task`` instead caps a task's size, within one block (a cluster may want
-    smaller tasks)."""
+    blocks that differ only in ``seed`` into one task, in the order of their first job;
+    fewer blocks a task where that would leave fewer than ``min_tasks`` tasks (idle
+    workers). ``points_per_task`` instead caps a task's size, within one block (a cluster
+    may want smaller tasks)."""
     if points_per_task is not None and points_per_task < 1:
         raise ValueError(f"points_per_task: must be >= 1 or null, got {points_per_task}")
     if seeds_per_task < 1:
@@ -116,6 +117,7 @@ def group_jobs(
             for (signature, _), jobs in blocks.items()
             for i in range(0, len(jobs), points_per_task)
         ]
+    seeds_per_task = max(1, min(seeds_per_task, len(blocks) // max(min_tasks, 1)))
     merged: dict[tuple[Signature, tuple[str, ...]], list[list[Job]]] = {}
     for (signature, rest), jobs in blocks.items():
         merged.setdefault((signature, without(rest, SEED_KEY)), []).append(jobs)

@@ -68,6 +68,9 @@ def test_jobs_that_differ_only_in_delta_and_seed_share_a_task(hydra_env):
             blocks = {_rest(j, "delta") for j in task.jobs}
             assert all(sum(_rest(j, "delta") == b for j in task.jobs) == 3 for b in blocks)
         assert sorted(j.num for t in tasks for j in t.jobs) == list(range(10, 28))
+    # Six blocks: at least four tasks leaves one block a task, at least three two blocks.
+    for least, sizes in [(4, [3] * 6), (3, [6, 3] * 2)]:
+        assert [len(t.jobs) for t in group_jobs(jobs, 0, OverrideSplitter(loader), min_tasks=least)] == sizes
     small = group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=2)
     assert sorted(len(t.jobs) for t in small) == [1] * 6 + [2] * 6
     assert all(len({_rest(j, "delta") for j in t.jobs}) == 1 for t in small)

@@ -9,7 +9,8 @@ config, metrics and figures go to its MLflow run. Per-job Hydra callbacks
 
 Settings: ``n_jobs`` (worker processes, loky), ``seeds_per_task`` (how many blocks of
 all δ of one δ-free key, differing only in the seed, a task holds: their learner fits
-run in one batch; 5 by default, 1 for a task per block),
+run in one batch; 5 by default, fewer where a sweep would then have under two tasks a
+worker; 1 for a task per block),
 ``points_per_task`` (null; else tasks of at most this many points, within one
 block), ``progress`` (the progress display and summary).
 """
@@ -17,6 +18,7 @@ block), ``progress`` (the progress display and summary).
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
 import logging
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +72,11 @@ class AdvirlLauncher(Launcher):
         sweep_dir = launch_dir / str(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         splitter = OverrideSplitter(loader)
-        tasks = group_jobs(job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task)
+        workers = self.n_jobs if self.n_jobs > 0 else os.cpu_count() or 1
+        # At least two tasks a worker, so that a small sweep still keeps every worker busy.
+        tasks = group_jobs(
+            job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task, 2 * workers
+        )
         log.info("advirl launcher: %d points in %d tasks on %d workers, sweep dir %s",
                  len(job_overrides), len(tasks), self.n_jobs, sweep_dir)  # fmt: skip
         progress = SweepProgress(len(job_overrides), self.n_jobs) if self.progress else None
