@@ -7,7 +7,9 @@
     python scripts/bench.py --only learner cli                      # some benchmarks only
 
 (a) learner: L-BFGS vs thesis Algorithm 1 with Adam (lr 0.01), both to ‖μ̂ − μ‖∞ ≤ 1e-3.
-(b) attack: the compiled, pruned, parametric QCLP vs a naive cvxpy build (one flow
+(b) attack: the QCLP on a certified support (``attacker.method=support``) vs Clarabel on
+    the whole compiled program, objective to 1e-5 and exact feasibility checked; and
+    attack_build: the compiled, pruned, parametric QCLP vs a naive cvxpy build (one flow
     constraint per (t, s), no pruning, default Clarabel, rebuilt per solve).
 (c) baseline: the max-entropy random baseline by its L-BFGS dual vs the exponential-cone
     program in cvxpy.
@@ -181,16 +183,17 @@ def bench_tracking(runs: int) -> list[dict]:
 
 
 def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
+    """The QCLP on a certified support (``method=support``, what ``auto`` picks in Four
+    Rooms) against Clarabel on the whole compiled program, at every ε."""
     mu = expert_features(mdp)
-    attacker = QCLPAttacker()
-    start = time.perf_counter()
-    attacker.attack(mdp, mu, epsilons[0])  # compiles the program once, as a sweep worker does
-    compile_and_first = time.perf_counter() - start
+    ours, whole = QCLPAttacker(method="support"), QCLPAttacker(method="conic")
+    whole.attack(mdp, mu, epsilons[0])  # compiles the program once, as a sweep worker does
     rows = []
     for eps in epsilons:
-        ours_t, ours = timed(1 if quick else 3, attacker.attack, mdp, mu, eps)
-        ref_t, ref = timed(1, naive_qclp, mdp, mu, eps)
-        rel = abs(ours.objective - ref) / max(abs(ref), 1e-12)
+        ours_t, fast = timed(1 if quick else 3, ours.attack, mdp, mu, eps)
+        ref_t, ref = timed(1, whole.attack, mdp, mu, eps)
+        rel = abs(fast.objective - ref.objective) / max(abs(ref.objective), 1e-12)
+        feasible = fast.distance <= eps * (1 + 1e-6)
         rows.append(
             dict(
                 bench="attack",
@@ -199,12 +202,38 @@ def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
                 ours_s=ours_t,
                 reference_s=ref_t,
                 ratio=ref_t / ours_t,
-                first_solve_with_compile_s=compile_and_first,
-                agree=bool(rel <= 1e-4),
-                check=f"optimum {ours.objective:.6f} vs {ref:.6f} (relative difference {rel:.1e})",
+                status=fast.status,
+                agree=bool(rel <= 1e-5 and feasible),
+                check=f"optimum {fast.objective:.6f} ({fast.status}) vs whole program {ref.objective:.6f} "
+                f"(relative difference {rel:.1e}); distance/epsilon - 1 = {fast.distance / eps - 1:+.1e}",
             )
         )
     return rows
+
+
+def bench_attack_build(mdp: TabularMDP, epsilon: float, quick: bool) -> list[dict]:
+    """The compiled, pruned, parametric whole program against a naive cvxpy build."""
+    mu = expert_features(mdp)
+    whole = QCLPAttacker(method="conic")
+    start = time.perf_counter()
+    whole.attack(mdp, mu, epsilon)
+    compile_and_first = time.perf_counter() - start
+    compiled_t, compiled = timed(1 if quick else 3, whole.attack, mdp, mu, epsilon)
+    naive_t, naive = timed(1, naive_qclp, mdp, mu, epsilon)
+    rel = abs(compiled.objective - naive) / max(abs(naive), 1e-12)
+    return [
+        dict(
+            bench="attack_build",
+            world=mdp.name,
+            epsilon=epsilon,
+            ours_s=compiled_t,
+            reference_s=naive_t,
+            ratio=naive_t / compiled_t,
+            first_solve_with_compile_s=compile_and_first,
+            agree=bool(rel <= 1e-4),
+            check=f"optimum {compiled.objective:.6f} vs naive build {naive:.6f} (relative difference {rel:.1e})",
+        )
+    ]
 
 
 def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
@@ -340,6 +369,8 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
+#: The ε of the thesis grids (Four Rooms).
+THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
 BENCHES = ("learner", "batch", "attack", "baseline", "compose", "tracking", "cli", "sweep")
 
 
@@ -361,9 +392,8 @@ def main() -> None:
     if "batch" in only:
         rows += bench_batch([cliff] if args.quick else [cliff, rooms], args.quick)
     if "attack" in only:
-        rows += bench_attack(
-            cliffworld() if args.quick else rooms, [1.0, 5.0] if args.quick else [1.0, 5.0, 10.0], args.quick
-        )
+        rows += bench_attack(cliff if args.quick else rooms, [1.0, 5.0] if args.quick else THESIS_EPSILONS, args.quick)
+        rows += bench_attack_build(cliff if args.quick else rooms, 5.0, args.quick)
     if "baseline" in only:
         rows += bench_baseline([cliff, rooms], {"cliffworld": [1.0, 5.0], rooms.name: [0.5, 1.0]}, args.quick)
     if "compose" in only:

@@ -6,7 +6,8 @@ import pytest
 from advirl.attackers import NoAttacker, QCLPAttacker, RandomAttacker, SplitAttacker
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy, reachable
 from advirl.data import mean_feature_counts, sample_trajectories, trajectory_returns
-from advirl.envs import cliffworld
+from advirl.envs import cliffworld, fourrooms
+from advirl.envs.gridworld import gridworld
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.planning import (
     feature_expectation,
@@ -58,6 +59,7 @@ def test_pruning_keeps_only_reachable_pairs():
         RandomAttacker(method="conic"),
         RandomAttacker(mode="random_objective"),
         QCLPAttacker(norm="inf"),
+        QCLPAttacker(method="support"),
     ],
 )
 @pytest.mark.parametrize("epsilon", [0.5, 2.0])
@@ -160,6 +162,7 @@ def test_max_entropy_returns_uniform_when_the_ball_holds_it(discount, method, at
         QCLPAttacker(norm=1),
         QCLPAttacker(entropy=1.0),
         QCLPAttacker(entropy=1.0, method="conic"),
+        QCLPAttacker(method="support"),
     ],
     ids=repr,
 )
@@ -334,3 +337,94 @@ def test_solver_options_of_one_attacker_do_not_leak_into_another(cliff):
     with pytest.raises(SolverError):
         QCLPAttacker(solver_options={"max_iter": 1}).attack(mdp, mu, 1.0)
     assert QCLPAttacker().attack(mdp, mu, 1.0).status == "optimal"
+
+
+def test_lagrangian_bound_is_the_linear_program_over_the_polytope_and_below_the_optimum():
+    # L(z) = min_{x in flow} (c + F^T z).x - z.mu - eps |z|: its minimum by value iteration
+    # equals the LP's, and weak duality puts it below the QCLP's optimum for every z.
+    import cvxpy as cp
+
+    from advirl.attackers.support import lagrangian_bound
+
+    mdp = random_mdp(3, n_states=7, n_actions=3, horizon=6, n_features=4, discount=0.9)
+    _, mu = _expert_data(mdp)
+    poly = FlowPolytope(mdp)
+    epsilon = 0.3
+    optimum = QCLPAttacker(method="conic", solver_options=TIGHT).attack(mdp, mu, epsilon).objective
+    x = cp.Variable(poly.n_vars, nonneg=True)
+    for z in np.random.default_rng(0).normal(size=(5, mdp.n_features)) * 3:
+        lp = cp.Problem(cp.Minimize((poly.cost + poly.F.T @ z) @ x), [poly.A @ x == poly.b])
+        lp.solve(solver="CLARABEL", **TIGHT)
+        bound, columns = lagrangian_bound(mdp, poly, mu, epsilon, z, np.zeros(poly.n_vars, dtype=bool))
+        assert bound == pytest.approx(lp.value - z @ mu - epsilon * np.linalg.norm(z), abs=1e-7)
+        assert bound <= optimum + 1e-8
+        # The priced columns hold a minimiser: the LP on them alone reaches the same minimum.
+        on_columns = cp.Problem(lp.objective, [poly.A @ x == poly.b, x[np.flatnonzero(~columns)] == 0])
+        on_columns.solve(solver="CLARABEL", **TIGHT)
+        assert on_columns.value == pytest.approx(lp.value, abs=1e-7)
+
+
+SMALL_ROOMS = """
+#######
+#S...B#
+#.#.#.#
+#...B.#
+#.#..G#
+#######
+"""
+
+
+@pytest.mark.parametrize(
+    "world",
+    [
+        pytest.param(lambda: cliffworld(), id="cliffworld"),
+        pytest.param(lambda: cliffworld(discount=0.9), id="cliffworld-0.9"),
+        pytest.param(lambda: gridworld(SMALL_ROOMS, horizon=12, slip=0.1, name="rooms"), id="slippery-grid"),
+        pytest.param(lambda: random_mdp(4, n_states=9, n_actions=3, horizon=8, n_features=5), id="random"),
+    ],
+)
+@pytest.mark.parametrize("epsilon", [0.5, 2.5, 5.0])
+def test_support_method_matches_the_whole_conic_program_and_is_exactly_feasible(world, epsilon):
+    from advirl.attackers import support
+
+    mdp = world()
+    _, mu = _expert_data(mdp)
+    whole = QCLPAttacker(method="conic", solver_options=TIGHT).attack(mdp, mu, epsilon)
+    poly = FlowPolytope(mdp)
+    found = support.solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {"direct_solve_method": "qdldl"})
+    assert found is not None  # certified, not the fallback
+    # bound <= optimum <= the answer's return; the tight conic reference is the optimum to ~1e-9.
+    slack = 1e-8 * max(1.0, abs(whole.objective))
+    assert found.lower_bound <= whole.objective + slack and whole.objective <= found.objective + slack
+    res = QCLPAttacker(method="support").attack(mdp, mu, epsilon)
+    assert res.status == "certified"
+    assert res.objective == pytest.approx(whole.objective, rel=1e-5, abs=1e-7)
+    assert res.true_return == pytest.approx(res.objective, rel=1e-6, abs=1e-8)
+    assert res.distance <= epsilon * (1 + 1e-6)
+    assert _flow_residual(mdp, res.occupancy) <= 1e-9
+
+
+def test_support_method_falls_back_to_the_whole_program_without_a_certificate(cliff, monkeypatch):
+    from advirl.attackers import support
+
+    mdp, _, mu = cliff
+    monkeypatch.setattr(support, "MAX_ROUNDS", 0)
+    assert support.solve_on_support(mdp, FlowPolytope(mdp), mu, 2.0, "CLARABEL", {}) is None
+    fallback = QCLPAttacker(method="support").attack(mdp, mu, 2.0)
+    whole = QCLPAttacker(method="conic").attack(mdp, mu, 2.0)
+    assert fallback.status == whole.status == "optimal"
+    assert fallback.objective == pytest.approx(whole.objective, rel=1e-9)
+    np.testing.assert_allclose(fallback.occupancy, whole.occupancy, atol=1e-9)
+
+
+def test_auto_method_solves_on_a_support_only_in_large_worlds():
+    from advirl.attackers.base import polytope
+
+    small, large = polytope(cliffworld()), polytope(fourrooms())
+    assert not QCLPAttacker()._on_support(small) and QCLPAttacker()._on_support(large)
+    assert QCLPAttacker(method="support")._on_support(small)
+    assert not QCLPAttacker(method="conic")._on_support(large)
+    assert not QCLPAttacker(norm=1)._on_support(large) and not QCLPAttacker(entropy=0.1)._on_support(large)
+    for bad in [dict(entropy=1.0), dict(norm=1), dict(norm="inf")]:
+        with pytest.raises(ValueError, match=r"attacker.method: 'support' needs attacker.entropy = 0 and norm=2"):
+            QCLPAttacker(method="support", **bad)

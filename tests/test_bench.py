@@ -26,6 +26,7 @@ def test_quick_benchmark_sides_agree(tmp_path):
         "learner",
         "batch",
         "attack",
+        "attack_build",
         "baseline",
         "compose",
         "tracking",

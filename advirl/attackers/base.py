@@ -30,9 +30,10 @@ class AttackResult:
         attacker: the attacker's name.
         policy: the adversary's time-indexed policy ``(T, S, A)``.
         occupancy: the program's occupancy ``x`` ``(T, S, A)``.
-        status: the solver status (``"optimal"``), or ``"expert"`` for no attack.
+        status: the solver status (``"optimal"``), ``"certified"`` for an answer certified
+            optimal by a bound (:mod:`advirl.attackers.support`), or ``"expert"`` for no attack.
         objective: the program's optimal value.
-        solve_time: seconds spent in the solver (compilation excluded).
+        solve_time: seconds the solve took (the compilation of a cached program excluded).
         distance: ``‖μ(π) − μ̂_E‖_p``, from the exact occupancy of ``policy``.
         true_return: the exact true return of ``policy``.
         epsilon: the budget ``ε``.

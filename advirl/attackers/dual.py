@@ -35,7 +35,8 @@ from advirl.planning import SoftModel, entropy_regularised_model, policy_return,
 
 #: A dual value below the program's lower bound by more than this (relative) certifies infeasibility.
 INFEASIBLE_CERTIFICATE = 1e-8
-#: The dual's gradient (a feature mismatch) must end below this in every coordinate.
+#: The dual's gradient (a feature mismatch) must end below this, or the asked ``gtol`` if
+#: looser, in every coordinate.
 GRADIENT_TOL = 1e-5
 
 
@@ -72,7 +73,7 @@ def solve_entropy_dual(
 
     Raises:
         InfeasibleCertificate: a dual value certified ``ε < ε_min``.
-        DualNotConverged: the gradient did not reach :data:`GRADIENT_TOL`, or ``ε = 0``
+        DualNotConverged: the gradient did not reach :data:`GRADIENT_TOL` (or ``gtol``), or ``ε = 0``
             with the unconstrained maximiser outside the ball (the dual is then not smooth).
     """
     q = np.asarray(objective, dtype=float)
@@ -111,6 +112,6 @@ def solve_entropy_dual(
         method="L-BFGS-B",
         options=dict(maxiter=20000, maxfun=40000, ftol=0.0, gtol=gtol),
     )
-    if not np.all(np.isfinite(res.x)) or np.abs(res.jac).max() > GRADIENT_TOL:
+    if not np.all(np.isfinite(res.x)) or np.abs(res.jac).max() > max(gtol, GRADIENT_TOL):
         raise DualNotConverged(f"L-BFGS stopped with gradient {np.abs(res.jac).max():.2e}: {res.message}")
     return solution(res.x, model_at(res.x))

@@ -24,13 +24,15 @@ so ``τ → 0`` recovers the QCLP and ``τ → ∞`` the baseline.
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from advirl.attackers.base import METHODS, AttackResult, OccupancyAttacker, OccupancyProgram, make_result
+from advirl.attackers.base import METHODS, AttackResult, OccupancyAttacker, OccupancyProgram, make_result, polytope
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.attackers.support import AUTO_MIN_VARS, solve_on_support
 from advirl.errors import InfeasibleBudgetError
 from advirl.mdp import TabularMDP
 from advirl.planning import feature_expectation, occupancy, policy_return
@@ -47,9 +49,15 @@ class QCLPAttacker(OccupancyAttacker):
 
     Args:
         entropy: ``τ ≥ 0``, the weight of the causal entropy (0: the thesis' QCLP).
-        method: for ``τ > 0``: ``"dual"`` (soft DP and L-BFGS, ``p = 2`` only), ``"conic"``
-            (an exponential-cone program; the solver must support it) or ``"auto"`` (the dual
-            where it applies).
+        method: how the program is solved. ``"conic"``: the whole program in one conic
+            solve (for ``τ > 0`` an exponential-cone program; the solver must support it).
+            ``"dual"`` (``τ > 0``, ``p = 2``): soft DP and L-BFGS on its dual.
+            ``"support"`` (``τ = 0``, ``p = 2``): the conic program on the support a
+            smoothed dual finds, certified optimal by a dynamic-programming bound
+            (:mod:`advirl.attackers.support`), and the whole program where no
+            certificate comes. ``"auto"``: ``dual`` where it applies; ``support`` where
+            it applies and the program has at least
+            :data:`~advirl.attackers.support.AUTO_MIN_VARS` variables; else ``conic``.
         norm, solver, solver_options: see :class:`~advirl.attackers.base.OccupancyAttacker`.
     """
 
@@ -65,13 +73,16 @@ class QCLPAttacker(OccupancyAttacker):
     ):
         if not (entropy >= 0 and np.isfinite(entropy)):
             raise ValueError(f"attacker.entropy: the entropy weight tau must be a finite number >= 0, got {entropy}")
-        if method not in METHODS:
-            raise ValueError(f"attacker.method: must be one of {METHODS}, got {method!r}")
+        if method not in (*METHODS, "support"):
+            raise ValueError(f"attacker.method: must be one of {(*METHODS, 'support')}, got {method!r}")
         super().__init__(norm=norm, solver=solver, solver_options=solver_options)
         if method == "dual" and (entropy == 0 or self.norm != 2.0):
             raise ValueError("attacker.method: 'dual' needs attacker.entropy > 0 and norm=2; use method=conic")
+        if method == "support" and (entropy > 0 or self.norm != 2.0):
+            raise ValueError("attacker.method: 'support' needs attacker.entropy = 0 and norm=2; use method=conic")
         self.entropy = float(entropy)
         self.use_dual = self.entropy > 0 and self.norm == 2.0 and method != "conic"
+        self.method = method
 
     def _entropy_program(self, mdp: TabularMDP) -> tuple[np.ndarray, float, float]:
         # min return − τH = −max (−return + τH)
@@ -92,6 +103,34 @@ class QCLPAttacker(OccupancyAttacker):
     def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
         if "entropy" in program.extra:
             program.extra["entropy"].value = self.entropy
+
+    def _on_support(self, poly: FlowPolytope) -> bool:
+        if self.entropy > 0 or self.norm != 2.0:
+            return False
+        return self.method == "support" or (self.method == "auto" and poly.n_vars >= AUTO_MIN_VARS)
+
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        poly = polytope(mdp)
+        if not self._on_support(poly):
+            return super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
+        start = time.perf_counter()
+        found = solve_on_support(mdp, poly, mu_expert, epsilon, self.solver, self.solver_options)
+        spent = time.perf_counter() - start
+        if found is None:  # no certificate: the whole program, and the time of both
+            result = super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
+            return replace(result, solve_time=result.solve_time + spent)
+        return make_result(
+            self.name, mdp, found.policy, found.occupancy, mu_expert, epsilon, self.norm, "certified",
+            found.objective, spent,
+        )  # fmt: skip
 
 
 class SplitAttacker(QCLPAttacker):
