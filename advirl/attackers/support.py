@@ -115,7 +115,8 @@ def solve_on_support(
     except (InfeasibleCertificate, DualNotConverged):
         return None
     keep = poly.from_full(occupancy(mdp, smooth.model.policy)[1]) > SUPPORT_THRESHOLD
-    keep |= lagrangian_bound(mdp, poly, mu_expert, epsilon, smooth.z, keep)[1]
+    # The smoothed program maximises −return, so its multiplier is −z of this one's.
+    keep |= lagrangian_bound(mdp, poly, mu_expert, epsilon, -smooth.z, keep)[1]
     # The price of the slack exceeds any multiplier near the smoothed one: at the optimum e = 0.
     penalty = 100.0 * max(1.0, float(np.linalg.norm(smooth.z)))
     for rounds in range(1, MAX_ROUNDS + 1):
