@@ -47,6 +47,15 @@ class GridWorldConf:
 
 
 @dataclass
+class OpenGridConf:
+    _target_: str = "advirl.envs.open_grid"
+    size: int = 16
+    horizon: Optional[int] = None  # None: 2 * size
+    slip: float = 0.0
+    discount: float = 1.0
+
+
+@dataclass
 class OccupancyConf:
     norm: str = "2"
     solver: str = "CLARABEL"
@@ -198,7 +207,7 @@ class Config:
 
 
 SCHEMAS: dict[str, dict[str, type]] = {
-    "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf},
+    "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf, "open_grid": OpenGridConf},
     "attacker": {"qclp": QCLPConf, "split": SplitConf, "random": RandomConf, "none": NoAttackConf},
     "defence": {
         "none": NoDefenceConf,

@@ -5,6 +5,7 @@
     python scripts/bench.py --sweep    # also the end-to-end thesis grids
     python scripts/bench.py --sweep --only sweep --sweep-dir grids   # the grids alone, runs kept
     python scripts/bench.py --only learner cli                      # some benchmarks only
+    python scripts/bench.py --scaling --only scaling --out docs/bench/scaling.json   # and scaling.png
 
 (a) learner: L-BFGS vs thesis Algorithm 1 with Adam (lr 0.01), both to ‖μ̂ − μ‖∞ ≤ 1e-3.
 (b) attack: the QCLP on a certified support (``attacker.method=support``) vs Clarabel on
@@ -19,6 +20,9 @@
 (f) cli: wall time of help and bad input (median of 5), and a single run's start-up.
 (g) batch: the learner on one block of 7 δ, in lockstep (``fit_many``) vs one fit at a time.
 (h) tracking: a block of runs written in one transaction vs MLflow's client, run by run.
+(i) scaling: open N×N grids, seconds against T·S·A for soft VI, the learner and the attack
+    (with Clarabel on the whole program while it finishes in a minute), and the log-log
+    figure with each curve's slope, next to the JSON.
 
 Writes ``docs/bench/<name>.json``. Every comparison checks that both sides agree and
 prints the check; the exit status is non-zero if any check fails.
@@ -42,7 +46,7 @@ import numpy as np
 
 from advirl.attackers import QCLPAttacker, RandomAttacker
 from advirl.data import mean_feature_counts, sample_trajectories
-from advirl.envs import cliffworld, fourrooms
+from advirl.envs import cliffworld, fourrooms, open_grid
 from advirl.errors import SolverError
 from advirl.learners import MaxEntIRL
 from advirl.mdp import TabularMDP
@@ -304,6 +308,85 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
     return [row]
 
 
+#: Seconds Clarabel may spend on the whole program in the scaling bench.
+WHOLE_PROGRAM_LIMIT_S = 60.0
+
+
+def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
+    """Open N×N grids (T = 2N, 1000 expert demonstrations): soft value iteration, one
+    learner fit on the expert's features, and the attack on a certified support, against
+    Clarabel on the whole program where it finishes within ``WHOLE_PROGRAM_LIMIT_S``."""
+    from advirl.attackers.base import polytope
+    from advirl.attackers.support import solve_on_support
+
+    rows = []
+    out_of_time = False
+    for size in sizes:
+        mdp = open_grid(size)
+        mu = expert_features(mdp)
+        vi_t, _ = timed(3, soft_value_iteration, mdp)
+        learner_t, fit = timed(1, MaxEntIRL().fit, mdp.without_reward(), mu)
+        poly = polytope(mdp)
+        start = time.perf_counter()
+        found = solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {"direct_solve_method": "qdldl"})
+        attack_t = time.perf_counter() - start
+        row = dict(
+            bench="scaling", world=mdp.name, size=size, T_S_A=mdp.horizon * mdp.n_states * mdp.n_actions,
+            variables=poly.n_vars, soft_vi_s=vi_t, learner_s=learner_t, learner_iterations=fit.iterations,
+            learner_converged=fit.converged, attack_s=attack_t,
+            attack_gap=float("nan") if found is None else found.objective - found.lower_bound,
+        )  # fmt: skip
+        whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
+        start = time.perf_counter()
+        try:
+            reference = None if out_of_time else whole.attack(mdp, mu, epsilon).objective
+        except SolverError:
+            reference = None
+        out_of_time = reference is None  # a larger world would not finish either
+        row["reference_s"] = time.perf_counter() - start if reference is not None else float("nan")
+        if found is None:
+            row |= dict(agree=False, check=f"no certificate within the support method's rounds ({attack_t:.1f} s)")
+        elif reference is None:
+            row |= dict(agree=True, check=f"certified gap {row['attack_gap']:.1e}; Clarabel on the whole program "
+                        f"did not finish in {WHOLE_PROGRAM_LIMIT_S:g} s")  # fmt: skip
+        else:
+            rel = abs(found.objective - reference) / max(abs(reference), 1e-12)
+            check = f"optimum {found.objective:.6f} vs whole program {reference:.6f} (relative difference {rel:.1e})"
+            row |= dict(agree=bool(rel <= 1e-5), check=f"{check}, certified gap {row['attack_gap']:.1e}")
+        rows.append(row)
+    return rows
+
+
+def scaling_figure(rows: list[dict], path: Path) -> None:
+    """Seconds against T·S·A on log-log axes, each curve labelled with its fitted slope."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    size = np.array([r["T_S_A"] for r in rows], dtype=float)
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for key, label in [
+        ("attack_s", "attack on a certified support"),
+        ("reference_s", "attack, Clarabel on the whole program"),
+        ("learner_s", "learner, one fit"),
+        ("soft_vi_s", "soft value iteration"),
+    ]:
+        seconds = np.array([r[key] for r in rows], dtype=float)
+        ok = np.isfinite(seconds) & (seconds > 0)
+        if ok.sum() < 2:
+            continue
+        slope = np.polyfit(np.log(size[ok]), np.log(seconds[ok]), 1)[0]
+        ax.loglog(size[ok], seconds[ok], "o-", label=f"{label} (slope {slope:.2f})")
+    ax.set_xlabel("T·S·A (occupancy variables before pruning)")
+    ax.set_ylabel("seconds")
+    ax.set_title("Open N×N grids, T = 2N, ε = 5")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
 #: Commands that must answer fast (issue: fast feedback), and the exit status each should give.
 CLI = [(["--help"], 0), (["--cfg", "job"], 0), (["delt=0.2"], 1), (["env=moon"], 1), (["delta=1.5"], 1)]
 
@@ -369,15 +452,18 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
+#: Open-grid sizes N of the scaling bench.
+SCALING_SIZES = [8, 16, 24, 32, 48, 64]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
-BENCHES = ("learner", "batch", "attack", "baseline", "compose", "tracking", "cli", "sweep")
+BENCHES = ("learner", "batch", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
     parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
+    parser.add_argument("--scaling", action="store_true", help="also time open grids up to N = 64 (and its figure)")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
     parser.add_argument("--sweep-dir", type=Path, default=None, help="keep the grids' runs here (default: scratch)")
     parser.add_argument("--only", nargs="+", choices=BENCHES, help="run only these benchmarks")
@@ -402,6 +488,8 @@ def main() -> None:
         rows += bench_tracking(14 if args.quick else 140)
     if "cli" in only:
         rows += bench_cli(1 if args.quick else 5)
+    if (args.scaling or args.quick) and "scaling" in only:
+        rows += bench_scaling([4, 6] if args.quick else SCALING_SIZES)
     if (args.sweep or args.quick) and "sweep" in only:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
             rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset)
@@ -416,6 +504,9 @@ def main() -> None:
         numpy=np.__version__,
     )
     out.write_text(json.dumps(dict(machine=machine, quick=args.quick, rows=rows), indent=2))
+    scaling = [r for r in rows if r["bench"] == "scaling"]
+    if scaling:
+        scaling_figure(scaling, out.with_suffix(".png"))
     print(f"wrote {out}")
     sys.exit(0 if all(r["agree"] for r in rows) else 1)
 

@@ -56,7 +56,7 @@ def test_every_config_combination_composes_into_stages_with_its_values(env, atta
     )
     stages = build_stages(cfg)
     # Each stage carries the values the config gave it, the overrides included.
-    assert stages.mdp.horizon == 7 and stages.mdp.name == {"grid": "tiny"}.get(env, env)
+    assert stages.mdp.horizon == 7 and stages.mdp.name == {"grid": "tiny", "open_grid": "open_grid16"}.get(env, env)
     assert stages.attacker.name == attacker.split("_tau")[0]
     assert stages.attacker.norm == float(cfg.attacker.norm)
     assert getattr(stages.attacker, "entropy", 0.0) == float(cfg.attacker.get("entropy", 0.0))

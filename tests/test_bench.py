@@ -31,6 +31,11 @@ def test_quick_benchmark_sides_agree(tmp_path):
         "compose",
         "tracking",
         "cli",
+        "scaling",
         "sweep",
     }
     assert all(r["agree"] for r in rows), [r["check"] for r in rows if not r["agree"]]
+    # The scaling rows come with their log-log figure next to the JSON.
+    from PIL import Image
+
+    assert Image.open(out.with_suffix(".png")).size[0] > 300

@@ -3,7 +3,8 @@ from collections import deque
 import numpy as np
 import pytest
 
-from advirl.envs import cliffworld, fourrooms, gridworld, load_layout
+from advirl.envs import cliffworld, fourrooms, gridworld, load_layout, open_grid
+from advirl.envs.gridworld import open_grid_layout
 from advirl.planning import policy_return, value_iteration
 
 
@@ -11,7 +12,7 @@ def _cell(mdp, row, col):
     return int(np.flatnonzero((mdp.grid.cells == [row, col]).all(axis=1))[0])
 
 
-@pytest.mark.parametrize("make", [cliffworld, fourrooms])
+@pytest.mark.parametrize("make", [cliffworld, fourrooms, open_grid])
 def test_transition_rows_sum_to_one(make):
     mdp = make()
     np.testing.assert_allclose(mdp.transitions.sum(axis=2), 1.0, atol=1e-12)
@@ -123,3 +124,35 @@ def test_user_layout_from_file(tmp_path):
     assert policy_return(mdp, value_iteration(mdp).policy) == pytest.approx(-1 - 1 + 1)
     with pytest.raises(ValueError, match="neither a packaged layout"):
         gridworld(str(tmp_path / "missing.txt"), horizon=3)
+
+
+@pytest.mark.parametrize("size", [3, 8, 17])
+def test_open_grid_reaches_every_cell_and_its_optimum_is_the_shortest_path(size):
+    mdp = open_grid(size)
+    layout = open_grid_layout(size)
+    rows = layout.splitlines()
+    assert mdp.n_states == size * size and mdp.horizon == 2 * size and mdp.name == f"open_grid{size}"
+    assert rows[1][1] == "S" and rows[size][size] == "G" and rows[1 + size // 2][1 + size // 2] == "B"
+    np.testing.assert_allclose(mdp.transitions.sum(axis=2), 1.0)
+    # Every cell is reachable from the start within the horizon.
+    D = np.zeros(mdp.n_states)
+    D[_cell(mdp, 1, 1)] = 1.0
+    seen = D > 0
+    step = mdp.transitions.sum(axis=1) > 0
+    for _ in range(mdp.horizon):
+        seen |= (seen.astype(float) @ step) > 0
+    assert seen.all()
+    goal = _cell(mdp, size, size)
+    np.testing.assert_array_equal(mdp.transitions[goal, :, goal], 1.0)
+    # The optimum: -1 on each of the BFS distance's cells before G, then +1 a step at G
+    # (a shortest path goes round the hazard).
+    steps = _bfs_distance(rows, (1, 1), (size, size))
+    assert steps == 2 * (size - 1)
+    optimal = policy_return(mdp, value_iteration(mdp).policy)
+    assert optimal == pytest.approx(-steps + (mdp.horizon - steps))
+
+
+@pytest.mark.parametrize("size", [2, 0, 2.5])
+def test_open_grid_rejects_a_size_too_small(size):
+    with pytest.raises(ValueError, match=r"env.size: an open grid needs size >= 3"):
+        open_grid(size)

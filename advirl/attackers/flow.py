@@ -25,11 +25,13 @@ MASS_EPS = 1e-12
 
 def reachable(mdp: TabularMDP) -> np.ndarray:
     """Boolean ``(T, S)``: can ``s`` be occupied at time ``t``?"""
-    step = (mdp.transitions.sum(axis=1) > 0).astype(float)  # (S, S'): some action leads s → s'
-    mask = np.zeros((mdp.horizon, mdp.n_states), dtype=bool)
+    S, A = mdp.n_states, mdp.n_actions
+    by_state = sp.csr_matrix((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))), shape=(S, S * A))
+    step_back = (by_state @ mdp.transitions_sparse).T.tocsr()  # (S', S): some action leads s → s'
+    mask = np.zeros((mdp.horizon, S), dtype=bool)
     mask[0] = mdp.initial > 0
     for t in range(1, mdp.horizon):
-        mask[t] = (mask[t - 1] @ step) > 0
+        mask[t] = (step_back @ mask[t - 1].astype(float)) > 0
     return mask
 
 
@@ -74,7 +76,7 @@ class FlowPolytope:
         self.b = np.where(ts[:, 0] == 0, mdp.initial[ts[:, 1]], 0.0)
 
         weight = mdp.discounts[self.t]
-        self.F = sp.csr_matrix((mdp.features[self.s] * weight[:, None]).T)
+        self.F = (mdp.features_t_sparse.tocsc()[:, self.s] @ sp.diags(weight)).tocsr()  # sparse: d can be S
         self.cost = weight * mdp.reward[self.s]
         self.state_sum = (out.T @ out).tocsr()
 

@@ -62,3 +62,23 @@ def gridworld(
 def fourrooms(horizon: int = 50, slip: float = 0.0, discount: float = 1.0) -> TabularMDP:
     """MiniGrid Four Rooms (19×19, 260 free cells, T=50, absorbing goal)."""
     return gridworld("fourrooms", horizon=horizon, slip=slip, discount=discount, name="fourrooms")
+
+
+def open_grid_layout(size: int) -> str:
+    """The ``size × size`` open floor inside a wall: ``S`` top-left, ``G`` bottom-right and
+    one hazard ``B`` in the middle."""
+    if not (isinstance(size, int) and size >= 3):
+        raise ValueError(f"env.size: an open grid needs size >= 3 (start, hazard and goal apart), got {size!r}")
+    rows = [["."] * size for _ in range(size)]
+    rows[0][0], rows[size // 2][size // 2], rows[-1][-1] = "S", "B", "G"
+    wall = "#" * (size + 2)
+    return "\n".join([wall, *("#" + "".join(row) + "#" for row in rows), wall])
+
+
+def open_grid(size: int = 16, horizon: int | None = None, slip: float = 0.0, discount: float = 1.0) -> TabularMDP:
+    """An open ``size × size`` grid with Four Rooms' rewards and absorbing goal, for
+    worlds at scale: ``S = size²`` states, horizon ``T = 2·size`` unless given, so that
+    the goal (``2·(size − 1)`` moves away) is reached with two steps to spare."""
+    layout = open_grid_layout(size)
+    return gridworld(layout, horizon=2 * size if horizon is None else horizon, slip=slip, discount=discount,
+                     name=f"open_grid{size}")  # fmt: skip

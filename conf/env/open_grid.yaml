@@ -1,0 +1,8 @@
+# An open size x size grid for worlds at scale: S top-left, G bottom-right (absorbing),
+# one hazard B in the middle, Four Rooms' rewards; T = 2 * size unless env.horizon is set.
+defaults:
+  - schema_open_grid
+
+size: 16
+horizon: null
+slip: 0.0
