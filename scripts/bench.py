@@ -367,7 +367,7 @@ def scaling_figure(rows: list[dict], path: Path) -> None:
     size = np.array([r["T_S_A"] for r in rows], dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for key, label in [
-        ("attack_s", "attack on a certified support"),
+        ("attack_s", "attack, support method"),
         ("reference_s", "attack, Clarabel on the whole program"),
         ("learner_s", "learner, one fit"),
         ("soft_vi_s", "soft value iteration"),
@@ -377,7 +377,11 @@ def scaling_figure(rows: list[dict], path: Path) -> None:
         if ok.sum() < 2:
             continue
         slope = np.polyfit(np.log(size[ok]), np.log(seconds[ok]), 1)[0]
-        ax.loglog(size[ok], seconds[ok], "o-", label=f"{label} (slope {slope:.2f})")
+        (line,) = ax.loglog(size[ok], seconds[ok], "o-", label=f"{label} (slope {slope:.2f})")
+        if key == "attack_s":  # hollow where no certificate came (a sweep would solve the whole program)
+            open_ = ok & ~np.isfinite([r["attack_gap"] for r in rows])
+            ax.loglog(size[open_], seconds[open_], "o", mfc="white", color=line.get_color(),
+                      label="  … hollow: no certificate in 3 rounds")  # fmt: skip
     ax.set_xlabel("T·S·A (occupancy variables before pruning)")
     ax.set_ylabel("seconds")
     ax.set_title("Open N×N grids, T = 2N, ε = 5")
