@@ -91,6 +91,7 @@ class TabularMDP:
     _inflow_by_action: sp.csr_matrix = field(init=False, repr=False)
     _features_t_sparse: sp.csr_matrix = field(init=False, repr=False)
     _initial_sparse: sp.csr_matrix = field(init=False, repr=False)
+    _reachable: np.ndarray | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         P = np.asarray(self.transitions, dtype=float)
@@ -192,6 +193,22 @@ class TabularMDP:
     def initial_sparse(self) -> sp.csr_matrix:
         """``p0`` as a sparse ``(1, S)`` row, for the same reason as :attr:`features_t_sparse`."""
         return self._initial_sparse
+
+    def reachable(self) -> np.ndarray:
+        """Boolean ``(T, S)``: can ``s`` be occupied at time ``t``, by some action sequence
+        from ``p0``? Computed once per MDP."""
+        if self._reachable is not None:
+            return self._reachable
+        S, A = self.n_states, self.n_actions
+        by_state = sp.csr_matrix((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))), shape=(S, S * A))
+        step_back = (by_state @ self.transitions_sparse).T.tocsr()  # (S', S): some action leads s → s'
+        mask = np.zeros((self.horizon, S), dtype=bool)
+        mask[0] = self.initial > 0
+        for t in range(1, self.horizon):
+            mask[t] = (step_back @ mask[t - 1].astype(float)) > 0
+        mask.setflags(write=False)
+        object.__setattr__(self, "_reachable", mask)
+        return mask
 
     @property
     def discounts(self) -> np.ndarray:

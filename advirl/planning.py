@@ -9,11 +9,13 @@ convention is the one of :mod:`advirl.mdp`: ``V_T = 0`` and
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
 
 from advirl.mdp import TabularMDP
 
@@ -227,6 +229,90 @@ def soft_models(mdp: TabularMDP, weights: np.ndarray) -> SoftModels:
         raise ValueError(f"weights: expected shape (K, {mdp.n_features}), got {weights.shape}")
     rewards = (mdp.features_t_sparse.T @ weights.T)[None]  # (1, S, K)
     return _models(mdp, _soft_backward_induction(mdp, rewards, 1.0, mdp.discount))
+
+
+@dataclass(frozen=True)
+class _Reachable:
+    """The soft planner's matrices restricted to the reachable ``(t, s)``.
+
+    Attributes:
+        states: per ``t``, the states that can be occupied at ``t``.
+        backward: per ``t``, the rows ``(a, s)`` of :attr:`~advirl.mdp.TabularMDP.transitions_by_action`
+            for ``s`` in ``states[t]``, action-major.
+        forward: per ``t < T−1``, the inflow into ``states[t+1]`` from those ``(a, s)``.
+    """
+
+    states: list[np.ndarray]
+    backward: list[sp.csr_matrix]
+    forward: list[sp.csr_matrix]
+
+
+_REACHABLE: weakref.WeakKeyDictionary[TabularMDP, _Reachable] = weakref.WeakKeyDictionary()
+
+
+def _reachable(mdp: TabularMDP) -> _Reachable:
+    found = _REACHABLE.get(mdp)
+    if found is None:
+        S, A = mdp.n_states, mdp.n_actions
+        states = [np.flatnonzero(row) for row in mdp.reachable()]
+        rows = [(np.arange(A)[:, None] * S + s[None]).ravel() for s in states]  # (a, s) action-major
+        backward = [mdp.transitions_by_action[r] for r in rows]
+        forward = [mdp.inflow_by_action[states[t + 1]][:, rows[t]].tocsr() for t in range(mdp.horizon - 1)]
+        found = _REACHABLE[mdp] = _Reachable(states, backward, forward)
+    return found
+
+
+def soft_partitions(mdp: TabularMDP, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``log Z`` ``(K,)`` and ``μ`` ``(K, d)`` of :func:`soft_models`, bit for bit, computed on
+    the reachable ``(t, s)`` only: the learner's objective, which needs nothing else."""
+    weights = np.asarray(weights, dtype=float)
+    if weights.ndim != 2 or weights.shape[1] != mdp.n_features:
+        raise ValueError(f"weights: expected shape (K, {mdp.n_features}), got {weights.shape}")
+    return _reachable_partitions(mdp, (mdp.features_t_sparse.T @ weights.T)[None], 1.0, mdp.discount)
+
+
+def _reachable_partitions(
+    mdp: TabularMDP, rewards: np.ndarray, temperature: float, discount: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``p0·V_0`` and ``μ`` of :func:`_soft_backward_induction` on ``rewards`` (``(1, S, K)``
+    or ``(T, S, K)``), bit for bit, on the reachable ``(t, s)`` only.
+
+    A state that cannot be occupied at ``t`` feeds no reachable state's value at ``t − 1``
+    and carries no mass, so leaving it out changes no reachable value, and the forward
+    sums only skip terms that are exactly zero.
+    """
+    reach = _reachable(mdp)
+    T, S, A, K = mdp.horizon, mdp.n_states, mdp.n_actions, rewards.shape[-1]
+    per_step = np.broadcast_to(rewards, (T, S, K))
+    values = np.zeros((S, K))
+    policies = []
+    for t in range(T - 1, -1, -1):
+        s = reach.states[t]
+        q = per_step[t][s] + discount * (reach.backward[t] @ values).reshape(A, len(s), K)
+        q_max = q.max(axis=0, keepdims=True)
+        e = np.exp((q - q_max) / temperature)
+        total = e.sum(axis=0, keepdims=True)
+        values = np.zeros((S, K))
+        values[s] = (q_max + temperature * np.log(total))[0]
+        policies.append(e / total)
+    policies.reverse()
+    D = np.zeros((T, S, K))
+    mass = mdp.initial[reach.states[0], None] * np.ones((1, K))
+    for t in range(T):
+        D[t, reach.states[t]] = mass
+        if t < T - 1:
+            mass = reach.forward[t] @ (mass * policies[t]).reshape(-1, K)
+    return (mdp.initial_sparse @ values)[0], np.ascontiguousarray(_features_of(mdp, D).T)
+
+
+def entropy_regularised_partition(
+    mdp: TabularMDP, state_reward: np.ndarray, temperature: float = 1.0
+) -> tuple[float, np.ndarray]:
+    """The optimal value and the maximiser's features of :func:`entropy_regularised_model`,
+    bit for bit, without the policy (on the reachable ``(t, s)`` only)."""
+    reward = _reward(mdp, state_reward)
+    value, features = _reachable_partitions(mdp, _one(mdp.discounts[:, None] * reward[None]), temperature, 1.0)
+    return float(value[0]), features[0]
 
 
 def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from advirl.attackers import NoAttacker, QCLPAttacker, RandomAttacker, SplitAttacker
-from advirl.attackers.flow import FlowPolytope, policy_from_occupancy, reachable
+from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.data import mean_feature_counts, sample_trajectories, trajectory_returns
 from advirl.envs import cliffworld, fourrooms
 from advirl.envs.gridworld import gridworld
@@ -45,7 +45,7 @@ def test_polytope_contains_every_policy_occupancy(small_mdp):
 
 def test_pruning_keeps_only_reachable_pairs():
     mdp = cliffworld()
-    mask = reachable(mdp)
+    mask = mdp.reachable()
     assert mask[0].sum() == 1 and mask[0, 0]
     D, _ = occupancy(mdp, uniform_policy(mdp))
     assert np.all((D > 0) == mask)  # the uniform policy visits exactly what is reachable

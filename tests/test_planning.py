@@ -4,14 +4,17 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from advirl.envs import cliffworld, fourrooms
+from advirl.envs import cliffworld, fourrooms, gridworld
 from advirl.planning import (
     check_policy,
+    entropy_regularised_model,
+    entropy_regularised_partition,
     feature_expectation,
     occupancy,
     policy_return,
     soft_model,
     soft_models,
+    soft_partitions,
     soft_value_iteration,
     uniform_policy,
     value_iteration,
@@ -142,3 +145,32 @@ def test_a_batch_of_soft_models_is_bit_for_bit_each_alone(make):
     np.testing.assert_allclose(batch.features[0], feature_expectation(mdp, plan.policy), rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="weights"):
         soft_models(mdp, weights[:, :-1])
+
+
+SLIPPERY_ROOMS = "#######\n#S...B#\n#.#.#.#\n#...B.#\n#.#..G#\n#######"
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        cliffworld,
+        fourrooms,
+        lambda: gridworld(SLIPPERY_ROOMS, horizon=9, slip=0.2, discount=0.9),
+        lambda: random_mdp(3, n_features=4, discount=0.9),
+    ],
+)
+def test_partitions_on_the_reachable_pairs_are_bit_for_bit_the_full_passes(make):
+    mdp = make()
+    reachable = mdp.reachable()
+    D, _ = occupancy(mdp, uniform_policy(mdp))
+    assert np.array_equal(reachable, D > 0)  # the uniform policy visits exactly what can be reached
+    weights = np.random.default_rng(1).normal(scale=2.0, size=(6, mdp.n_features))
+    log_partition, features = soft_partitions(mdp, weights)
+    full = soft_models(mdp, weights)
+    assert np.array_equal(log_partition, full.log_partition) and np.array_equal(features, full.features)
+    reward, tau = mdp.features @ weights[0], 0.3
+    value, mu = entropy_regularised_partition(mdp, reward, tau)
+    model = entropy_regularised_model(mdp, reward, tau)
+    assert value == model.log_partition and np.array_equal(mu, model.features)
+    with pytest.raises(ValueError, match="weights"):
+        soft_partitions(mdp, weights[:, :-1])

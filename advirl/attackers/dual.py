@@ -31,7 +31,13 @@ import numpy as np
 from scipy.optimize import minimize
 
 from advirl.mdp import TabularMDP
-from advirl.planning import SoftModel, entropy_regularised_model, policy_return, value_iteration
+from advirl.planning import (
+    SoftModel,
+    entropy_regularised_model,
+    entropy_regularised_partition,
+    policy_return,
+    value_iteration,
+)
 
 #: A dual value below the program's lower bound by more than this (relative) certifies infeasibility.
 INFEASIBLE_CERTIFICATE = 1e-8
@@ -95,12 +101,12 @@ def solve_entropy_dual(
     threshold = lower - INFEASIBLE_CERTIFICATE * max(1.0, abs(lower))
 
     def dual(z: np.ndarray) -> tuple[float, np.ndarray]:
-        model = model_at(z)
+        log_partition, features = entropy_regularised_partition(mdp, q + mdp.features @ z, temperature)
         norm = np.linalg.norm(z)
-        value = model.log_partition - z @ mu_expert + epsilon * norm
+        value = log_partition - z @ mu_expert + epsilon * norm
         if value < threshold:
             raise InfeasibleCertificate
-        return value, model.features - mu_expert + (epsilon * z / norm if norm > 0 else 0.0)
+        return value, features - mu_expert + (epsilon * z / norm if norm > 0 else 0.0)
 
     if epsilon == 0:
         raise DualNotConverged("the dual needs epsilon > 0")

@@ -23,18 +23,6 @@ from advirl.mdp import TabularMDP
 MASS_EPS = 1e-12
 
 
-def reachable(mdp: TabularMDP) -> np.ndarray:
-    """Boolean ``(T, S)``: can ``s`` be occupied at time ``t``?"""
-    S, A = mdp.n_states, mdp.n_actions
-    by_state = sp.csr_matrix((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))), shape=(S, S * A))
-    step_back = (by_state @ mdp.transitions_sparse).T.tocsr()  # (S', S): some action leads s → s'
-    mask = np.zeros((mdp.horizon, S), dtype=bool)
-    mask[0] = mdp.initial > 0
-    for t in range(1, mdp.horizon):
-        mask[t] = (step_back @ mask[t - 1].astype(float)) > 0
-    return mask
-
-
 class FlowPolytope:
     """The pruned occupancy polytope ``{x ≥ 0 : A x = b}`` of one MDP.
 
@@ -52,7 +40,7 @@ class FlowPolytope:
     def __init__(self, mdp: TabularMDP):
         self.mdp = mdp
         T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-        mask = reachable(mdp)
+        mask = mdp.reachable()
         ts = np.argwhere(mask)  # (m, 2), rows ordered by t then s
         m = len(ts)
         row_of = np.full((T, S), -1)

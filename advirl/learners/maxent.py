@@ -32,7 +32,7 @@ from scipy.optimize import minimize
 from advirl.errors import LearnerDivergedError
 from advirl.learners.lockstep import lockstep
 from advirl.mdp import TabularMDP
-from advirl.planning import SoftModel, check_policy, soft_models
+from advirl.planning import SoftModel, check_policy, soft_models, soft_partitions
 
 OPTIMIZERS = ("lbfgs", "gradient")
 #: Weights beyond this magnitude make soft value iteration meaningless in float64.
@@ -192,9 +192,9 @@ class MaxEntIRL:
         ]
         rows = np.flatnonzero(finite)
         if len(rows):
-            models = soft_models(mdp, weights[rows])
+            log_partition, features = soft_partitions(mdp, weights[rows])
             for j, row in enumerate(rows):
-                answers[row] = (float(models.log_partition[j]), models.features[j])
+                answers[row] = (float(log_partition[j]), features[j])
         return answers
 
     def _objective(self, mu_hat: np.ndarray, ask: Objective, w: np.ndarray) -> tuple[float, np.ndarray]:
