@@ -99,18 +99,23 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     return _single(_soft_backward_induction(mdp, _one(_reward(mdp, reward)), alpha, mdp.discount))
 
 
-def _soft_backward_induction(mdp: TabularMDP, rewards: np.ndarray, alpha: float, discount: float) -> Plan:
+def _soft_backup(alpha: float) -> Backup:
+    """``(V, π)`` from ``Q`` of shape ``(A, S, K)`` at temperature ``α``."""
     if not alpha > 0:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
 
-    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # q: (A, S, K)
+    def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # A stable logsumexp that reuses its exponentials for the policy.
         q_max = q.max(axis=0, keepdims=True)
         e = np.exp((q - q_max) / alpha)
         total = e.sum(axis=0, keepdims=True)
         return (q_max + alpha * np.log(total))[0], e / total
 
-    return _backward_induction(mdp, rewards, soft, discount)
+    return soft
+
+
+def _soft_backward_induction(mdp: TabularMDP, rewards: np.ndarray, alpha: float, discount: float) -> Plan:
+    return _backward_induction(mdp, rewards, _soft_backup(alpha), discount)
 
 
 def check_policy(mdp: TabularMDP, policy: np.ndarray, name: str = "policy") -> np.ndarray:
@@ -282,19 +287,17 @@ def _reachable_partitions(
     sums only skip terms that are exactly zero.
     """
     reach = _reachable(mdp)
+    backup = _soft_backup(temperature)
     T, S, A, K = mdp.horizon, mdp.n_states, mdp.n_actions, rewards.shape[-1]
     per_step = np.broadcast_to(rewards, (T, S, K))
     values = np.zeros((S, K))
     policies = []
     for t in range(T - 1, -1, -1):
         s = reach.states[t]
-        q = per_step[t][s] + discount * (reach.backward[t] @ values).reshape(A, len(s), K)
-        q_max = q.max(axis=0, keepdims=True)
-        e = np.exp((q - q_max) / temperature)
-        total = e.sum(axis=0, keepdims=True)
+        v, pi = backup(per_step[t][s] + discount * (reach.backward[t] @ values).reshape(A, len(s), K))
         values = np.zeros((S, K))
-        values[s] = (q_max + temperature * np.log(total))[0]
-        policies.append(e / total)
+        values[s] = v
+        policies.append(pi)
     policies.reverse()
     D = np.zeros((T, S, K))
     mass = mdp.initial[reach.states[0], None] * np.ones((1, K))

@@ -30,7 +30,7 @@ def test_gradient_matches_central_differences(l2):
 
     def objective(w):
         model = soft_model(mdp, w)
-        return learner._objective(mu_hat, lambda _: (model.log_partition, model.features), w)
+        return learner._objective(mu_hat, (model.log_partition, model.features), w)
 
     _, grad = objective(w)
     h = 1e-6
@@ -209,3 +209,39 @@ def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
     # A defence that needs fits on the way (or a block of one) leaves the learner as it is.
     assert prefitted(mdp, learner, LikelihoodFilter(), [(demos, 0, 0), (demos, 0.25, 0)]) is learner
     assert prefitted(mdp, learner, NoDefence(), [(demos, 0.25, 0)]) is learner
+
+
+@pytest.mark.parametrize("n, bound, max_iter", [(30, 2.0, 60), (110, 2.0, 60), (150, 50.0, 10)])
+def test_stepped_lbfgsb_makes_scipys_iterates_bit_for_bit(n, bound, max_iter):
+    # A convex objective: with 20 and 73 coordinates at their bounds, and stopped by the iteration limit.
+    from scipy.optimize import minimize
+
+    from advirl.learners.lbfgsb import lbfgsb_steps
+
+    rng = np.random.default_rng(n)
+    Q = rng.normal(size=(n, n))
+    H = Q @ Q.T / n + np.diag(np.logspace(-3, 0, n))
+    b = rng.normal(size=n) * 5
+
+    def f(w):
+        return float(0.5 * w @ H @ w - b @ w + np.exp(0.3 * w).sum()), H @ w - b + 0.3 * np.exp(0.3 * w)
+
+    seen = []
+    ref = minimize(f, np.zeros(n), jac=True, method="L-BFGS-B", bounds=[(-bound, bound)] * n, callback=seen.append,
+                   options=dict(maxiter=max_iter, maxfun=120, ftol=0.0, gtol=0.0, maxcor=20))  # fmt: skip
+    steps = lbfgsb_steps(np.zeros(n), np.full(n, -bound), np.full(n, bound), 20, max_iter, 120)
+    iterates, evaluations, request = [], 0, next(steps)
+    with pytest.raises(StopIteration) as done:
+        while True:
+            kind, x = request
+            if kind == "evaluate":
+                evaluations += 1
+                request = steps.send(f(x))
+            else:
+                iterates.append(x)
+                request = steps.send(None)
+    x, iterations, converged = done.value.value
+    assert np.array_equal(x, ref.x) and iterations == ref.nit and converged == ref.success
+    assert (iterations == max_iter) == (max_iter == 10)
+    assert evaluations == ref.nfev and len(iterates) == len(seen)
+    assert all(np.array_equal(a, b) for a, b in zip(iterates, seen, strict=True))

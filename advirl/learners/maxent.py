@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Generator
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from advirl.errors import LearnerDivergedError
+from advirl.learners.lbfgsb import lbfgsb_steps
 from advirl.learners.lockstep import lockstep
 from advirl.mdp import TabularMDP
 from advirl.planning import SoftModel, check_policy, soft_models, soft_partitions
@@ -38,10 +38,12 @@ OPTIMIZERS = ("lbfgs", "gradient")
 #: Weights beyond this magnitude make soft value iteration meaningless in float64.
 EXPLODED = 1e8
 STEPS = ("adam", "plain")
-#: ``ask(ŵ) = (log Z(ŵ), μ(ŵ))``, answered by the batch a fit runs in.
-Objective = Callable[[np.ndarray], tuple[float, np.ndarray]]
+#: ``(log Z(ŵ), μ(ŵ))``, what the batch a fit runs in answers for a point ``ŵ``.
+Answer = tuple[float, np.ndarray]
 #: What an optimiser hands back: ``ŵ``, its iteration count and the objective per iteration.
 Fit = tuple[np.ndarray, int, list[float]]
+#: An optimiser run: yields each ``ŵ`` to evaluate, is sent its :data:`Answer`, returns a :data:`Fit`.
+FitSteps = Generator[np.ndarray, Answer, Fit]
 
 
 @dataclass(frozen=True)
@@ -67,10 +69,6 @@ class LearnerResult:
     converged: bool
     trace: list[float] = field(repr=False)
     seconds: float = 0.0
-
-
-class _Converged(Exception):
-    pass
 
 
 class MaxEntIRL:
@@ -142,8 +140,7 @@ class MaxEntIRL:
             return []
         start = time.perf_counter()
         fit = self._lbfgs if self.optimizer == "lbfgs" else self._gradient
-        runs = [functools.partial(fit, mu_hat) for mu_hat in mu_hats]
-        found = lockstep(runs, functools.partial(self._models, mdp))
+        found = lockstep([fit(mu_hat) for mu_hat in mu_hats], functools.partial(self._models, mdp))
         for outcome in found:
             if isinstance(outcome, Exception):
                 raise outcome
@@ -197,9 +194,9 @@ class MaxEntIRL:
                 answers[row] = (float(log_partition[j]), features[j])
         return answers
 
-    def _objective(self, mu_hat: np.ndarray, ask: Objective, w: np.ndarray) -> tuple[float, np.ndarray]:
-        """``L(ŵ)`` and ``∇L(ŵ)``, with ``(log Z, μ)`` from the batch."""
-        log_partition, features = ask(w)
+    def _objective(self, mu_hat: np.ndarray, answer: Answer, w: np.ndarray) -> tuple[float, np.ndarray]:
+        """``L(ŵ)`` and ``∇L(ŵ)`` from the batch's answer ``(log Z(ŵ), μ(ŵ))``."""
+        log_partition, features = answer
         value = w @ mu_hat - log_partition - 0.5 * self.l2 * w @ w
         return value, mu_hat - features - self.l2 * w
 
@@ -210,55 +207,46 @@ class MaxEntIRL:
         projected = np.where(at_lower, np.maximum(grad, 0.0), np.where(at_upper, np.minimum(grad, 0.0), grad))
         return np.abs(projected).max() <= self.tol
 
-    def _lbfgs(self, mu_hat: np.ndarray, ask: Objective) -> Fit:
-        objective = functools.partial(self._objective, mu_hat, ask)
+    def _lbfgs(self, mu_hat: np.ndarray) -> FitSteps:
+        """L-BFGS-B on ``−L`` in the box, ``ftol = gtol = 0``, stopped by the stationarity
+        test at the first point that passes it (which may be a line-search trial)."""
+        n = len(mu_hat)
+        bound = np.full(n, self.weight_bound)
+        steps = lbfgsb_steps(np.zeros(n), -bound, bound, self.lbfgs_memory, self.max_iter, 2 * self.max_iter)
         trace: list[float] = []
-        last: dict[str, np.ndarray | float] = {}
-        evaluations = 0
-
-        def negative(w):
-            nonlocal evaluations
-            evaluations += 1
-            value, grad = objective(w)
-            if not np.isfinite(value):
-                raise LearnerDivergedError("learner objective became non-finite")
-            last.update(w=w.copy(), value=value)
-            if self._stationary(grad, w):
-                raise _Converged
-            return -value, -grad
-
-        def record(w):
-            trace.append(float(last["value"]) if np.array_equal(w, last["w"]) else objective(w)[0])
-
-        bounds = [(-self.weight_bound, self.weight_bound)] * len(mu_hat)
+        evaluations, last_w, last_value = 0, np.zeros(0), 0.0
+        request = next(steps)
         try:
-            res = minimize(
-                negative,
-                np.zeros(len(mu_hat)),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=bounds,
-                callback=record,
-                options=dict(
-                    maxiter=self.max_iter, maxfun=2 * self.max_iter, ftol=0.0, gtol=0.0, maxcor=self.lbfgs_memory
-                ),
-            )
-            return res.x, int(res.nit), trace
-        except _Converged:
-            # The stationary point is the start (no step taken) or the trial point of the
-            # iteration after the last completed one, which the callback has not seen.
-            iterations = len(trace) + (evaluations > 1)
-            trace.append(float(last["value"]))
-            return np.asarray(last["w"]), iterations, trace
+            while True:
+                kind, w = request
+                if kind == "iterate":
+                    same = np.array_equal(w, last_w)
+                    trace.append(float(last_value) if same else float(self._objective(mu_hat, (yield w), w)[0]))
+                    request = steps.send(None)
+                    continue
+                evaluations += 1
+                value, grad = self._objective(mu_hat, (yield w), w)
+                if not np.isfinite(value):
+                    raise LearnerDivergedError("learner objective became non-finite")
+                last_w, last_value = w, value
+                if self._stationary(grad, w):
+                    # The start (no step taken), or the trial point of the iteration after
+                    # the last completed one, which has no trace entry yet.
+                    trace.append(float(value))
+                    return w, len(trace) - 1 + (evaluations > 1), trace
+                request = steps.send((-value, -grad))
+        except StopIteration as done:
+            x, iterations, _ = done.value
+            return x, iterations, trace
 
-    def _gradient(self, mu_hat: np.ndarray, ask: Objective) -> Fit:
+    def _gradient(self, mu_hat: np.ndarray) -> FitSteps:
         w = np.zeros(len(mu_hat))
         m = np.zeros_like(w)
         v = np.zeros_like(w)
         beta1, beta2, eps = 0.9, 0.999, 1e-8
         trace: list[float] = []
         for it in range(1, self.max_iter + 1):
-            value, grad = self._objective(mu_hat, ask, w)
+            value, grad = self._objective(mu_hat, (yield w), w)
             trace.append(float(value))
             if not np.isfinite(value) or not np.all(np.isfinite(grad)):
                 raise LearnerDivergedError(
