@@ -2,8 +2,8 @@
 
 On the full occupancy polytope an interior-point solver pays for the fill-in of its
 factorisation: the features couple every time step of a state, the flow couples
-consecutive steps, and the optimum uses only a few hundred of the ``T·S·A`` variables.
-Here the program
+consecutive steps, and the optimum uses a small share of the variables (Four Rooms:
+~3000 of 35k). Here the program
 
     minimise_x  c·x   subject to  x ∈ flow polytope,  ‖F x − μ̂_E‖_2 ≤ ε
 
