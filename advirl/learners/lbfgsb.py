@@ -26,6 +26,8 @@ from scipy.optimize import _lbfgsb
 _FG, _NEW_X, _CONVERGED, _STOP = 3, 1, 4, 5
 #: ``task[1]`` when the caller stops it: iteration limit, evaluation limit.
 _MAXITER, _MAXFUN = 504, 502
+#: Line-search steps per iteration: scipy's default ``maxls``.
+_MAX_LINE_SEARCH = 20
 
 #: ``("evaluate", x)`` wants ``(f, ∇f)`` at ``x`` sent back; ``("iterate", x)`` reports a
 #: finished iteration and wants nothing (send ``None``).
@@ -62,7 +64,9 @@ def lbfgsb_steps(
     g = np.zeros(n)
     while True:
         g = np.asarray(g).astype(np.float64)
-        _lbfgsb.setulb(memory, x, low, up, nbd, f, g, 0.0, 0.0, wa, iwa, task, lsave, isave, dsave, 20, ln_task)
+        _lbfgsb.setulb(
+            memory, x, low, up, nbd, f, g, 0.0, 0.0, wa, iwa, task, lsave, isave, dsave, _MAX_LINE_SEARCH, ln_task
+        )
         if task[0] == _FG:
             if not np.array_equal(x, last):
                 last = x.copy()
