@@ -226,14 +226,18 @@ def _models(mdp: TabularMDP, plan: Plan) -> SoftModels:
     return SoftModels((mdp.initial_sparse @ plan.values[0])[0], np.ascontiguousarray(features.T), plan.policy)
 
 
-def soft_models(mdp: TabularMDP, weights: np.ndarray) -> SoftModels:
-    """:func:`soft_model` for a batch of weights ``(K, d)`` at once, column ``k`` bit for bit
-    equal to ``soft_model(mdp, weights[k])``; ``K`` of them cost far less than ``K`` calls."""
+def _state_rewards(mdp: TabularMDP, weights: np.ndarray) -> np.ndarray:
+    """``r̂ = φŵ`` for a batch of weights ``(K, d)``, as ``(1, S, K)`` rewards."""
     weights = np.asarray(weights, dtype=float)
     if weights.ndim != 2 or weights.shape[1] != mdp.n_features:
         raise ValueError(f"weights: expected shape (K, {mdp.n_features}), got {weights.shape}")
-    rewards = (mdp.features_t_sparse.T @ weights.T)[None]  # (1, S, K)
-    return _models(mdp, _soft_backward_induction(mdp, rewards, 1.0, mdp.discount))
+    return (mdp.features_t_sparse.T @ weights.T)[None]
+
+
+def soft_models(mdp: TabularMDP, weights: np.ndarray) -> SoftModels:
+    """:func:`soft_model` for a batch of weights ``(K, d)`` at once, column ``k`` bit for bit
+    equal to ``soft_model(mdp, weights[k])``; ``K`` of them cost far less than ``K`` calls."""
+    return _models(mdp, _soft_backward_induction(mdp, _state_rewards(mdp, weights), 1.0, mdp.discount))
 
 
 @dataclass(frozen=True)
@@ -270,10 +274,7 @@ def _reachable(mdp: TabularMDP) -> _Reachable:
 def soft_partitions(mdp: TabularMDP, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``log Z`` ``(K,)`` and ``μ`` ``(K, d)`` of :func:`soft_models`, bit for bit, computed on
     the reachable ``(t, s)`` only: the learner's objective, which needs nothing else."""
-    weights = np.asarray(weights, dtype=float)
-    if weights.ndim != 2 or weights.shape[1] != mdp.n_features:
-        raise ValueError(f"weights: expected shape (K, {mdp.n_features}), got {weights.shape}")
-    return _reachable_partitions(mdp, (mdp.features_t_sparse.T @ weights.T)[None], 1.0, mdp.discount)
+    return _reachable_partitions(mdp, _state_rewards(mdp, weights), 1.0, mdp.discount)
 
 
 def _reachable_partitions(

@@ -418,9 +418,7 @@ def test_support_method_falls_back_to_the_whole_program_without_a_certificate(cl
 
 
 def test_auto_method_solves_on_a_support_only_in_large_worlds():
-    from advirl.attackers.base import polytope
-
-    small, large = polytope(cliffworld()), polytope(fourrooms())
+    small, large = cliffworld(), fourrooms()
     assert not QCLPAttacker()._on_support(small) and QCLPAttacker()._on_support(large)
     assert QCLPAttacker(method="support")._on_support(small)
     assert not QCLPAttacker(method="conic")._on_support(large)

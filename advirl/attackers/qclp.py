@@ -104,10 +104,10 @@ class QCLPAttacker(OccupancyAttacker):
         if "entropy" in program.extra:
             program.extra["entropy"].value = self.entropy
 
-    def _on_support(self, poly: FlowPolytope) -> bool:
+    def _on_support(self, mdp: TabularMDP) -> bool:
         if self.entropy > 0 or self.norm != 2.0:
             return False
-        return self.method == "support" or (self.method == "auto" and poly.n_vars >= AUTO_MIN_VARS)
+        return self.method == "support" or (self.method == "auto" and polytope(mdp).n_vars >= AUTO_MIN_VARS)
 
     def _attack(
         self,
@@ -118,11 +118,10 @@ class QCLPAttacker(OccupancyAttacker):
         expert_policy: np.ndarray | None,
         rng: np.random.Generator,
     ) -> AttackResult:
-        poly = polytope(mdp)
-        if not self._on_support(poly):
+        if not self._on_support(mdp):
             return super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
         start = time.perf_counter()
-        found = solve_on_support(mdp, poly, mu_expert, epsilon, self.solver, self.solver_options)
+        found = solve_on_support(mdp, polytope(mdp), mu_expert, epsilon, self.solver, self.solver_options)
         spent = time.perf_counter() - start
         if found is None:  # no certificate: the whole program, and the time of both
             result = super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)

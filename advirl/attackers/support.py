@@ -128,9 +128,10 @@ def solve_on_support(
         # occupancy is exactly on the polytope, so its return bounds the optimum from above.
         policy = policy_from_occupancy(poly.to_full(x))
         exact = occupancy(mdp, policy)[1]
-        objective = float(poly.cost @ poly.from_full(exact))
+        on_polytope = poly.from_full(exact)
+        objective = float(poly.cost @ on_polytope)
         bound, priced = lagrangian_bound(mdp, poly, mu_expert, epsilon, z, x > 0)
-        inside = np.linalg.norm(poly.F @ poly.from_full(exact) - mu_expert) <= epsilon * (1 + FEASIBILITY_RTOL)
+        inside = np.linalg.norm(poly.F @ on_polytope - mu_expert) <= epsilon * (1 + FEASIBILITY_RTOL)
         if inside and objective - bound <= CERTIFIED_RTOL * max(1.0, abs(objective)):
             return SupportSolution(policy, exact, objective, bound, rounds, int(keep.sum()))
         if not (priced & ~keep).any():
