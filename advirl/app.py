@@ -274,8 +274,9 @@ def figure_mode(value: Any, multirun: bool) -> str:
 
 def build_stages(cfg: DictConfig) -> Stages:
     """Instantiate every stage; a bad setting raises before any work is done."""
-    if "horizon" in cfg.env and not cfg.env.horizon >= 1:
-        raise ConfigError(f"env.horizon={cfg.env.horizon}: the horizon must be >= 1")
+    horizon = cfg.env.get("horizon")  # None: the world's own default (open_grid: 2 * size)
+    if horizon is not None and not horizon >= 1:
+        raise ConfigError(f"env.horizon={horizon}: the horizon must be >= 1")
     built = {group: instantiate(cfg[group], _convert_="all") for group in STAGES}
     return Stages(*(built[group] for group in STAGES))
 

@@ -111,6 +111,17 @@ def test_a_bad_defence_setting_names_the_value(override, message):
     assert re.search(message, one_line(info.value))
 
 
+def test_the_open_grid_takes_its_horizon_from_its_size_and_names_a_bad_size():
+    from advirl.app import one_line
+
+    mdp = build_stages(compose_cfg(["env=open_grid", "env.size=5"])).mdp
+    assert (mdp.name, mdp.n_states, mdp.horizon) == ("open_grid5", 25, 10)
+    assert build_stages(compose_cfg(["env=open_grid", "env.size=5", "env.horizon=3"])).mdp.horizon == 3
+    with pytest.raises(Exception) as info:
+        build_stages(compose_cfg(["env=open_grid", "env.size=2"]))
+    assert "env.size: an open grid needs size >= 3" in one_line(info.value)
+
+
 def test_the_grid_member_needs_a_map():
     cfg = compose_cfg(["env=grid"])
     with pytest.raises(Exception, match="layout"):
