@@ -314,9 +314,14 @@ def entropy_regularised_partition(
 ) -> tuple[float, np.ndarray]:
     """The optimal value and the maximiser's features of :func:`entropy_regularised_model`,
     bit for bit, without the policy (on the reachable ``(t, s)`` only)."""
-    reward = _reward(mdp, state_reward)
-    value, features = _reachable_partitions(mdp, _one(mdp.discounts[:, None] * reward[None]), temperature, 1.0)
+    value, features = _reachable_partitions(mdp, _discounted_rewards(mdp, state_reward), temperature, 1.0)
     return float(value[0]), features[0]
+
+
+def _discounted_rewards(mdp: TabularMDP, state_reward: np.ndarray) -> np.ndarray:
+    """The time-indexed reward ``γ^t r(s)`` as a batch of one, ``(T, S, 1)``, for an undiscounted backup."""
+    reward = _reward(mdp, state_reward)
+    return _one(mdp.discounts[:, None] * reward[None])
 
 
 def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:
@@ -344,6 +349,5 @@ def entropy_regularised_model(mdp: TabularMDP, state_reward: np.ndarray, tempera
     Returns the optimal value (``log_partition``), the maximiser's discounted feature
     expectation and the maximiser ``π_t(a|s) ∝ exp(Q_t(s,a)/τ)``.
     """
-    reward = _reward(mdp, state_reward)
-    rewards = _one(mdp.discounts[:, None] * reward[None])
+    rewards = _discounted_rewards(mdp, state_reward)
     return _models(mdp, _soft_backward_induction(mdp, rewards, temperature, 1.0)).model(0)
