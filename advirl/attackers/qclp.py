@@ -41,6 +41,10 @@ if TYPE_CHECKING:
     import cvxpy as cp
 
 
+#: The QCLP's methods: the entropy programs' and, for ``τ = 0``, the certified support.
+QCLP_METHODS = (*METHODS, "support")
+
+
 class QCLPAttacker(OccupancyAttacker):
     """Minimise the true return, less ``τ·H``, over occupancies within ``ε`` of the expert's features.
 
@@ -73,8 +77,8 @@ class QCLPAttacker(OccupancyAttacker):
     ):
         if not (entropy >= 0 and np.isfinite(entropy)):
             raise ValueError(f"attacker.entropy: the entropy weight tau must be a finite number >= 0, got {entropy}")
-        if method not in (*METHODS, "support"):
-            raise ValueError(f"attacker.method: must be one of {(*METHODS, 'support')}, got {method!r}")
+        if method not in QCLP_METHODS:
+            raise ValueError(f"attacker.method: must be one of {QCLP_METHODS}, got {method!r}")
         super().__init__(norm=norm, solver=solver, solver_options=solver_options)
         if method == "dual" and (entropy == 0 or self.norm != 2.0):
             raise ValueError("attacker.method: 'dual' needs attacker.entropy > 0 and norm=2; use method=conic")
