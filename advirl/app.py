@@ -51,7 +51,7 @@ from advirl.errors import AdvirlError, ConfigError
 from advirl.memo import BoundedCache
 from advirl.provenance import code_fingerprint, code_version
 from advirl.run_store import RunRecord, RunWriter
-from advirl.sweep import SweepDir
+from advirl.sweep import JobRecord, SweepDir, SweepState
 
 if TYPE_CHECKING:
     from advirl.attackers import Attacker
@@ -87,7 +87,8 @@ class JobContext:
     Attributes:
         multirun: whether the job is part of a sweep.
         launch_dir: where the user launched from; relative paths resolve against it.
-        sweep_dir: the sweep's directory (multirun only).
+        sweep: the sweep's parent run and FINISHED config hashes (multirun only; ``None``
+            when a sweep has no parent run, e.g. launched without the callback).
         job_num: the job's number in the sweep.
         choices: the config-group choices (``env``, ``attacker``, …).
         block: ``(seed, δ)`` of every point in this job's task (all else equal; ``None``:
@@ -97,7 +98,7 @@ class JobContext:
 
     multirun: bool
     launch_dir: Path
-    sweep_dir: Path | None = None
+    sweep: SweepState | None = None
     job_num: int = 0
     choices: dict[str, Any] = field(default_factory=dict)
     block: tuple[tuple[int | None, float], ...] = ()
@@ -110,7 +111,7 @@ class JobContext:
         return JobContext(
             multirun=multirun,
             launch_dir=launch_dir,
-            sweep_dir=launch_dir / hc.sweep.dir if multirun else None,
+            sweep=SweepDir(launch_dir / hc.sweep.dir).parent() if multirun else None,
             job_num=int(OmegaConf.select(cast(DictConfig, hc), "job.num", default=0) or 0),
             choices=dict(hc.runtime.choices),
         )
@@ -127,11 +128,19 @@ class JobOutcome:
     error: str | None = None
     pending: tuple[str, RunRecord] | None = None
 
+    def record(self, num: int) -> JobRecord:
+        return JobRecord(num, self.outcome, self.run_id, self.error)
+
 
 def run(cfg: DictConfig) -> float | None:
     """Hydra's task function: run and track one point; returns ``return_deployed``
-    (``None`` if skipped or failed in a sweep)."""
-    return run_job(cfg, JobContext.from_hydra()).value
+    (``None`` if skipped or failed in a sweep). Under Hydra's own launchers each job
+    records its outcome in the sweep dir itself: they run on the launching host."""
+    ctx = JobContext.from_hydra()
+    outcome = run_job(cfg, ctx)
+    if ctx.multirun:
+        SweepDir(ctx.launch_dir / HydraConfig.get().sweep.dir).record([outcome.record(ctx.job_num)])
+    return outcome.value
 
 
 def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome:
@@ -141,21 +150,19 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
     here: the outcome carries it (``pending``), and the task writes its runs together and
     then records their outcomes (:func:`write_pending`).
     """
-    sweep = SweepDir(ctx.sweep_dir) if ctx.sweep_dir is not None else None
+    parent = ctx.sweep
     run_id: str | None = None
     pending: tuple[str, RunRecord] | None = None
     try:
         resolved = validate(cfg)
         uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir)
-        parent = sweep.parent() if sweep else None
         if parent is None:  # a sweep's callback has checked the server already
             tracking.check_reachable(uri, cfg.tracking.timeout)
         stages, world = _built(cfg, resolved)
         chash = tracking.config_hash(resolved, world, code_fingerprint())
-        if sweep and parent and cfg.tracking.skip_finished:
-            done = parent["finished"].get(chash)
+        if parent and cfg.tracking.skip_finished:
+            done = parent.finished.get(chash)
             if done is not None:
-                sweep.record_job(ctx.job_num, "skipped", done)
                 log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
                 return JobOutcome("skipped", done)
         point, record, failure = point_record(cfg, resolved, stages, uri, parent, chash, ctx)
@@ -167,15 +174,11 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
         if failure is not None:
             raise failure
         assert point is not None
-        if sweep and pending is None:
-            sweep.record_job(ctx.job_num, "finished", run_id)
         if not ctx.multirun or cfg.verbose:
             print(summary(cfg, point, run_id, uri))
         return JobOutcome("finished", run_id, float(point.metrics["return_deployed"]), pending=pending)
     except Exception as err:
         message = one_line(err)
-        if sweep and pending is None:
-            sweep.record_job(ctx.job_num, "failed", run_id, message)
         if os.environ.get("HYDRA_FULL_ERROR") == "1" or not (ctx.multirun or isinstance(err, USER_ERRORS)):
             raise
         if not ctx.multirun:
@@ -201,10 +204,9 @@ def write_runs(uri: str, records: list[RunRecord]) -> None:
                 shutil.rmtree(record.artifacts, ignore_errors=True)
 
 
-def write_pending(results: list[tuple[int, JobOutcome]], sweep_dir: Path) -> list[tuple[int, JobOutcome]]:
-    """Write the pending runs of a task's jobs, one transaction per store, then record every
-    such job's outcome in the sweep dir; a job whose run could not be written is failed."""
-    sweep = SweepDir(sweep_dir)
+def write_pending(results: list[tuple[int, JobOutcome]]) -> list[tuple[int, JobOutcome]]:
+    """Write the pending runs of a task's jobs, one transaction per store; a job whose run
+    could not be written is failed."""
     by_uri: dict[str, list[int]] = {}
     for i, (_, outcome) in enumerate(results):
         if outcome.pending is not None:
@@ -220,9 +222,7 @@ def write_pending(results: list[tuple[int, JobOutcome]], sweep_dir: Path) -> lis
             num, outcome = results[i]
             if error is not None:
                 outcome = JobOutcome("failed", error=error)
-            outcome = replace(outcome, pending=None)
-            sweep.record_job(num, outcome.outcome, outcome.run_id, outcome.error)
-            written[i] = (num, outcome)
+            written[i] = (num, replace(outcome, pending=None))
     return written
 
 
@@ -313,7 +313,7 @@ def point_record(
     resolved: dict[str, Any],
     stages: Stages,
     uri: str,
-    parent: dict[str, Any] | None,
+    parent: SweepState | None,
     chash: str,
     ctx: JobContext,
 ) -> tuple[PointResult | None, RunRecord, Exception | None]:
@@ -350,7 +350,7 @@ def point_record(
         timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
         if parent:
-            experiment = parent["experiment_id"]
+            experiment = parent.experiment_id
         else:
             experiment = tracking.experiment_id(run_writer(uri).client, cfg.tracking.experiment, uri)
         tags = {
@@ -359,7 +359,7 @@ def point_record(
         }  # fmt: skip
         tags |= {group: str(ctx.choices.get(group)) for group in ("attacker", "learner", "evaluator", "defence")}
         if parent:
-            tags["mlflow.parentRunId"] = parent["run_id"]
+            tags["mlflow.parentRunId"] = parent.run_id
         defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
         name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
         if failure is not None:
@@ -513,7 +513,11 @@ def one_line(err: BaseException) -> str:
 
 def summary(cfg: DictConfig, point: PointResult, run_id: str, uri: str) -> str:
     m, attack, learned = point.metrics, point.demos.attack, point.learned
-    ui = uri if not uri.startswith(tracking.SQLITE) else cfg.tracking.uri
+    if uri.startswith(("http://", "https://")):
+        view = f"open {uri} (the tracking server's UI)"
+    else:
+        ui = uri if not uri.startswith(tracking.SQLITE) else cfg.tracking.uri
+        view = f"mlflow ui --backend-store-uri {ui} --host 127.0.0.1"
     return "\n".join(
         [
             f"advirl: {attack.attacker} attack, delta={cfg.delta} epsilon={cfg.epsilon} seed={cfg.seed}",
@@ -525,6 +529,6 @@ def summary(cfg: DictConfig, point: PointResult, run_id: str, uri: str) -> str:
             f"  learner           {'converged' if learned.converged else 'NOT converged'} in "
             f"{learned.iterations} iterations, gap {learned.gap:.2e}, {learned.seconds:.2f} s",
             f"  MLflow run {run_id} in experiment '{cfg.tracking.experiment}' at {uri}",
-            f"  view: mlflow ui --backend-store-uri {ui} --host 127.0.0.1",
+            f"  view: {view}",
         ]
     )

@@ -11,12 +11,14 @@ import time
 from collections import Counter
 from typing import IO
 
+from advirl.sweep import OUTCOMES
+
 #: Without a terminal, print a line each time another 1/LINES of the points is done (every 5%).
 LINES = 20
 
 
 class SweepProgress:
-    """Counts outcomes (``finished``, ``failed``, ``skipped``) of ``total`` points as they end."""
+    """Counts outcomes (``finished``, ``failed``, ``skipped``, ``lost``) of ``total`` points as they end."""
 
     def __init__(self, total: int, workers: int, stream: IO[str] | None = None, tty: bool | None = None):
         self.total, self.workers = total, workers
@@ -35,8 +37,12 @@ class SweepProgress:
     def done(self) -> int:
         return sum(self.counts.values())
 
+    def _shown(self) -> tuple[str, ...]:
+        """The outcomes to show: ``lost`` only once a task has died."""
+        return OUTCOMES if self.counts["lost"] else OUTCOMES[:-1]
+
     def _status(self) -> str:
-        return ", ".join(f"{self.counts[k]} {k}" for k in ("finished", "failed", "skipped"))
+        return ", ".join(f"{self.counts[k]} {k}" for k in self._shown())
 
     def update(self, outcome: str) -> None:
         self.counts[outcome] += 1
@@ -59,10 +65,12 @@ class SweepProgress:
         rate = self.done / elapsed if elapsed > 0 else float("nan")
         lines = [
             f"advirl sweep: {self.done} points in {elapsed:.1f} s ({rate:.1f} points/s, {self.workers} workers)",
-            *(f"  {k:<9} {self.counts[k]:>7}" for k in ("finished", "failed", "skipped")),
+            *(f"  {k:<9} {self.counts[k]:>7}" for k in self._shown()),
         ]
         if self.counts["failed"]:
             lines.append("  the failed points' messages are in their runs' `error` tag")
+        if self.counts["lost"]:
+            lines.append("  lost points' tasks died (see the log); run the same command again to run them")
         table = "\n".join(lines)
         print(table, file=self.stream, flush=True)
         return table

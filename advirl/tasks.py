@@ -31,6 +31,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override, OverrideType
 from omegaconf import DictConfig, open_dict, read_write
 
+from advirl.sweep import SweepState
+
 #: The plain key whose values share a block: everything else in a block's jobs is equal.
 BLOCK_KEY = "delta"
 #: Blocks that differ only in this key share a task: their fits run in one batch.
@@ -182,39 +184,43 @@ _COMPOSERS: dict[str, Composer] = {}
 
 
 def run_task(
-    task: Task, master_config: DictConfig, config_loader: Any, launch_dir: str, sweep_dir: str,
+    task: Task, master_config: DictConfig, config_loader: Any, launch_dir: str, sweep: SweepState | None,
     singleton_state: dict[Any, Any] | None = None,
 ) -> list[tuple[int, Any]]:  # fmt: skip
     """Run a task's jobs in turn in this process; returns ``(job number, JobOutcome)`` pairs.
 
-    A job whose config cannot be derived is recorded as failed, like any other failure,
-    and the task goes on.
+    Everything a task needs comes in its arguments, and its outcomes go back as its
+    return value, so it runs in any process on any host that has the project installed
+    (a loky worker, a SLURM array task, a Ray worker). ``launch_dir`` is the launching
+    host's: relative paths (a SQLite store, the cache) resolve against it. A job whose
+    config cannot be derived fails, like any other failure, and the task goes on.
     """
     from pathlib import Path
 
     from hydra.core.singleton import Singleton
     from hydra.core.utils import setup_globals
 
+    from advirl.tracking import quiet_mlflow
+
+    quiet_mlflow()  # a fresh worker on a cluster node has not imported mlflow yet
     from advirl.app import JobContext, JobOutcome, one_line, run_job, write_pending
-    from advirl.sweep import SweepDir
 
     if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
         setup_globals()
         Singleton.set_state(singleton_state)
-    composer = _COMPOSERS.get(sweep_dir)
+    key = sweep.run_id if sweep is not None else launch_dir
+    composer = _COMPOSERS.get(key)
     if composer is None:
         _COMPOSERS.clear()
-        composer = _COMPOSERS[sweep_dir] = Composer(config_loader, master_config)
+        composer = _COMPOSERS[key] = Composer(config_loader, master_config)
     block = _block(task)
     results = []
     for job in task.jobs:
         try:
             cfg, choices = composer.job_config(task.signature, job)
         except Exception as err:  # a bad override value: this job fails, the others go on
-            message = one_line(err)
-            SweepDir(sweep_dir).record_job(job.num, "failed", None, message)
-            results.append((job.num, JobOutcome("failed", error=message)))
+            results.append((job.num, JobOutcome("failed", error=one_line(err))))
             continue
-        ctx = JobContext(True, Path(launch_dir), Path(sweep_dir), job.num, choices, block)
+        ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
         results.append((job.num, run_job(cfg, ctx, defer=True)))
-    return write_pending(results, Path(sweep_dir))
+    return write_pending(results)

@@ -40,8 +40,6 @@ hydra:
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
-  launcher:
-    n_jobs: 2
   callbacks:
     mlflow_parent:
       _target_: advirl.callbacks.ParentRun

@@ -104,7 +104,6 @@ def test_search_finished_reads_what_search_runs_reads(tmp_path):
 
 def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
     from advirl.app import JobOutcome, write_pending
-    from advirl.sweep import SweepDir
 
     good = tracking.resolve_uri(f"sqlite:///{tmp_path}/ok.db", tmp_path)
     experiment_id = tracking.experiment_id(RunWriter(good).client, "x", good)
@@ -120,12 +119,10 @@ def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
         (2, JobOutcome("failed", records[2].run_id, error="the point raised", pending=(good, records[2]))),
         (3, JobOutcome("skipped", "done-before")),
     ]
-    written = dict(write_pending(results, tmp_path / "sweep"))
+    written = dict(write_pending(results))
     assert written[0].outcome == "finished" and written[2].error == "the point raised"
     assert written[1].outcome == "failed" and "could not be written" in written[1].error and bad in written[1].error
     assert written[3] == results[3][1] and all(o.pending is None for o in written.values())
-    # Outcomes are recorded for the jobs whose runs were pending (a skipped job records its own).
-    assert SweepDir(tmp_path / "sweep").outcomes() == {"finished": 1, "failed": 2}
     assert {r.info.run_id for r in MlflowClient(good).search_runs([experiment_id])} == {
         records[0].run_id, records[2].run_id
     }  # fmt: skip
