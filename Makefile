@@ -1,5 +1,8 @@
 # `make run` and `make test` each bootstrap .venv with $(PYTHON) when it is missing.
 PYTHON ?= python3
+# The extras `make test` installs; .ci/run adds `cluster` for the cluster tests.
+EXTRAS ?= test,detect
+comma := ,
 VENV := .venv
 BIN := $(VENV)/bin
 
@@ -13,15 +16,15 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e .
 	touch $@
 
-$(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[test,detect]'
+$(VENV)/.installed-$(subst $(comma),-,$(EXTRAS)): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e '.[$(EXTRAS)]'
 	touch $@ $(VENV)/.installed
 
 run: $(VENV)/.installed
 	$(BIN)/python -m advirl
 
 # Lint, format and type checks first: they take seconds, the suite minutes.
-lint: $(VENV)/.installed-test
+lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy

@@ -1,5 +1,6 @@
 """Reliability: the error catalogue, sweeps that lose nothing, resume, and determinism."""
 
+import importlib.util
 import time
 from pathlib import Path
 
@@ -162,6 +163,8 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
         "single_point_tasks": ["hydra.launcher.points_per_task=1", "cache.enabled=false"],
         "joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],  # Hydra's own: a job a point
     }
+    if importlib.util.find_spec("submitit") is not None:  # the cluster extra: tasks as submitit jobs
+        variants["submitit_local"] = ["hydra/launcher=submitit_local", "hydra.launcher.seeds_per_task=1"]
     for name, extra in variants.items():
         advirl(tmp_path, "--multirun", *FAST, *grid, *extra, f"tracking.experiment={name}")
 

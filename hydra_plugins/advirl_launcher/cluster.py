@@ -1,0 +1,275 @@
+"""Cluster launchers: tasks of points as SLURM array jobs or local processes (submitit), or
+as Ray tasks. They need the ``cluster`` extra: ``pip install 'advirl[cluster]'``.
+
+* ``hydra/launcher=slurm`` and ``hydra/launcher=submitit_local``: submitit's executors,
+  with hydra-submitit-launcher's settings (``partition``, ``timeout_min``,
+  ``cpus_per_task``, ``mem_gb``, ``array_parallelism``, ``additional_parameters``,
+  ``setup``, …). One task is one array job; submitit pickles it, with its arguments,
+  into ``submitit_folder``, which the compute nodes must see (submitit's one
+  requirement of a shared filesystem). Nothing else is shared: the points' runs,
+  artifacts and the sweep's state go through the tracking store.
+* ``hydra/launcher=ray``: Ray tasks on the cluster that ``ray.init(**init)`` connects to,
+  with hydra-ray-launcher's setting names (``ray.init``, ``ray.remote``). ``init.address``
+  is ``auto`` (the cluster this host belongs to), ``host:6379``, or ``ray://host:10001``.
+  It needs only ``ray``: hydra-ray-launcher 1.2.2 runs one job a point, and pins
+  ``cloudpickle<3`` against joblib 1.6's ``cloudpickle>=3``.
+
+What a task is, and what happens when one dies, is in :mod:`.base`. Known pitfalls,
+each handled here: hydra-ray-launcher injects ``object_store_memory`` into ``ray.init``,
+which fails against an existing cluster (this launcher passes only ``init``, where it is
+absent); Ray's dashboard URL as the address silently starts a local Ray (refused, with
+the fix); Ray retries a task whose worker died, which would write its finished points
+twice (``max_retries: 0``: the points are lost instead, and resuming runs them);
+submitit pickles the callable, so it is a plain module function, with no logger or lock
+in it.
+"""
+
+# No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
+# dataclasses cannot resolve string annotations.
+import functools
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra.core.config_search_path import ConfigSearchPath
+from hydra.core.config_store import ConfigStore
+from hydra.plugins.search_path_plugin import SearchPathPlugin
+from omegaconf import OmegaConf
+
+from hydra_plugins.advirl_launcher.base import Finished, TaskLauncher
+
+#: Seconds between two looks at the engine's jobs.
+POLL_S = 0.5
+#: Seconds a SLURM job that left the queue has to show its result file (as submitit allows).
+RESULT_WAIT_S = 15
+
+
+@dataclass
+class Tasks:
+    """The task settings every advirl launcher has (see :class:`.base.TaskLauncher`)."""
+
+    points_per_task: Optional[int] = None  # noqa: UP045 (OmegaConf 2.3 reads Optional, not unions)
+    seeds_per_task: int = 5
+    progress: bool = True
+
+
+CLUSTER_EXTRA = "this launcher needs the cluster extra: pip install 'advirl[cluster]'"
+
+
+def _missing_extra(**_: Any) -> None:
+    raise ImportError(CLUSTER_EXTRA)
+
+
+def _ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ImportError(CLUSTER_EXTRA) from None
+    return ray
+
+
+@dataclass
+class RayConf:
+    """``ray.init(**init)`` and ``ray.remote(**remote)``, named as in hydra-ray-launcher."""
+
+    init: dict[str, Any] = field(default_factory=lambda: {"address": "auto"})
+    remote: dict[str, Any] = field(default_factory=lambda: {"num_cpus": 1, "max_retries": 0})
+
+
+@dataclass
+class RayLauncherConf(Tasks):
+    _target_: str = "hydra_plugins.advirl_launcher.cluster.RayLauncher"
+    ray: RayConf = field(default_factory=RayConf)
+
+
+NODES: dict[str, Any] = {"ray": RayLauncherConf}
+try:
+    from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf, LocalQueueConf, SlurmQueueConf
+except ImportError:  # registered anyway, so that choosing one says what to install
+    for name in ("slurm", "submitit_local"):
+        NODES[name] = {"_target_": "hydra_plugins.advirl_launcher.cluster._missing_extra"}
+else:
+
+    @dataclass
+    class SlurmConf(SlurmQueueConf, Tasks):
+        _target_: str = "hydra_plugins.advirl_launcher.cluster.SlurmLauncher"
+        cpus_per_task: Optional[int] = 1  # noqa: UP045 (a point runs on one thread)
+        mem_gb: Optional[int] = 2  # noqa: UP045 (a worker peaks under 0.5 GB)
+
+    @dataclass
+    class SubmititLocalConf(LocalQueueConf, Tasks):
+        _target_: str = "hydra_plugins.advirl_launcher.cluster.SubmititLocalLauncher"
+        cpus_per_task: Optional[int] = 1  # noqa: UP045
+        tasks_at_once: int = 2
+
+    NODES |= {"slurm": SlurmConf, "submitit_local": SubmititLocalConf}
+
+
+def register() -> None:
+    for name, node in NODES.items():
+        ConfigStore.instance().store(group="hydra/launcher", name=name, node=node, provider="advirl")
+
+
+class RegisterLaunchers(SearchPathPlugin):
+    """Registers the launchers again once every plugin module has been imported.
+
+    hydra-submitit-launcher and hydra-ray-launcher register ``submitit_local`` and ``ray``
+    for their one-job-a-point launchers, and Hydra's plugin scan runs their modules after
+    this one, so their nodes would replace these. Hydra asks its search-path plugins for
+    their paths after the scan and before any composition: the last word is then ours.
+    """
+
+    def manipulate_search_path(self, search_path: ConfigSearchPath) -> None:
+        register()
+
+
+register()
+
+
+class SubmititLauncher(TaskLauncher):
+    """Tasks as submitit jobs of one array (``executor``: ``slurm`` or ``local``)."""
+
+    executor = "abstract"
+
+    def __init__(self, points_per_task: Optional[int], seeds_per_task: int, progress: bool, **params: Any) -> None:  # noqa: UP045
+        super().__init__(points_per_task, seeds_per_task, progress)
+        self.params = {k: _plain(v) if OmegaConf.is_config(v) else v for k, v in params.items()}
+
+    def _executor(self) -> Any:
+        """submitit's executor, set up as hydra-submitit-launcher sets it up: the shared
+        settings by name, the executor's own with its prefix (``slurm_partition``)."""
+        import submitit
+
+        params = dict(self.params)
+        folder = params.pop("submitit_folder")
+        init = {f"{self.executor}_{k}": params.pop(k) for k in ("max_num_timeout",) if k in params}
+        executor = submitit.AutoExecutor(folder=folder, cluster=self.executor, **init)
+        shared = set(OmegaConf.structured(BaseQueueConf).keys())
+        executor.update_parameters(**{k if k in shared else f"{self.executor}_{k}": v for k, v in params.items()})
+        return executor
+
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+        from advirl.tasks import run_task
+
+        executor = self._executor()
+        jobs = executor.map_array(functools.partial(_run_task, run_task, args), tasks)
+        pending = dict(zip((job.job_id for job in jobs), zip(jobs, tasks, strict=True), strict=True))
+        while pending:
+            ended = self._ended([job for job, _ in pending.values()])
+            for job_id in ended:
+                job, task = pending.pop(job_id)
+                try:
+                    yield task, self._result(job)
+                except Exception as err:  # cancelled, killed, timed out, out of memory
+                    yield task, err
+            if pending and not ended:
+                time.sleep(POLL_S)
+
+    def _ended(self, jobs: list[Any]) -> list[str]:
+        """The ids of the jobs that have ended, however they ended."""
+        return [job.job_id for job in jobs if job.done()]
+
+    def _result(self, job: Any) -> Any:
+        """An ended job's result; raises if it has none."""
+        return job.result()
+
+
+def _run_task(run_task: Any, args: tuple[Any, ...], task: Any) -> Any:
+    return run_task(task, *args)
+
+
+class SlurmLauncher(SubmititLauncher):
+    executor = "slurm"
+
+    def workers(self) -> int:
+        return int(self.params.get("array_parallelism") or 1)
+
+    def _ended(self, jobs: list[Any]) -> list[str]:
+        """A job has ended once it wrote its result or left the queue. submitit asks
+        ``sacct``, which fails on clusters without accounting: a cancelled job would then
+        look RUNNING for ever. ``squeue`` is always there."""
+        arrays = ",".join(sorted({job.job_id.split("_")[0] for job in jobs}))
+        queued = subprocess.run(
+            ["squeue", "--noheader", "--array", "--format=%i", "--jobs", arrays], capture_output=True, text=True
+        )
+        if queued.returncode != 0:  # the controller is busy or down: look again later
+            return [job.job_id for job in jobs if job.paths.result_pickle.exists()]
+        listed = set(queued.stdout.split())
+        return [job.job_id for job in jobs if job.paths.result_pickle.exists() or job.job_id not in listed]
+
+    def _result(self, job: Any) -> Any:
+        """The result, once its file shows up (a shared filesystem may lag); submitit's own
+        ``job.result()`` would wait for ``sacct`` to call a result-less job ended."""
+        deadline = time.monotonic() + RESULT_WAIT_S
+        while not job.paths.result_pickle.exists():
+            if time.monotonic() > deadline:
+                log = (job.stderr() or "").strip().splitlines()[-3:]
+                raise RuntimeError(
+                    f"SLURM job {job.job_id} left the queue without a result (cancelled, killed, timed out or "
+                    f"out of memory){': ' + ' / '.join(log) if log else ''}"
+                )
+            time.sleep(POLL_S)
+        return job.result()
+
+
+class SubmititLocalLauncher(SubmititLauncher):
+    executor = "local"
+
+    def __init__(self, tasks_at_once: int = 2, **params: Any) -> None:
+        super().__init__(**params)
+        self.tasks_at_once = tasks_at_once
+
+    def workers(self) -> int:
+        return self.tasks_at_once
+
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+        # submitit's local executor has no array parallelism: submit in waves.
+        for i in range(0, len(tasks), self.tasks_at_once):
+            yield from super().run_tasks(tasks[i : i + self.tasks_at_once], args)
+
+
+def _plain(node: Any) -> dict[str, Any]:
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)  # type: ignore[return-value]
+
+
+class RayLauncher(TaskLauncher):
+    """Tasks as Ray tasks, ``ray.remote(**ray.remote)``, on the cluster of ``ray.init(**ray.init)``."""
+
+    def __init__(self, ray: Any, points_per_task: Optional[int], seeds_per_task: int, progress: bool) -> None:  # noqa: UP045
+        super().__init__(points_per_task, seeds_per_task, progress)
+        self.init, self.remote = (_plain(ray.init), _plain(ray.remote))
+        address = str(self.init.get("address") or "")
+        if address.startswith(("http://", "https://")):
+            raise ValueError(
+                f"hydra.launcher.ray.init.address: {address!r} is a dashboard URL, with which Ray silently runs "
+                "locally; use 'auto' on a node of the cluster, 'host:6379', or the client address 'ray://host:10001'"
+            )
+
+    def workers(self) -> int:
+        ray = _ray()
+        self._connect()
+        return max(1, int(ray.cluster_resources().get("CPU", 1) // self.remote.get("num_cpus", 1)))
+
+    def _connect(self) -> None:
+        ray = _ray()
+        if not ray.is_initialized():
+            ray.init(**self.init)
+
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+        from advirl.tasks import run_task
+
+        ray = _ray()
+        self._connect()
+        remote = ray.remote(**self.remote)(run_task)
+        shared = [ray.put(arg) for arg in args]  # once, not once a task
+        refs = {remote.remote(task, *shared): task for task in tasks}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                task = refs.pop(ref)
+                try:
+                    yield task, ray.get(ref)
+                except ray.exceptions.RayError as err:  # the worker died, or the task was cancelled
+                    yield task, err
