@@ -103,7 +103,7 @@ class RunWriter:
             return
         for record in records:
             if record.artifacts is not None:
-                tracking.upload_artifacts(self.artifact_uri(record), record.artifacts)
+                tracking.upload_artifacts(self.artifact_uri(record), record.artifacts, self.uri)
         rows = self._rows(records)
         tracking.retry_locked(functools.partial(self._insert, rows))
 
@@ -155,7 +155,7 @@ class RunWriter:
         record.run_id = run.info.run_id
         tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics)
         if record.artifacts is not None:
-            tracking.upload_artifacts(run.info.artifact_uri, record.artifacts)
+            tracking.upload_artifacts(run.info.artifact_uri, record.artifacts, self.uri)
         tracking.retry_locked(
             lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
         )

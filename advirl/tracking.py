@@ -15,10 +15,12 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import sqlite3
 import time
 import urllib.error
 import urllib.request
+from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -32,6 +34,21 @@ SQLITE = "sqlite:///"
 #: Config keys that do not change a point's numbers, left out of its hash.
 UNHASHED_KEYS = ("tracking", "cache", "figures", "verbose")
 T = TypeVar("T")
+
+
+def quiet_mlflow() -> None:
+    """Before ``import mlflow``: no usage telemetry and no "View run" line per run, unless
+    the user set them (``MLFLOW_DISABLE_TELEMETRY``, ``MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT``).
+
+    A sweep's progress display and a single run's summary already say where the runs are.
+    And MLflow 3 fetches its telemetry settings in a thread: where that fails (a node
+    without internet) the thread deletes an environment variable while a request in
+    another thread iterates ``os.environ`` for proxies, and the request fails with
+    KeyError '_MLFLOW_TELEMETRY_SESSION_ID': one in 40 SLURM tasks writing to a server
+    lost its runs so.
+    """
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+    os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
 
 def resolve_uri(uri: str, launch_dir: Path) -> str:
@@ -70,6 +87,10 @@ def check_reachable(uri: str, timeout: float) -> None:
         ) from None
 
 
+#: Retries made in this process, by cause (``scripts/tracking_load.py`` reports them).
+RETRIES: Counter[str] = Counter()
+
+
 def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
     """Run ``fn``, retrying with backoff while SQLite reports the database as locked."""
     from mlflow.exceptions import MlflowException
@@ -80,6 +101,7 @@ def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
         except (MlflowException, sqlite3.OperationalError) as err:
             if "locked" not in str(err) or attempt == attempts - 1:
                 raise
+            RETRIES["locked"] += 1
             time.sleep(0.05 * 2**attempt)
     raise AssertionError("unreachable")
 
@@ -140,12 +162,13 @@ def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
             return found
 
 
-def upload_artifacts(artifact_uri: str, folder: str | Path) -> None:
+def upload_artifacts(artifact_uri: str, folder: str | Path, uri: str) -> None:
     """Upload a folder's files to a run's artifact location, given the run's
-    ``artifact_uri`` (``client.log_artifacts`` would first query the store for it)."""
+    ``artifact_uri`` (``client.log_artifacts`` would first query the store for it); a
+    server's proxied ``mlflow-artifacts:`` location resolves against its tracking ``uri``."""
     from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 
-    get_artifact_repository(artifact_uri).log_artifacts(str(folder))
+    get_artifact_repository(artifact_uri, tracking_uri=uri).log_artifacts(str(folder))
 
 
 def log_batch(
