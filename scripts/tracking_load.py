@@ -64,9 +64,9 @@ def run_load(uri: str, writers: int = 8, runs: int = 400, client: bool = False) 
     from advirl import tracking
 
     tracking.quiet_mlflow()
-    client = MlflowClient(uri)
+    store = MlflowClient(uri)
     load_id = uuid.uuid4().hex[:12]
-    experiment_id = tracking.experiment_id(client, f"load-{load_id}", uri)
+    experiment_id = tracking.experiment_id(store, f"load-{load_id}", uri)
     shares = [runs // writers + (w < runs % writers) for w in range(writers)]
     start = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(writers) as pool:
@@ -76,7 +76,7 @@ def run_load(uri: str, writers: int = 8, runs: int = 400, client: bool = False) 
     stored = []
     token = None
     while True:
-        page = client.search_runs([experiment_id], max_results=1000, page_token=token)
+        page = store.search_runs([experiment_id], max_results=1000, page_token=token)
         stored += page
         token = page.token
         if not token:
@@ -86,7 +86,7 @@ def run_load(uri: str, writers: int = 8, runs: int = 400, client: bool = False) 
     finished = [run for run in stored if run.info.status == "FINISHED"]
     sample = finished[0] if finished else None
     artifact = sample is not None and any(
-        f.path == "config.yaml" for f in client.list_artifacts(sample.info.run_id)
+        f.path == "config.yaml" for f in store.list_artifacts(sample.info.run_id)
     )  # fmt: skip
     return {
         "store": uri.split(":")[0],

@@ -1,0 +1,146 @@
+"""Real components for the `cluster` tests, each started on the loopback and stopped after.
+
+* the MLflow tracking server on PostgreSQL, through ``scripts/tracking_server.py`` (what
+  a user runs);
+* a single-node SLURM cluster: munged, slurmctld and slurmd from ``slurm.conf`` here;
+* a Ray head node with 2 CPUs.
+
+Each is a context manager. Where a component is not installed the test is skipped, or,
+with ``ADVIRL_REQUIRE_CLUSTER=1`` (``.ci/run``), fails.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def require(*commands: str, modules: tuple[str, ...] = ()) -> None:
+    """Skip (or, in CI, fail) unless every command is on PATH and every module imports."""
+    missing = [c for c in commands if shutil.which(c) is None and not Path(c).exists()]
+    for module in modules:
+        try:
+            __import__(module)
+        except ImportError:
+            missing.append(f"python module {module}")
+    if missing:
+        message = f"not installed: {', '.join(missing)} (.ci/run installs them)"
+        if os.environ.get("ADVIRL_REQUIRE_CLUSTER") == "1":
+            pytest.fail(message)
+        pytest.skip(message)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(check, what: str, timeout: float = 60.0, every: float = 0.2):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        result = check()
+        if result:
+            return result
+        time.sleep(every)
+    raise TimeoutError(f"{what}: not after {timeout:.0f} s")
+
+
+def world_readable_dir(prefix: str) -> Path:
+    """A fresh directory that PostgreSQL's own user can enter (pytest's are root-only)."""
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    path.chmod(0o755)
+    return path
+
+
+@contextlib.contextmanager
+def tracking_server() -> Iterator[str]:
+    """``scripts/tracking_server.py start``; yields the tracking URI."""
+    require("psql", "runuser", modules=("psycopg2",))
+    root = world_readable_dir("advirl-tracking-")
+    script = [sys.executable, str(ROOT / "scripts" / "tracking_server.py")]
+    ports = ["--root", str(root), "--port", str(free_port()), "--pg-port", str(free_port())]
+    try:
+        started = subprocess.run([*script, "start", *ports], capture_output=True, text=True, timeout=180)
+        assert started.returncode == 0, started.stdout + started.stderr
+        uri = started.stdout.strip().splitlines()[-1].removeprefix("tracking.uri=")
+        yield uri
+    finally:
+        subprocess.run([*script, "stop", "--root", str(root)], capture_output=True, timeout=60)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def slurm_cluster() -> Iterator[dict[str, str]]:
+    """munged, slurmctld and slurmd (one node, 2 CPUs); yields the environment to submit with."""
+    require("munged", "slurmctld", "slurmd", "sbatch", "squeue", "scancel", "runuser")
+    state = world_readable_dir("advirl-slurm-")
+    munge = state / "munge"
+    munge.mkdir()
+    shutil.chown(munge, "munge", "munge")
+    socket_path = munge / "munge.socket"
+    conf = state / "slurm.conf"
+    conf.write_text(
+        (ROOT / "tests" / "cluster" / "slurm.conf")
+        .read_text()
+        .format(ctld_port=free_port(), d_port=free_port(), state=state, munge_socket=socket_path)
+    )
+    for sub in ("ctld", "d"):
+        (state / sub).mkdir()
+    env = os.environ | {"SLURM_CONF": str(conf)}
+
+    def start(cmd: list[str]) -> None:
+        result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=30)
+        assert result.returncode == 0, f"{cmd[0]} did not start: {result.stdout}{result.stderr}"
+
+    try:
+        start(["runuser", "-u", "munge", "--", "munged", f"--socket={socket_path}",
+               f"--pid-file={munge / 'munged.pid'}", f"--log-file={munge / 'munged.log'}",
+               f"--seed-file={munge / 'seed'}"])  # fmt: skip
+        start(["slurmctld", "-f", str(conf)])
+        start(["slurmd", "-f", str(conf), "-N", "localhost"])
+
+        def idle() -> bool:
+            out = subprocess.run(["sinfo", "-h", "-o", "%t"], capture_output=True, text=True, env=env)
+            return out.stdout.strip() == "idle"
+
+        wait_for(idle, "the SLURM node to be idle", timeout=30)
+        yield env
+    finally:
+        subprocess.run(["scancel", "--user", "root"], capture_output=True, env=env)
+        for pid_file in (state / "slurmd.pid", state / "slurmctld.pid", munge / "munged.pid"):
+            with contextlib.suppress(OSError, ValueError):
+                os.kill(int(pid_file.read_text()), signal.SIGTERM)
+        time.sleep(1)
+        shutil.rmtree(state, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def ray_head() -> Iterator[str]:
+    """``ray start --head`` with 2 CPUs; yields its address."""
+    require(str(BIN / "ray"), modules=("ray",))
+    port = free_port()
+    temp = tempfile.mkdtemp(prefix="advirl-ray-")
+    cmd = [str(BIN / "ray"), "start", "--head", "--num-cpus", "2", "--node-ip-address", "127.0.0.1",
+           "--port", str(port), "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", temp]  # fmt: skip
+    try:
+        started = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert started.returncode == 0, started.stdout + started.stderr
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([str(BIN / "ray"), "stop", "--force"], capture_output=True, timeout=60)
+        shutil.rmtree(temp, ignore_errors=True)
