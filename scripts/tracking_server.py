@@ -1,6 +1,6 @@
 """An MLflow tracking server on PostgreSQL, for sweeps with many writers or many hosts.
 
-    python scripts/tracking_server.py start [--root .tracking] [--port 5000] [--pg-port 5433]
+    python scripts/tracking_server.py start [--root .tracking] [--port 5000] [--pg-port 5433] [--host 127.0.0.1]
     python scripts/tracking_server.py status
     python scripts/tracking_server.py stop
 
@@ -13,8 +13,9 @@ artifacts through the server and need no shared storage. It then prints the
 left alone. PostgreSQL refuses to run as root, so under root its commands run as the
 ``postgres`` user, who then owns ``ROOT/pgdata`` (ROOT's parents must be readable to it).
 
-The server listens on 127.0.0.1 only. To serve other hosts, put it behind a reverse
-proxy with authentication, or pass ``--host 0.0.0.0`` on a trusted network.
+The server listens on 127.0.0.1 unless ``--host`` says otherwise: for workers on other
+hosts, ``--host 0.0.0.0`` on a trusted network, or a reverse proxy with authentication
+(the server has none). PostgreSQL always stays on the loopback.
 """
 
 from __future__ import annotations
@@ -57,11 +58,11 @@ def run(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
 
 
 class Server:
-    def __init__(self, root: Path, port: int, pg_port: int):
+    def __init__(self, root: Path, port: int, pg_port: int, host: str = "127.0.0.1"):
         self.root = root.resolve()
         self.pgdata, self.artifacts = self.root / "pgdata", self.root / "artifacts"
         self.state = self.root / "server.json"
-        self.port, self.pg_port = port, pg_port
+        self.port, self.pg_port, self.host = port, pg_port, host
 
     @property
     def uri(self) -> str:
@@ -80,6 +81,8 @@ class Server:
         if not self.state.is_file():
             return None
         pid = json.loads(self.state.read_text())["pid"]
+        if pid is None:
+            return None
         try:
             os.kill(pid, 0)
         except ProcessLookupError:
@@ -115,7 +118,7 @@ class Server:
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
             server = subprocess.Popen(
                 [mlflow, "server", "--backend-store-uri", self.backend,
-                 "--artifacts-destination", self.artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(self.port)],
+                 "--artifacts-destination", self.artifacts.as_uri(), "--host", self.host, "--port", str(self.port)],
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
             )  # fmt: skip
             self.state.write_text(json.dumps({"pid": server.pid, "port": self.port, "pg_port": self.pg_port}))
@@ -133,7 +136,11 @@ class Server:
             deadline = time.monotonic() + 20
             while self.server_pid() is not None and time.monotonic() < deadline:
                 time.sleep(0.2)
-        self.state.unlink(missing_ok=True)
+        if not self.root.is_dir():
+            print("tracking server: nothing here to stop")
+            return
+        # The ports stay, so that status and the next start use the same ones.
+        self.state.write_text(json.dumps({"pid": None, "port": self.port, "pg_port": self.pg_port}))
         if self.pgdata.is_dir() and self.postgres_running():
             run(as_pg_user([pg_bin("pg_ctl"), "stop", "-w", "-m", "fast", "-D", str(self.pgdata)]))
         print("tracking server stopped")
@@ -154,9 +161,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", type=Path, default=Path(".tracking"), help="data directory (default .tracking)")
     parser.add_argument("--port", type=int, default=None, help="mlflow server port (default 5000)")
     parser.add_argument("--pg-port", type=int, default=None, help="PostgreSQL port (default 5433)")
+    parser.add_argument("--host", default="127.0.0.1", help="the server's interface (default 127.0.0.1)")
     args = parser.parse_args(argv)
     saved = json.loads((args.root / "server.json").read_text()) if (args.root / "server.json").is_file() else {}
-    server = Server(args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433))
+    server = Server(
+        args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433), args.host
+    )
     if args.command == "start":
         server.start()
     elif args.command == "stop":

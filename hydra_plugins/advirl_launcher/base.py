@@ -29,8 +29,9 @@ from omegaconf import DictConfig
 
 log = logging.getLogger(__name__)
 
-#: What an engine yields for each task: its results, or the error that lost it. ``None``
-#: as the task: the engine lost every task whose results had not yet come back.
+#: What an engine yields for each task: the task (or ``None``) and its results, or the
+#: error that lost it; ``None`` with an error: the engine lost every task whose results
+#: had not yet come back.
 Finished = tuple[Any | None, Union[list, BaseException]]  # noqa: UP007 (a runtime alias)
 
 

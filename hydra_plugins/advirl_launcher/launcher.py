@@ -58,13 +58,9 @@ class AdvirlLauncher(TaskLauncher):
         calls = (delayed(run_task)(task, *args) for task in tasks)
         try:
             for results in Parallel(n_jobs=self.n_jobs, backend="loky", return_as="generator_unordered")(calls):
-                yield None if not results else _task_of(tasks, results[0][0]), results
+                yield None, results
         except Exception as err:  # a worker died: loky cannot say which tasks went with it
             yield None, err
-
-
-def _task_of(tasks: list[Any], num: int) -> Any:
-    return next(task for task in tasks if any(job.num == num for job in task.jobs))
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="advirl", node=AdvirlLauncherConf, provider="advirl")
