@@ -57,8 +57,11 @@ class TaskLauncher(Launcher):
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.hydra_context = config, hydra_context
 
+    #: Whether tasks may run on other hosts than the launching one (a cluster).
+    many_hosts = False
+
     def workers(self) -> int:
-        """How many tasks run at once (for the progress display)."""
+        """How many tasks may run at once (for the progress display)."""
         raise NotImplementedError
 
     def min_tasks(self) -> int:
@@ -87,9 +90,15 @@ class TaskLauncher(Launcher):
         )
         log.info("%s: %d points in %d tasks, sweep dir %s",
                  type(self).__name__, len(job_overrides), len(tasks), sweep_dir)  # fmt: skip
+        if self.many_hosts and str(self.config.tracking.uri).startswith("sqlite:"):
+            log.warning("tracking.uri=%s: a SQLite store is for one host (and not safe on a network "
+                        "filesystem); with tasks on several nodes, start a tracking server "
+                        "(python scripts/tracking_server.py start) and pass its tracking.uri",
+                        self.config.tracking.uri)  # fmt: skip
         mirror = SweepDir(sweep_dir)
         args = (self.config, loader, str(launch_dir), mirror.parent(), Singleton.get_state())
-        progress = SweepProgress(len(job_overrides), self.workers()) if self.progress else None
+        at_once = min(self.workers(), len(tasks))
+        progress = SweepProgress(len(job_overrides), at_once) if self.progress else None
         values: dict[int, Any] = {}
         for task, results in self.run_tasks(tasks, args):
             if isinstance(results, BaseException):

@@ -97,6 +97,7 @@ else:
         _target_: str = "hydra_plugins.advirl_launcher.cluster.SlurmLauncher"
         cpus_per_task: Optional[int] = 1  # noqa: UP045 (a point runs on one thread)
         mem_gb: Optional[int] = 2  # noqa: UP045 (a worker peaks under 0.5 GB)
+        name: str = "advirl"  # what squeue shows (Hydra's job name is __main__ under python -m)
 
     @dataclass
     class SubmititLocalConf(LocalQueueConf, Tasks):
@@ -132,6 +133,7 @@ class SubmititLauncher(TaskLauncher):
     """Tasks as submitit jobs of one array (``executor``: ``slurm`` or ``local``)."""
 
     executor = "abstract"
+    many_hosts = True
 
     def __init__(self, points_per_task: Optional[int], seeds_per_task: int, progress: bool, **params: Any) -> None:  # noqa: UP045
         super().__init__(points_per_task, seeds_per_task, progress)
@@ -216,6 +218,7 @@ class SlurmLauncher(SubmititLauncher):
 
 class SubmititLocalLauncher(SubmititLauncher):
     executor = "local"
+    many_hosts = False
 
     def __init__(self, tasks_at_once: int = 2, **params: Any) -> None:
         super().__init__(**params)
@@ -236,6 +239,8 @@ def _plain(node: Any) -> dict[str, Any]:
 
 class RayLauncher(TaskLauncher):
     """Tasks as Ray tasks, ``ray.remote(**ray.remote)``, on the cluster of ``ray.init(**ray.init)``."""
+
+    many_hosts = True
 
     def __init__(self, ray: Any, points_per_task: Optional[int], seeds_per_task: int, progress: bool) -> None:  # noqa: UP045
         super().__init__(points_per_task, seeds_per_task, progress)
