@@ -9,7 +9,8 @@ import pytest
 from tests.test_app import TIMING, _numbers, advirl, runs
 
 REPO = Path(__file__).resolve().parents[1]
-FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false"]
+# No end-of-sweep report (3-4 s a sweep): tests/test_report.py checks the parent's.
+FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false", "tracking.report=false"]
 
 
 def _layout(tmp_path, text):
