@@ -147,8 +147,8 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
     """Run and track one point of a sweep or a single run (see the module docstring).
 
     With ``defer`` (the jobs of a task), a run bound for a SQLite store is not written
-    here: the outcome carries it (``pending``), and the task writes its runs together and
-    then records their outcomes (:func:`write_pending`).
+    here: the outcome carries it (``pending``), and the task writes its runs together
+    (:func:`write_pending`). Outcomes go back to the caller, which records them.
     """
     parent = ctx.sweep
     run_id: str | None = None
