@@ -103,14 +103,17 @@ def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, 
     assert parents[0].info.status == "FAILED", out[-2000:]
     lost, finished = metrics["n_lost"], metrics["n_finished"]
     assert lost >= 1 and lost + finished == points and metrics["n_failed"] == 0
-    assert Counter(r.info.status for r in children) == {"FINISHED": finished}
+    assert Counter(r.info.status for r in children)["FINISHED"] == finished
+    # A run the dying task was writing is closed FAILED and counted lost, never left RUNNING.
+    assert all(r.data.tags["error"].startswith("lost:") for r in children if r.info.status != "FINISHED")
 
     again()
     _, parents, children = parents_and_children(uri, experiment)
     metrics = parents[1].data.metrics
     assert parents[1].info.status == "FINISHED"
     assert (metrics["n_skipped"], metrics["n_finished"], metrics["n_lost"]) == (finished, lost, 0)
-    assert len(children) == points and len({r.data.tags["config_hash"] for r in children}) == points
+    done = [r for r in children if r.info.status == "FINISHED"]
+    assert len(done) == points and len({r.data.tags["config_hash"] for r in done}) == points
 
 
 def test_a_cancelled_slurm_task_loses_its_points_and_a_rerun_runs_them(server, slurm, tmp_path):
