@@ -44,8 +44,8 @@ def quiet_mlflow() -> None:
     And MLflow 3 fetches its telemetry settings in a thread: where that fails (a node
     without internet) the thread deletes an environment variable while a request in
     another thread iterates ``os.environ`` for proxies, and the request fails with
-    KeyError '_MLFLOW_TELEMETRY_SESSION_ID': one in 40 SLURM tasks writing to a server
-    lost its runs so.
+    KeyError '_MLFLOW_TELEMETRY_SESSION_ID': points of a SLURM sweep writing to a server
+    failed so.
     """
     os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
