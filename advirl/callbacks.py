@@ -86,8 +86,7 @@ class ParentRun(Callback):
         """Counts from the store, once a task has died: a lost task's points that finished
         before it died have their FINISHED runs (a tracking server gets each run as its
         point ends), and a run it left RUNNING is closed FAILED here and counted lost."""
-        query = f"tags.mlflow.parentRunId = '{parent.run_id}'"
-        children = tracking.retry_locked(lambda: client.search_runs([parent.experiment_id], query, max_results=50000))
+        children = tracking.search_all(client, parent.experiment_id, f"tags.mlflow.parentRunId = '{parent.run_id}'")
         for run in children:
             if run.info.status == "RUNNING":
                 client.set_tag(run.info.run_id, "error", "lost: its task died before the run was closed")

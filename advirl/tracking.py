@@ -144,22 +144,25 @@ def config_hash(config: Mapping[str, Any], world: str, code: str) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
-    """``{config hash: run id}`` of every FINISHED run in the experiment."""
-    found: dict[str, str] = {}
+def search_all(client: MlflowClient, experiment: str, filter_string: str = "") -> list[Any]:
+    """Every run of the experiment that ``filter_string`` matches, page by page."""
+    runs: list[Any] = []
     token: str | None = None
-
-    def page_after(token: str | None) -> Any:
-        return client.search_runs(
-            [experiment], filter_string="attributes.status = 'FINISHED'", max_results=5000, page_token=token
-        )
-
     while True:
-        page = retry_locked(functools.partial(page_after, token))
-        found |= {r.data.tags["config_hash"]: r.info.run_id for r in page if "config_hash" in r.data.tags}
+        search = functools.partial(
+            client.search_runs, [experiment], filter_string=filter_string, max_results=5000, page_token=token
+        )
+        page = retry_locked(search)
+        runs += page
         token = page.token
         if not token:
-            return found
+            return runs
+
+
+def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
+    """``{config hash: run id}`` of every FINISHED run in the experiment."""
+    runs = search_all(client, experiment, "attributes.status = 'FINISHED'")
+    return {r.data.tags["config_hash"]: r.info.run_id for r in runs if "config_hash" in r.data.tags}
 
 
 def upload_artifacts(artifact_uri: str, folder: str | Path, uri: str) -> None:

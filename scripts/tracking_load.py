@@ -73,14 +73,7 @@ def run_load(uri: str, writers: int = 8, runs: int = 400, client: bool = False) 
         results = pool.starmap(_write, [(uri, experiment_id, load_id, w, n, client) for w, n in enumerate(shares)])
     wall = time.perf_counter() - start
 
-    stored = []
-    token = None
-    while True:
-        page = store.search_runs([experiment_id], max_results=1000, page_token=token)
-        stored += page
-        token = page.token
-        if not token:
-            break
+    stored = tracking.search_all(store, experiment_id)
     points = Counter(run.data.tags.get("point") for run in stored)
     written = {point for r in results for point in r["written"]}
     finished = [run for run in stored if run.info.status == "FINISHED"]

@@ -70,6 +70,10 @@ def _ray() -> Any:
     return ray
 
 
+def _plain(node: Any) -> dict[str, Any]:
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)  # type: ignore[return-value]
+
+
 @dataclass
 class RayConf:
     """``ray.init(**init)`` and ``ray.remote(**remote)``, named as in hydra-ray-launcher."""
@@ -233,10 +237,6 @@ class SubmititLocalLauncher(SubmititLauncher):
             yield from super().run_tasks(tasks[i : i + self.tasks_at_once], args)
 
 
-def _plain(node: Any) -> dict[str, Any]:
-    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)  # type: ignore[return-value]
-
-
 class RayLauncher(TaskLauncher):
     """Tasks as Ray tasks, ``ray.remote(**ray.remote)``, on the cluster of ``ray.init(**ray.init)``."""
 
@@ -253,20 +253,20 @@ class RayLauncher(TaskLauncher):
             )
 
     def workers(self) -> int:
-        ray = _ray()
-        self._connect()
+        ray = self._connect()
         return max(1, int(ray.cluster_resources().get("CPU", 1) // self.remote.get("num_cpus", 1)))
 
-    def _connect(self) -> None:
+    def _connect(self) -> Any:
+        """The ``ray`` module, connected to the cluster."""
         ray = _ray()
         if not ray.is_initialized():
             ray.init(**self.init)
+        return ray
 
     def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
         from advirl.tasks import run_task
 
-        ray = _ray()
-        self._connect()
+        ray = self._connect()
         remote = ray.remote(**self.remote)(run_task)
         shared = [ray.put(arg) for arg in args]  # once, not once a task
         refs = {remote.remote(task, *shared): task for task in tasks}
