@@ -4,6 +4,8 @@ The sweeps themselves run in tests/test_reliability.py (local) and tests/test_cl
 (a real SLURM cluster, Ray cluster and tracking server).
 """
 
+import importlib.util
+
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
@@ -33,8 +35,12 @@ def test_the_slurm_launcher_takes_its_settings_and_hands_them_to_submitit():
 
 
 def test_submitit_local_and_ray_are_advirls_task_launchers_not_the_plugins():
-    # hydra-submitit-launcher registers its own submitit_local (one job a point); ours wins.
-    assert launcher("hydra/launcher=submitit_local")._target_.endswith("cluster.SubmititLocalLauncher")
+    local = launcher("hydra/launcher=submitit_local")
+    if importlib.util.find_spec("submitit") is None:  # without the cluster extra: say what to install
+        with pytest.raises(Exception, match=r"pip install 'advirl\[cluster\]'"):
+            instantiate(local)
+    else:  # hydra-submitit-launcher registers its own submitit_local (one job a point); ours wins
+        assert local._target_.endswith("cluster.SubmititLocalLauncher")
     cfg = launcher("hydra/launcher=ray", "hydra.launcher.ray.init.address=ray://head:10001",
                    "hydra.launcher.ray.remote.num_cpus=2")  # fmt: skip
     assert cfg._target_.endswith("cluster.RayLauncher")
