@@ -142,7 +142,8 @@ class MaxEntConf:
     tol: float = 1e-3
     max_iter: int = 1000
     weight_bound: float = 50.0
-    lbfgs_memory: int = 20
+    lbfgs_memory: int = 80
+    precondition: bool = True
 
 
 @dataclass

@@ -18,7 +18,9 @@
     and the framework overhead per point.
 (e) memory: peak resident memory per worker, from the sweep's runs.
 (f) cli: wall time of help and bad input (median of 5), and a single run's start-up.
-(g) batch: the learner on one block of 7 δ, in lockstep (``fit_many``) vs one fit at a time.
+(g) batch: the learner on one block of 7 δ, in lockstep (``fit_many``) vs one fit at a time;
+    and start: blocks fitted from the preconditioned start (memory 80) vs the plain start
+    ``ŵ = 0`` (memory 20), each relearned return within the tolerance's bound of the other's.
 (h) tracking: a block of runs written in one transaction vs MLflow's client, run by run.
 (i) scaling: open N×N grids, seconds against T·S·A for soft VI, the learner and the attack
     (with Clarabel on the whole program while it finishes in a minute), and the log-log
@@ -144,6 +146,41 @@ def bench_batch(worlds, quick: bool) -> list[dict]:
             bench="batch", world=mdp.name, points=len(mus), ours_s_per_point=ours_t / len(mus),
             reference_s_per_point=ref_t / len(mus), ratio=ref_t / ours_t, agree=same,
             check=f"weights bit for bit equal: {same}; iterations {[f.iterations for f in together]}",
+        ))  # fmt: skip
+    return rows
+
+
+def bench_start(worlds, quick: bool) -> list[dict]:
+    """Blocks of 7 δ (the random and the QCLP attacker at two ε, seeds 0-1) fitted in
+    lockstep from the preconditioned start against the plain start. The relearned return
+    is ``w*·μ(π)`` with one-hot features, so two fits whose features lie within their
+    gaps of μ̂ return within ``‖w*‖₁·(gap + gap')`` of each other; that is the check."""
+    from advirl.experiment import _mixture, demonstrations, single_threaded_blas
+
+    plain = MaxEntIRL(lbfgs_memory=20, precondition=False)
+    rows = []
+    for mdp in worlds:
+        attacks = [(RandomAttacker(), 10.0), (QCLPAttacker(), 5.0), (QCLPAttacker(), 30.0)]
+        seeds = [0] if quick else [0, 1]
+        ours_t = ref_t = 0.0
+        worst, evaluations, fits = 0.0, [0, 0], 0
+        for (attacker, epsilon), seed in [(a, s) for a in attacks[: 1 if quick else 3] for s in seeds]:
+            demos = demonstrations(mdp, attacker, epsilon, 1000, seed)
+            mus = np.stack([mean_feature_counts(mdp, _mixture(demos, delta, seed)[0]) for delta in DELTAS])
+            with single_threaded_blas():
+                t, ours = timed(1, MaxEntIRL().fit_many, mdp, mus)
+                t_ref, ref = timed(1, plain.fit_many, mdp, mus)
+            ours_t, ref_t, fits = ours_t + t, ref_t + t_ref, fits + len(mus)
+            for a, b in zip(ours, ref, strict=True):
+                bound = np.abs(mdp.reward_weights).sum() * (a.gap + b.gap)
+                slack = abs(policy_return(mdp, a.policy) - policy_return(mdp, b.policy)) / bound
+                worst = max(worst, slack if a.converged and b.converged else np.inf)
+                evaluations = [evaluations[0] + a.iterations, evaluations[1] + b.iterations]
+        rows.append(dict(
+            bench="start", world=mdp.name, points=fits, ours_s_per_point=ours_t / fits,
+            reference_s_per_point=ref_t / fits, ratio=ref_t / ours_t, ours_iterations=evaluations[0] / fits,
+            reference_iterations=evaluations[1] / fits, agree=bool(worst <= 1.0),
+            check=f"all converged, |Δ relearned return| at most {worst:.2f} of its bound",
         ))  # fmt: skip
     return rows
 
@@ -460,7 +497,7 @@ def print_table(rows: list[dict]) -> None:
 SCALING_SIZES = [8, 16, 24, 32, 48, 64]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
-BENCHES = ("learner", "batch", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
+BENCHES = ("learner", "batch", "start", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
 
 
 def main() -> None:
@@ -481,6 +518,8 @@ def main() -> None:
         rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
     if "batch" in only:
         rows += bench_batch([cliff] if args.quick else [cliff, rooms], args.quick)
+    if "start" in only:
+        rows += bench_start([cliff] if args.quick else [cliff, rooms], args.quick)
     if "attack" in only:
         rows += bench_attack(cliff if args.quick else rooms, [1.0, 5.0] if args.quick else THESIS_EPSILONS, args.quick)
         rows += bench_attack_build(cliff if args.quick else rooms, 5.0, args.quick)

@@ -7,7 +7,7 @@ from advirl.defences import LikelihoodFilter, NoDefence
 from advirl.envs import cliffworld, fourrooms
 from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, deploy
-from advirl.experiment import _mixture, demonstrations, prefitted, run_point
+from advirl.experiment import _mixture, demonstrations, prefitted, run_point, single_threaded_blas, streams
 from advirl.learners import MaxEntIRL, PrefittedIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import (
@@ -117,6 +117,39 @@ def test_both_optimisers_agree():
     assert b.trace[-1] >= b.trace[0]
 
 
+def _expert_features(mdp, n, seed):
+    policy = soft_value_iteration(mdp).policy
+    return mean_feature_counts(mdp, sample_trajectories(mdp, policy, n, streams(seed)["expert"]))
+
+
+@pytest.mark.parametrize("make", [cliffworld, fourrooms])
+def test_the_preconditioned_start_reaches_the_plain_starts_optimum(make):
+    mdp = make()
+    mu = _expert_features(mdp, 300, 0)
+    tight = dict(tol=1e-7, max_iter=5000)
+    plain = MaxEntIRL(precondition=False, **tight).fit(mdp, mu)
+    pre = MaxEntIRL(**tight).fit(mdp, mu)
+    assert plain.converged and pre.converged
+    # One-hot features: the return is w*·μ(π), and both μ lie within tol of μ̂ where free.
+    free = np.abs(pre.weights) < 50 - 1e-6
+    assert np.abs(feature_expectation(mdp, pre.policy) - mu)[free].max() <= 1e-7
+    gap = abs(policy_return(mdp, pre.policy) - policy_return(mdp, plain.policy))
+    assert gap <= 2e-7 * np.abs(mdp.reward).sum() + 1e-9
+    # A state the data never visit starts at -B and stays there: its gradient is -μ_s <= 0.
+    unseen = mu == 0
+    assert unseen.any()
+    np.testing.assert_allclose(pre.weights[unseen], -50.0, rtol=0, atol=1e-12)
+
+
+def test_a_fit_that_lbfgsb_stalls_on_restarts_and_meets_the_stopping_rule():
+    # CliffWorld, seed 1, 300 demonstrations: setulb stops early (no decrease in f to
+    # machine precision) with the projected gradient still above tol.
+    mdp = cliffworld()
+    with single_threaded_blas():
+        fit = MaxEntIRL().fit(mdp, _expert_features(mdp, 300, 1))
+    assert fit.converged and fit.iterations < 1000
+
+
 @pytest.mark.parametrize("optimizer", ["lbfgs", "gradient"])
 def test_iterations_count_the_steps_taken(optimizer):
     mdp = cliffworld()
@@ -203,7 +236,8 @@ def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
     assert isinstance(ahead, PrefittedIRL)
     first = ahead.fit(mdp, mu_hats[1])
     assert first is ahead.fit(mdp, mu_hats[1])  # from memory
-    assert np.array_equal(first.weights, learner.fit(mdp, mu_hats[1]).weights)
+    with single_threaded_blas():  # as prefitted fits, and every point runs: BLAS sums vary with threads
+        assert np.array_equal(first.weights, learner.fit(mdp, mu_hats[1]).weights)
     other = mu_hats[1] * 0.999
     assert np.array_equal(ahead.fit(mdp, other).weights, learner.fit(mdp, other).weights)
     # A defence that needs fits on the way (or a block of one) leaves the learner as it is.

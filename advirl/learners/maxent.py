@@ -17,6 +17,20 @@ optimum at ``ŵ(s) = −∞``. The weights are therefore kept in a box ``|ŵ_k| 
 (``weight_bound``): at ``B = 50`` the soft policy's visits to such a state are below
 ``e^{-50}``-scale, far inside ``tol``. Non-finite weights or policies raise
 :class:`~advirl.errors.LearnerDivergedError`.
+
+Preconditioned start (``precondition=True``, L-BFGS only). Neither part moves the
+optimum, only the path to it:
+
+* A feature that is nonnegative in every state and absent from the demonstrations
+  (``μ̂_k = 0``) has, for ``λ = 0``, ``∂L/∂ŵ_k = −μ_k(ŵ) ≤ 0`` everywhere, so ``ŵ_k = −B`` is optimal
+  whatever the other weights: the fit starts there (on Four Rooms, ~100 of 260 states).
+* L-BFGS runs on ``v = σ ⊙ ŵ`` with ``σ_k = sqrt(|μ̂_k| + 1)``. For indicator features
+  the Hessian's diagonal is the variance of a visit count, about its mean ``μ̂_k`` near
+  the optimum, so this equalises the curvature L-BFGS starts from.
+
+With a memory of 80, Four Rooms fits take a third of the evaluations of the plain start
+``ŵ = 0`` with a memory of 20 (``precondition=False``), and end as close to the optimum
+(``scripts/bench.py``, learner rows).
 """
 
 from __future__ import annotations
@@ -83,8 +97,10 @@ class MaxEntIRL:
         tol: stop when ``‖∇L(ŵ)‖_∞ ≤ tol`` (with ``λ = 0``: ``‖μ̂ − μ(ŵ)‖_∞ ≤ tol``).
         max_iter: iteration cap.
         weight_bound: ``B`` in ``|ŵ_k| ≤ B`` (clipping for ``"gradient"``).
-        lbfgs_memory: L-BFGS history length (scipy's ``maxcor``); 20 takes a third fewer
-            iterations than scipy's 10 on Four Rooms.
+        lbfgs_memory: L-BFGS history length (scipy's ``maxcor``), at most ``d``; with the
+            preconditioned start, 80 takes 40% fewer evaluations than 20 on Four Rooms.
+        precondition: start L-BFGS from the preconditioned point of the module docstring;
+            ``False``: the plain start ``ŵ = 0`` in the original coordinates.
     """
 
     def __init__(
@@ -96,7 +112,8 @@ class MaxEntIRL:
         tol: float = 1e-3,
         max_iter: int = 1000,
         weight_bound: float = 50.0,
-        lbfgs_memory: int = 20,
+        lbfgs_memory: int = 80,
+        precondition: bool = True,
     ):
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer: must be one of {OPTIMIZERS}, got {optimizer!r}")
@@ -116,6 +133,7 @@ class MaxEntIRL:
         self.optimizer, self.step, self.lr, self.l2 = optimizer, step, float(lr), float(l2)
         self.tol, self.max_iter, self.weight_bound = float(tol), int(max_iter), float(weight_bound)
         self.lbfgs_memory = int(lbfgs_memory)
+        self.precondition = bool(precondition)
 
     def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
         """Learn ``ŵ`` from the demonstrations' feature expectation ``μ̂``.
@@ -139,8 +157,12 @@ class MaxEntIRL:
         if not len(mu_hats):
             return []
         start = time.perf_counter()
-        fit = self._lbfgs if self.optimizer == "lbfgs" else self._gradient
-        found = lockstep([fit(mu_hat) for mu_hat in mu_hats], functools.partial(self._models, mdp))
+        if self.optimizer == "lbfgs":
+            nonnegative = np.all(mdp.features >= 0, axis=0)
+            runs = [self._lbfgs(mu_hat, nonnegative) for mu_hat in mu_hats]
+        else:
+            runs = [self._gradient(mu_hat) for mu_hat in mu_hats]
+        found = lockstep(runs, functools.partial(self._models, mdp))
         for outcome in found:
             if isinstance(outcome, Exception):
                 raise outcome
@@ -207,37 +229,55 @@ class MaxEntIRL:
         projected = np.where(at_lower, np.maximum(grad, 0.0), np.where(at_upper, np.minimum(grad, 0.0), grad))
         return np.abs(projected).max() <= self.tol
 
-    def _lbfgs(self, mu_hat: np.ndarray) -> FitSteps:
-        """L-BFGS-B on ``−L`` in the box, ``ftol = gtol = 0``, stopped by the stationarity
-        test at the first point that passes it (which may be a line-search trial)."""
+    def _lbfgs(self, mu_hat: np.ndarray, nonnegative: np.ndarray) -> FitSteps:
+        """L-BFGS-B on ``−L`` in the box, ``ftol = gtol = 0``, from the preconditioned
+        start (module docstring) if asked, stopped by the stationarity test at the first
+        point that passes it (which may be a line-search trial).
+
+        Where ``setulb`` stops short of the test (``L`` flat to machine precision along
+        its direction, seen where weights sit at ``±B``), it restarts from its last point
+        with an empty memory, until ``max_iter`` iterations in all or a restart that
+        makes no step.
+        """
         n = len(mu_hat)
-        bound = np.full(n, self.weight_bound)
-        steps = lbfgsb_steps(np.zeros(n), -bound, bound, self.lbfgs_memory, self.max_iter, 2 * self.max_iter)
+        v, scale = np.zeros(n), np.ones(n)
+        if self.precondition:
+            if self.l2 == 0:  # with λ > 0 the optimum of an absent feature is finite
+                v = np.where(nonnegative & (mu_hat == 0), -self.weight_bound, 0.0)
+            scale = np.sqrt(np.abs(mu_hat) + 1.0)
+            v = v * scale
+        bound = np.full(n, self.weight_bound) * scale
         trace: list[float] = []
-        evaluations, last_w, last_value = 0, np.zeros(0), 0.0
-        request = next(steps)
-        try:
-            while True:
-                kind, w = request
-                if kind == "iterate":
-                    same = np.array_equal(w, last_w)
-                    trace.append(float(last_value) if same else float(self._objective(mu_hat, (yield w), w)[0]))
-                    request = steps.send(None)
-                    continue
-                evaluations += 1
-                value, grad = self._objective(mu_hat, (yield w), w)
-                if not np.isfinite(value):
-                    raise LearnerDivergedError("learner objective became non-finite")
-                last_w, last_value = w, value
-                if self._stationary(grad, w):
-                    # The start (no step taken), or the trial point of the iteration after
-                    # the last completed one, which has no trace entry yet.
-                    trace.append(float(value))
-                    return w, len(trace) - 1 + (evaluations > 1), trace
-                request = steps.send((-value, -grad))
-        except StopIteration as done:
-            x, iterations, _ = done.value
-            return x, iterations, trace
+        evaluations, iterations, last_w, last_value = 0, 0, np.zeros(0), 0.0
+        while True:
+            left = self.max_iter - iterations
+            steps = lbfgsb_steps(v, -bound, bound, min(self.lbfgs_memory, n), left, 2 * left)
+            request = next(steps)
+            try:
+                while True:
+                    kind, x = request
+                    w = x / scale
+                    if kind == "iterate":
+                        same = np.array_equal(w, last_w)
+                        trace.append(float(last_value) if same else float(self._objective(mu_hat, (yield w), w)[0]))
+                        request = steps.send(None)
+                        continue
+                    evaluations += 1
+                    value, grad = self._objective(mu_hat, (yield w), w)
+                    if not np.isfinite(value):
+                        raise LearnerDivergedError("learner objective became non-finite")
+                    last_w, last_value = w, value
+                    if self._stationary(grad, w):
+                        # The start (no step taken), or the trial point of the iteration
+                        # after the last completed one, which has no trace entry yet.
+                        trace.append(float(value))
+                        return w, len(trace) - 1 + (evaluations > 1), trace
+                    request = steps.send((-value, -grad / scale))
+            except StopIteration as done:
+                v, steps_taken, _ = done.value
+            iterations += steps_taken
+            if steps_taken == 0 or iterations >= self.max_iter:
+                return v / scale, iterations, trace
 
     def _gradient(self, mu_hat: np.ndarray) -> FitSteps:
         w = np.zeros(len(mu_hat))
