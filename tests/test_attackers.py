@@ -364,6 +364,35 @@ def test_lagrangian_bound_is_the_linear_program_over_the_polytope_and_below_the_
         assert on_columns.value == pytest.approx(lp.value, abs=1e-7)
 
 
+def test_near_greedy_columns_run_from_the_greedy_path_to_every_reachable_column():
+    from advirl.attackers.support import _near_greedy
+
+    mdp = random_mdp(5, n_states=8, n_actions=3, horizon=6, n_features=4, discount=0.9)
+    poly = FlowPolytope(mdp)
+    reward = np.random.default_rng(5).normal(size=mdp.n_states)
+    plan = value_iteration(mdp, reward)
+    greedy_path = poly.from_full(occupancy(mdp, plan.policy)[1]) > 0
+    tied = poly.from_full(_near_greedy(mdp, plan.values, reward, 1e-12))
+    assert np.all(tied[greedy_path])
+    # Every action within the reward's whole range of the best: every reachable column.
+    everything = _near_greedy(mdp, plan.values, reward, 2 * mdp.horizon * np.ptp(reward))
+    assert np.all(poly.from_full(everything)) and everything.sum() == poly.n_vars
+
+
+def test_support_method_certifies_four_rooms_at_the_smallest_thesis_budget():
+    # epsilon = 1 fell back to the whole program (~12 s) before the near-greedy pricing.
+    from advirl.attackers import support
+
+    mdp = fourrooms()
+    expert = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 1000, np.random.default_rng(1))
+    mu = mean_feature_counts(mdp, expert)
+    found = support.solve_on_support(mdp, FlowPolytope(mdp), mu, 1.0, "CLARABEL", {})
+    assert found is not None
+    assert found.lower_bound <= found.objective <= found.lower_bound + support.CERTIFIED_RTOL * abs(found.objective)
+    assert np.linalg.norm(feature_expectation(mdp, found.policy) - mu) <= 1.0 * (1 + 1e-6)
+    assert _flow_residual(mdp, found.occupancy) <= 1e-9
+
+
 SMALL_ROOMS = """
 #######
 #S...B#

@@ -14,8 +14,8 @@ is solved on a support, and the answer is certified by weak duality:
    occupancy above :data:`SUPPORT_THRESHOLD`, together with the columns of step 3 at
    its dual variable, is the first support.
 2. **Restricted program.** The conic program with ``x = 0`` off the support, with an
-   elastic ball ``‖F x − μ̂_E‖ ≤ ε + e`` (``e ≥ 0`` at a price ``M·e``), so it is feasible
-   whatever the support. Its multiplier ``z`` of ``F x − μ̂_E`` comes back with it.
+   elastic ball ``‖F x − μ̂_E‖ ≤ ε(1 − m) + e`` (``m``: :data:`BALL_MARGIN`; ``e ≥ 0`` at
+   a price ``M·e``), so it is feasible whatever the support. Its multiplier ``z`` of ``F x − μ̂_E`` comes back with it.
 3. **Certificate and pricing.** For every ``z``, weak duality bounds the optimum,
 
        OPT ≥ L(z) = min_{x ∈ flow} (c + Fᵀz)·x − zᵀμ̂_E − ε‖z‖_2,
@@ -27,6 +27,15 @@ is solved on a support, and the answer is certified by weak duality:
    ``c·x − L(z)`` bounds its suboptimality. Below :data:`CERTIFIED_RTOL` (relative) it
    is returned; otherwise the minimiser's columns join the support and step 2 repeats.
    This is column generation, with the dynamic programme as its pricing problem.
+
+   The optimum is highly degenerate (Four Rooms at ε = 1: the interior-point answer
+   spreads over ~15k variables, the support's over ~3k, at the same value), and a
+   multiplier ``z`` that prices only the support's columns leaves ``L(z)`` short of the
+   optimum by a little everywhere. Each round therefore also prices in the *near-greedy*
+   columns: those whose reduced cost ``Q_t(s,a) − V_t(s)`` under ``c + Fᵀz`` is within
+   :data:`NEAR_GREEDY` of the current gap, at the pairs that such actions reach from
+   ``p0``. By the reduced-cost identity ``c·x ≥ L(z) + Σ (Q − V)·x`` for every feasible
+   ``x``, a column far above the gap carries little of any optimum.
 
 After :data:`MAX_ROUNDS` uncertified rounds, or where the smoothed dual fails, the
 caller solves the full program instead: the answer is the same to the certificate's
@@ -53,10 +62,18 @@ SMOOTHING_GTOL = 1e-3
 SUPPORT_THRESHOLD = 1e-4
 #: The certified suboptimality ``c·x − L(z)`` allowed, relative to ``max(1, |c·x|)``.
 CERTIFIED_RTOL = 1e-6
-#: How far outside the ball the answer's features may lie, relative to ``ε``.
-FEASIBILITY_RTOL = 1e-7
+#: How far outside the ball the answer's features may lie, relative to ``ε`` (the
+#: feasibility standard every attack is tested to).
+FEASIBILITY_RTOL = 1e-6
+#: The restricted program's ball is shrunk by this share of ``ε``: its interior-point
+#: answer is feasible to the solver's tolerance only (up to ~2e-7 of ``ε`` outside, seen
+#: on Four Rooms at ε = 1), and the margin keeps the answer's own features at or inside
+#: the ball. Its cost, about ``‖z‖·ε·BALL_MARGIN``, is far inside :data:`CERTIFIED_RTOL`.
+BALL_MARGIN = 1e-7
 #: Restricted solves before the caller falls back to the full program.
-MAX_ROUNDS = 3
+MAX_ROUNDS = 12
+#: Columns whose reduced cost is within this share of the gap ``c·x − L(z)`` join the support.
+NEAR_GREEDY = 0.01
 #: ``method=auto`` solves on a support from this many variables: below it one conic solve
 #: of the whole program is faster (CliffWorld, 1k variables: 0.02 s against 0.06 s).
 AUTO_MIN_VARS = 5000
@@ -84,11 +101,18 @@ class SupportSolution:
 
 
 def lagrangian_bound(
-    mdp: TabularMDP, poly: FlowPolytope, mu_expert: np.ndarray, epsilon: float, z: np.ndarray, support: np.ndarray
+    mdp: TabularMDP,
+    poly: FlowPolytope,
+    mu_expert: np.ndarray,
+    epsilon: float,
+    z: np.ndarray,
+    support: np.ndarray,
+    objective: float | None = None,
 ) -> tuple[float, np.ndarray]:
     """``L(z)`` of the module docstring, and the columns to price in: the variables the
     minimising policy visits, and its action at every ``(t, s)`` that ``support`` (a
-    boolean over variables) already reaches."""
+    boolean over variables) already reaches; given the current answer's ``objective``,
+    also the near-greedy columns within ``NEAR_GREEDY·(objective − L(z))``."""
     state_cost = mdp.reward + mdp.features @ z
     plan = value_iteration(mdp, -state_cost)  # maximising −cost is minimising cost
     dp_min = -float(mdp.initial @ plan.values[0])
@@ -96,7 +120,25 @@ def lagrangian_bound(
     best = poly.from_full(plan.policy) > 0
     reached = np.zeros((mdp.horizon, mdp.n_states), dtype=bool)
     reached[poly.t[support], poly.s[support]] = True
-    return bound, (poly.from_full(occupancy(mdp, plan.policy)[1]) > 0) | (best & reached[poly.t, poly.s])
+    priced = (poly.from_full(occupancy(mdp, plan.policy)[1]) > 0) | (best & reached[poly.t, poly.s])
+    if objective is not None and objective > bound:
+        priced |= poly.from_full(_near_greedy(mdp, plan.values, -state_cost, NEAR_GREEDY * (objective - bound)))
+    return bound, priced
+
+
+def _near_greedy(mdp: TabularMDP, values: np.ndarray, reward: np.ndarray, within: float) -> np.ndarray:
+    """``(T, S, A)``: the actions within ``within`` of the best under the optimal ``values``
+    of ``reward``, at the pairs that these actions reach from ``p0``."""
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    successors = (mdp.transitions_by_action @ values[1:].T).reshape(A, S, T).transpose(2, 1, 0)
+    q = reward[None, :, None] + mdp.discount * successors
+    near = values[:-1, :, None] - q <= within
+    reach = np.zeros((T, S), dtype=bool)
+    reach[0] = mdp.initial > 0
+    for t in range(T - 1):
+        taken = (reach[t][:, None] & near[t]).T.reshape(-1)  # action-major, as inflow_by_action
+        reach[t + 1] = mdp.inflow_by_action @ taken.astype(float) > 0
+    return near & reach[:, :, None]
 
 
 def solve_on_support(
@@ -130,7 +172,7 @@ def solve_on_support(
         exact = occupancy(mdp, policy)[1]
         on_polytope = poly.from_full(exact)
         objective = float(poly.cost @ on_polytope)
-        bound, priced = lagrangian_bound(mdp, poly, mu_expert, epsilon, z, x > 0)
+        bound, priced = lagrangian_bound(mdp, poly, mu_expert, epsilon, z, x > 0, objective)
         inside = np.linalg.norm(poly.F @ on_polytope - mu_expert) <= epsilon * (1 + FEASIBILITY_RTOL)
         if inside and objective - bound <= CERTIFIED_RTOL * max(1.0, abs(objective)):
             return SupportSolution(policy, exact, objective, bound, rounds, int(keep.sum()))
@@ -162,7 +204,7 @@ def _restricted(
     link = deviation == poly.F[:, columns] @ x - mu_expert
     problem = cp.Problem(
         cp.Minimize(poly.cost[columns] @ x + penalty * slack),
-        [flow[rows] @ x == poly.b[rows], link, cp.norm(deviation, 2) <= epsilon + slack],
+        [flow[rows] @ x == poly.b[rows], link, cp.norm(deviation, 2) <= epsilon * (1 - BALL_MARGIN) + slack],
     )
     try:
         problem.solve(solver=solver, **solver_options)
