@@ -62,15 +62,38 @@ def sample_trajectories(mdp: TabularMDP, policy: np.ndarray, n: int, rng: np.ran
     pi = check_policy(mdp, policy)
     T = mdp.horizon
     policy_cdf = np.cumsum(pi, axis=2)
-    transition_cdf = np.cumsum(mdp.transitions, axis=2)
+    successors, successor_cdf, last = _successor_cdf(mdp)
     states = np.empty((n, T + 1), dtype=np.int64)
     actions = np.empty((n, T), dtype=np.int64)
     states[:, 0] = _sample_rows(np.broadcast_to(np.cumsum(mdp.initial), (n, mdp.n_states)), rng)
     for t in range(T):
         s = states[:, t]
         actions[:, t] = _sample_rows(policy_cdf[t, s], rng)
-        states[:, t + 1] = _sample_rows(transition_cdf[s, actions[:, t]], rng)
+        rows = s * mdp.n_actions + actions[:, t]
+        drawn = np.minimum(_sample_rows(successor_cdf[rows], rng), last[rows])
+        states[:, t + 1] = successors[rows, drawn]
     return Trajectories(states, actions)
+
+
+def _successor_cdf(mdp: TabularMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each row ``s·A + a`` of the transitions as its successors and their cumulative
+    probabilities, padded to the longest row ``K`` (``(S·A, K)`` each; padding: successor 0
+    at the row's total), and each row's last real position.
+
+    A draw over the successors lands on the same state as over the dense row: the partial
+    sums at the successors are the dense row's (adding a zero changes no float), and the
+    first position whose sum reaches ``u·total`` carries probability. It costs ``K``
+    comparisons a draw instead of ``S``.
+    """
+    P = mdp.transitions_sparse
+    counts = np.diff(P.indptr)
+    rows = np.repeat(np.arange(P.shape[0]), counts)
+    position = np.arange(P.nnz) - P.indptr[rows]
+    successors = np.zeros((P.shape[0], counts.max()), dtype=np.int64)
+    probabilities = np.zeros(successors.shape)
+    successors[rows, position] = P.indices
+    probabilities[rows, position] = P.data
+    return successors, np.cumsum(probabilities, axis=1), counts - 1
 
 
 def _check_compatible(mdp: TabularMDP, traj: Trajectories) -> None:

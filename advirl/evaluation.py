@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,18 @@ def normalised_score(value: float, optimal: float, baseline: float) -> float:
     """``(value − baseline) / (optimal − baseline)``: 1 is optimal, 0 is the uniform policy."""
     span = optimal - baseline
     return float((value - baseline) / span) if span != 0 else float("nan")
+
+
+_REFERENCES: weakref.WeakKeyDictionary[TabularMDP, tuple[float, float]] = weakref.WeakKeyDictionary()
+
+
+def reference_returns(mdp: TabularMDP) -> tuple[float, float]:
+    """The true returns of the optimal and of the uniform policy, computed once per world."""
+    found = _REFERENCES.get(mdp)
+    if found is None:
+        optimal = policy_return(mdp, value_iteration(mdp).policy)
+        found = _REFERENCES[mdp] = (optimal, policy_return(mdp, uniform_policy(mdp)))
+    return found
 
 
 @dataclass(frozen=True)
@@ -57,8 +70,7 @@ class Evaluator:
     def score(self, mdp: TabularMDP, policy: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
         """True-return metrics of a deployed ``policy``: exact, Monte Carlo, and the references."""
         episodes = trajectory_returns(mdp, sample_trajectories(mdp, policy, self.n_eval, rng))
-        optimal = policy_return(mdp, value_iteration(mdp).policy)
-        uniform = policy_return(mdp, uniform_policy(mdp))
+        optimal, uniform = reference_returns(mdp)
         exact = policy_return(mdp, policy)
         return {
             "return_deployed": exact,

@@ -66,6 +66,27 @@ def test_samples_follow_the_dynamics_and_are_seeded():
     assert np.all(mdp.transitions[a.states[:, :-1], a.actions, a.states[:, 1:]] > 0)
 
 
+@pytest.mark.parametrize("make", [lambda: fourrooms(slip=0.2), lambda: random_mdp(7, discount=0.9)])
+def test_next_states_are_the_draws_of_an_inverse_cdf_over_the_dense_row(make):
+    # The reference: one uniform per episode and step, and the first state of the whole
+    # row P(.|s, a) whose cumulative probability reaches u * total.
+    mdp = make()
+    pi = soft_value_iteration(mdp).policy
+    traj = sample_trajectories(mdp, pi, 300, np.random.default_rng(8))
+    rng = np.random.default_rng(8)
+    states = np.empty_like(traj.states)
+
+    def draw(cdf):
+        return np.minimum((cdf < rng.random(len(cdf))[:, None] * cdf[:, -1:]).sum(axis=1), cdf.shape[1] - 1)
+
+    states[:, 0] = draw(np.broadcast_to(np.cumsum(mdp.initial), (300, mdp.n_states)))
+    for t in range(mdp.horizon):
+        s, a = states[:, t], draw(np.cumsum(pi[t, states[:, t]], axis=1))
+        assert np.array_equal(a, traj.actions[:, t])
+        states[:, t + 1] = draw(np.cumsum(mdp.transitions[s, a], axis=1))
+    np.testing.assert_array_equal(states, traj.states)
+
+
 def test_deterministic_policy_is_followed():
     mdp = fourrooms()
     pi = np.zeros((mdp.horizon, mdp.n_states, mdp.n_actions))

@@ -71,9 +71,9 @@ FEASIBILITY_RTOL = 1e-6
 #: the ball. Its cost, about ``‖z‖·ε·BALL_MARGIN``, is far inside :data:`CERTIFIED_RTOL`.
 BALL_MARGIN = 1e-7
 #: Restricted solves before the caller falls back to the full program.
-MAX_ROUNDS = 12
+MAX_ROUNDS = 16
 #: Columns whose reduced cost is within this share of the gap ``c·x − L(z)`` join the support.
-NEAR_GREEDY = 0.01
+NEAR_GREEDY = 0.02
 #: ``method=auto`` solves on a support from this many variables: below it one conic solve
 #: of the whole program is faster (CliffWorld, 1k variables: 0.02 s against 0.06 s).
 AUTO_MIN_VARS = 5000
