@@ -105,11 +105,15 @@ def _soft_backup(alpha: float) -> Backup:
         raise ValueError(f"alpha: the soft temperature must be > 0, got {alpha}")
 
     def soft(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # A stable logsumexp that reuses its exponentials for the policy.
+        # A stable logsumexp that reuses its exponentials for the policy, in place: every
+        # caller hands over a fresh q (dividing by α = 1 is exact, so it is skipped).
         q_max = q.max(axis=0, keepdims=True)
-        e = np.exp((q - q_max) / alpha)
-        total = e.sum(axis=0, keepdims=True)
-        return (q_max + alpha * np.log(total))[0], e / total
+        np.subtract(q, q_max, out=q)
+        if alpha != 1.0:
+            np.divide(q, alpha, out=q)
+        np.exp(q, out=q)
+        total = q.sum(axis=0, keepdims=True)
+        return (q_max + alpha * np.log(total))[0], np.divide(q, total, out=q)
 
     return soft
 
