@@ -15,7 +15,10 @@ soft policy):
 * ``cells.csv`` — mean, std and count of every (world, attacker, δ, ε) cell;
 * ``paired.csv`` — per (world, metric, δ > 0, ε): random − malicious paired over seeds,
   mean and 95% interval;
-* ``claims.md`` — each Chapter 5 claim, the numbers that test it, and whether it holds.
+* ``claims.md`` — each Chapter 5 claim, the numbers that test it, and whether it holds;
+* ``fig_scale.png`` — for open grids of several sizes (``+experiment=scale_grid``), the
+  normalised drop against δ per size, with claim 7 in ``claims.md``
+  (:mod:`advirl.report_scale`).
 """
 
 from __future__ import annotations
@@ -549,7 +552,10 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
     """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths.
 
     Runs of more than one defence get the defence report instead
-    (:func:`advirl.report_defences.defence_report`)."""
+    (:func:`advirl.report_defences.defence_report`); runs of open grids of several sizes
+    also get the scale study's figure and claim (:mod:`advirl.report_scale`)."""
+    from advirl.report_scale import figure_scale, grid_sizes, scale_claims  # it imports this module
+
     out.mkdir(parents=True, exist_ok=True)
     df = load_runs(experiments, uri)
     if df.defence.nunique() > 1:
@@ -569,5 +575,8 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
             ]
         paths.append(figure_heatmaps(cells, metric, out))
     claim_list = claims(df, cells, world) + theorem1_claim(df, world)
+    if grid_sizes(df):
+        paths.append(figure_scale(df, world, out))
+        claim_list += scale_claims(df, world)
     paths.append(write_claims(claim_list, world, out / "claims.md"))
     return paths

@@ -289,9 +289,19 @@ def test_cache_cold_warm_and_disabled_give_identical_metrics(tmp_path):
 def test_every_experiment_preset_composes_with_a_sweep_grid(preset):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=[f"+experiment={preset}"], return_hydra_config=True)
-    params = cfg.hydra.sweeper.params
-    assert {"delta", "epsilon", "attacker", "seed"} <= set(params)
+    swept = set(cfg.hydra.sweeper.params)
+    assert {"delta", "attacker", "seed"} <= swept
+    assert "epsilon" in swept or swept >= {"+grid_size"}  # scale_grid: each size brings its ε
     assert cfg.tracking.experiment == preset
+
+
+@pytest.mark.parametrize("option", members("grid_size"))
+def test_each_grid_size_sets_an_open_grid_and_a_budget_growing_as_its_square_root(option):
+    cfg = compose_cfg(["+experiment=scale_grid", f"+grid_size={option}"])
+    world = build_stages(cfg).mdp
+    size = int(option.removeprefix("n"))
+    assert world.name == f"open_grid{size}" and world.n_states == size * size and world.horizon == 2 * size
+    assert cfg.epsilon == pytest.approx(5 * np.sqrt(size / 16), rel=1e-4)
 
 
 def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_path, monkeypatch):

@@ -224,3 +224,39 @@ def test_defence_sweep_reports_paired_gains_from_its_runs(tmp_path):
     ]  # fmt: skip
     assert row.gain.item() == pytest.approx(expected) and row.seeds.item() == 2
     assert "## Verdicts" in (report / "defences.md").read_text()
+
+
+def _scale_frame(drop_by_size):
+    """Open grids whose malicious return falls by ``drop_by_size[N]·span`` (plus a seed's
+    noise) below the seed's clean return at every δ > 0, random data by half as much."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for size, drop in drop_by_size.items():
+        for seed in range(5):
+            clean = -10.0 + rng.normal()
+            for delta in (0.0, 0.1, 0.25):
+                for attacker, share in (("qclp", 1.0), ("random", 0.5)):
+                    fall = 0.0 if delta == 0 else share * drop * 20.0 + 0.01 * rng.normal()
+                    rows.append((f"open_grid{size}", attacker, delta, 5.0, seed, clean - fall))
+    return _runs_frame(rows).assign(return_optimal=0.0, return_uniform=-20.0)
+
+
+@pytest.mark.parametrize(
+    "drops, verdict",
+    [({16: 0.5, 32: 0.3, 64: 0.1}, "holds"), ({16: 0.1, 32: 0.3, 64: 0.5}, "does not hold"),
+     ({16: 0.5, 32: 0.1, 64: 0.3}, "partly")],
+)  # fmt: skip
+def test_scale_claim_reads_the_normalised_drop_across_sizes(tmp_path, drops, verdict):
+    from advirl.report import world_stats
+    from advirl.report_scale import figure_scale, grid_sizes, scale_claims
+
+    df = _scale_frame(drops)
+    assert grid_sizes(df) == {"open_grid16": 16, "open_grid32": 32, "open_grid64": 64}
+    assert grid_sizes(df[df.env == "open_grid16"]) == {} and grid_sizes(df.assign(env="fourrooms")) == {}
+    world = world_stats(df)
+    claims = scale_claims(df, world)
+    assert [c.verdict for c in claims] == [verdict, verdict]
+    for size, drop in drops.items():  # the drop is recovered on the span's scale
+        mean = float(re.search(rf"N = {size} ([-\d.]+)", claims[0].numbers).group(1))
+        assert mean == pytest.approx(drop, abs=0.005)
+    assert figure_scale(df, world, tmp_path).stat().st_size > 0
