@@ -47,6 +47,7 @@ import cvxpy as cp
 import numpy as np
 
 from advirl.attackers import QCLPAttacker, RandomAttacker
+from advirl.attackers.support import MAX_ROUNDS
 from advirl.data import mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld, fourrooms, open_grid
 from advirl.errors import SolverError
@@ -327,6 +328,8 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
         jobs = df[df["tags.mlflow.parentRunId"] == parent]  # this sweep's, if the folder held others
         duration = (jobs.end_time - jobs.start_time).dt.total_seconds()
         point, figures = jobs["metrics.time_point"], jobs["metrics.time_figures"]
+        # Each attack is solved once for its (seed, ε, attacker) and logged on each of its δ.
+        attacks = jobs.groupby(["params.seed", "params.epsilon", "tags.attacker"])["metrics.attack_solve_time"].first()
         workers = 2
         row = dict(
             bench="sweep", preset=preset, jobs=len(jobs), wall_s=wall, finished=int((jobs.status == "FINISHED").sum()),
@@ -336,6 +339,8 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
             median_job_s=float(duration.median()), median_point_s=float(point.median()),
             mean_point_s=float(point.mean()), median_learner_s=float(jobs["metrics.learner_seconds"].median()),
             median_attack_s=float(jobs["metrics.attack_solve_time"].median()),
+            attack_s_per_point=float(attacks.sum()) / len(jobs),
+            learner_s_per_point=float(jobs["metrics.learner_seconds"].mean()),
             median_figures_s=float(figures.median()),
             cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
             peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()),
@@ -417,8 +422,9 @@ def scaling_figure(rows: list[dict], path: Path) -> None:
         (line,) = ax.loglog(size[ok], seconds[ok], "o-", label=f"{label} (slope {slope:.2f})")
         if key == "attack_s":  # hollow where no certificate came (a sweep would solve the whole program)
             open_ = ok & ~np.isfinite([r["attack_gap"] for r in rows])
-            ax.loglog(size[open_], seconds[open_], "o", mfc="white", color=line.get_color(),
-                      label="  … hollow: no certificate in 3 rounds")  # fmt: skip
+            if open_.any():
+                ax.loglog(size[open_], seconds[open_], "o", mfc="white", color=line.get_color(),
+                          label=f"  … hollow: no certificate in {MAX_ROUNDS} rounds")  # fmt: skip
     ax.set_xlabel("T·S·A (occupancy variables before pruning)")
     ax.set_ylabel("seconds")
     ax.set_title("Open N×N grids, T = 2N, ε = 5")

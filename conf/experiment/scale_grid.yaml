@@ -8,6 +8,8 @@ tracking:
   experiment: scale_grid
 
 hydra:
+  launcher:
+    seeds_per_task: 1  # a 64 x 64 attack takes minutes: one seed a task spreads them over the workers
   sweeper:
     params:
       +grid_size: n16,n32,n64
