@@ -274,7 +274,7 @@ def figure_mode(value: Any, multirun: bool) -> str:
 
 def build_stages(cfg: DictConfig) -> Stages:
     """Instantiate every stage; a bad setting raises before any work is done."""
-    horizon = cfg.env.get("horizon")  # None: the world's own default (open_grid: 2 * size)
+    horizon = cfg.env.get("horizon")  # None: the world's own default (open_grid: 3 * size)
     if horizon is not None and not horizon >= 1:
         raise ConfigError(f"env.horizon={horizon}: the horizon must be >= 1")
     built = {group: instantiate(cfg[group], _convert_="all") for group in STAGES}

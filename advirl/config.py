@@ -50,7 +50,7 @@ class GridWorldConf:
 class OpenGridConf:
     _target_: str = "advirl.envs.open_grid"
     size: int = 16
-    horizon: Optional[int] = None  # None: 2 * size
+    horizon: Optional[int] = None  # None: 3 * size
     slip: float = 0.0
     discount: float = 1.0
 

@@ -355,7 +355,7 @@ WHOLE_PROGRAM_LIMIT_S = 60.0
 
 
 def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
-    """Open N×N grids (T = 2N, 1000 expert demonstrations): soft value iteration, one
+    """Open N×N grids (T = 2N, as in issue 17's table; 1000 expert demonstrations): soft value iteration, one
     learner fit on the expert's features, and the attack on a certified support, against
     Clarabel on the whole program where it finishes within ``WHOLE_PROGRAM_LIMIT_S``."""
     from advirl.attackers.base import polytope
@@ -364,7 +364,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
     rows = []
     out_of_time = False
     for size in sizes:
-        mdp = open_grid(size)
+        mdp = open_grid(size, horizon=2 * size)
         mu = expert_features(mdp)
         vi_t, _ = timed(3, soft_value_iteration, mdp)
         learner_t, fit = timed(1, MaxEntIRL().fit, mdp.without_reward(), mu)

@@ -115,7 +115,7 @@ def test_the_open_grid_takes_its_horizon_from_its_size_and_names_a_bad_size():
     from advirl.app import one_line
 
     mdp = build_stages(compose_cfg(["env=open_grid", "env.size=5"])).mdp
-    assert (mdp.name, mdp.n_states, mdp.horizon) == ("open_grid5", 25, 10)
+    assert (mdp.name, mdp.n_states, mdp.horizon) == ("open_grid5", 25, 15)
     assert build_stages(compose_cfg(["env=open_grid", "env.size=5", "env.horizon=3"])).mdp.horizon == 3
     with pytest.raises(Exception) as info:
         build_stages(compose_cfg(["env=open_grid", "env.size=2"]))
@@ -296,12 +296,12 @@ def test_every_experiment_preset_composes_with_a_sweep_grid(preset):
 
 
 @pytest.mark.parametrize("option", members("grid_size"))
-def test_each_grid_size_sets_an_open_grid_and_a_budget_growing_as_its_square_root(option):
+def test_each_grid_size_sets_an_open_grid_and_a_budget_growing_with_it(option):
     cfg = compose_cfg(["+experiment=scale_grid", f"+grid_size={option}"])
     world = build_stages(cfg).mdp
     size = int(option.removeprefix("n"))
-    assert world.name == f"open_grid{size}" and world.n_states == size * size and world.horizon == 2 * size
-    assert cfg.epsilon == pytest.approx(5 * np.sqrt(size / 16), rel=1e-4)
+    assert world.name == f"open_grid{size}" and world.n_states == size * size and world.horizon == 3 * size
+    assert cfg.epsilon == 5 * size / 16
 
 
 def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_path, monkeypatch):

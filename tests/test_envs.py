@@ -131,7 +131,7 @@ def test_open_grid_reaches_every_cell_and_its_optimum_is_the_shortest_path(size)
     mdp = open_grid(size)
     layout = open_grid_layout(size)
     rows = layout.splitlines()
-    assert mdp.n_states == size * size and mdp.horizon == 2 * size and mdp.name == f"open_grid{size}"
+    assert mdp.n_states == size * size and mdp.horizon == 3 * size and mdp.name == f"open_grid{size}"
     assert rows[1][1] == "S" and rows[size][size] == "G" and rows[1 + size // 2][1 + size // 2] == "B"
     np.testing.assert_allclose(mdp.transitions.sum(axis=2), 1.0)
     # Every cell is reachable from the start within the horizon.
@@ -156,3 +156,18 @@ def test_open_grid_reaches_every_cell_and_its_optimum_is_the_shortest_path(size)
 def test_open_grid_rejects_a_size_too_small(size):
     with pytest.raises(ValueError, match=r"env.size: an open grid needs size >= 3"):
         open_grid(size)
+
+
+@pytest.mark.parametrize("size", [8, 16])
+def test_open_grids_soft_expert_reaches_the_goal_at_the_default_horizon(size):
+    from advirl.evaluation import reference_returns
+    from advirl.planning import soft_value_iteration
+
+    mdp = open_grid(size)
+    optimal, uniform = reference_returns(mdp)
+    expert = policy_return(mdp, soft_value_iteration(mdp).policy)
+    assert expert - uniform >= 0.9 * (optimal - uniform)
+    # At T = 2N it would not: the goal gains too little over wandering.
+    short = open_grid(size, horizon=2 * size)
+    wandering = policy_return(short, soft_value_iteration(short).policy)
+    assert wandering == pytest.approx(reference_returns(short)[1], abs=0.1)

@@ -77,8 +77,12 @@ def open_grid_layout(size: int) -> str:
 
 def open_grid(size: int = 16, horizon: int | None = None, slip: float = 0.0, discount: float = 1.0) -> TabularMDP:
     """An open ``size × size`` grid with Four Rooms' rewards and absorbing goal, for
-    worlds at scale: ``S = size²`` states, horizon ``T = 2·size`` unless given, so that
-    the goal (``2·(size − 1)`` moves away) is reached with two steps to spare."""
+    worlds at scale: ``S = size²`` states, horizon ``T = 3·size`` unless given.
+
+    The goal is ``L = 2·(size − 1)`` moves away, so about a third of the horizon is left
+    to spend there, as in Four Rooms (``L = 32``, ``T = 50``). The margin matters: at
+    ``T = 2·size`` reaching the goal gains only ``+4`` over wandering, and the soft expert
+    (α = 1) wanders, its return that of the uniform policy."""
     layout = open_grid_layout(size)
-    return gridworld(layout, horizon=2 * size if horizon is None else horizon, slip=slip, discount=discount,
+    return gridworld(layout, horizon=3 * size if horizon is None else horizon, slip=slip, discount=discount,
                      name=f"open_grid{size}")  # fmt: skip

@@ -1,5 +1,5 @@
 # An open size x size grid for worlds at scale: S top-left, G bottom-right (absorbing),
-# one hazard B in the middle, Four Rooms' rewards; T = 2 * size unless env.horizon is set.
+# one hazard B in the middle, Four Rooms' rewards; T = 3 * size unless env.horizon is set.
 defaults:
   - schema_open_grid
 

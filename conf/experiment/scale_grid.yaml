@@ -1,5 +1,5 @@
 # @package _global_
-# Worlds at scale: open N x N grids, N = 16, 32, 64, each at its budget (conf/grid_size)
+# Worlds at scale: open N x N grids (T = 3N), N = 16, 32, 64, each at its budget (conf/grid_size)
 #   python -m advirl --multirun +experiment=scale_grid
 defaults:
   - override /env: open_grid

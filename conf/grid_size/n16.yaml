@@ -1,7 +1,7 @@
 # @package _global_
-# An open 16 x 16 grid (T = 32) at the scale study's budget epsilon = 5 * sqrt(N / 16):
-# the expert's feature norm ||mu_E||_2 grows as sqrt(N) here (one-hot features; 7.2, 10.4
-# and 14.8 for N = 16, 32, 64), so epsilon keeps about the same share of it.
+# An open 16 x 16 grid (T = 48) at the scale study's budget epsilon = 5 * N / 16: the
+# expert's ||mu_E||_2 grows as N (mostly its time at the goal: 17.7, 33.4 and 64.7 for
+# N = 16, 32, 64), so epsilon keeps the share (~0.3) that epsilon = 5 has in Four Rooms (17.6).
 env:
   size: 16
 epsilon: 5.0
