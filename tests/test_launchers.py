@@ -5,6 +5,7 @@ The sweeps themselves run in tests/test_reliability.py (local) and tests/test_cl
 """
 
 import importlib.util
+import shutil
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -21,6 +22,8 @@ def launcher(*overrides):
 
 def test_the_slurm_launcher_takes_its_settings_and_hands_them_to_submitit():
     pytest.importorskip("submitit")
+    if shutil.which("srun") is None:  # submitit's SlurmExecutor refuses to start without it
+        pytest.skip("srun is not installed (.ci/run installs slurm-wlm)")
     cfg = launcher(
         "hydra/launcher=slurm", "hydra.launcher.partition=cpu", "hydra.launcher.timeout_min=30",
         "hydra.launcher.cpus_per_task=2", "hydra.launcher.mem_gb=3", "hydra.launcher.array_parallelism=7",
