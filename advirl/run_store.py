@@ -164,12 +164,20 @@ class RunWriter:
 def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     """The active FINISHED runs of ``experiments`` as ``mlflow.search_runs`` gives them
     (``run_id``, ``start_time`` and ``artifact_uri``, then ``params.*``, ``metrics.*`` and
-    ``tags.*``), read straight from a SQLite store; ``None`` for any other store."""
+    ``tags.*``), read straight from a SQLite store (empty where the file holds no store);
+    ``None`` for any other store."""
     if not uri.startswith(DATABASES):
         return None
     import numpy as np
     import pandas as pd
     import sqlalchemy
+
+    path = sqlalchemy.engine.make_url(uri).database
+    if not path or not Path(path).is_file():  # connecting would create an empty file
+        return pd.DataFrame()
+    with _engine(uri).connect() as connection:
+        if not sqlalchemy.inspect(connection).has_table("runs"):
+            return pd.DataFrame()
 
     runs_query = sqlalchemy.text(
         "SELECT r.run_uuid AS run_id, r.start_time, r.artifact_uri FROM runs r "

@@ -4,6 +4,7 @@ python scripts/report.py --experiment thesis_cliffworld --experiment thesis_four
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 from advirl.report import build_report
@@ -18,7 +19,11 @@ def main() -> None:
                         "sqlite:///mlruns/mlflow.db); each is searched for the experiments it holds")  # fmt: skip
     args = parser.parse_args()
     uris = [resolve_uri(uri, Path.cwd()) for uri in args.tracking_uri or ["sqlite:///mlruns/mlflow.db"]]
-    for path in build_report(args.experiment, uris, args.out):
+    try:
+        paths = build_report(args.experiment, uris, args.out)
+    except ValueError as err:  # no runs, or runs the report refuses to average together
+        sys.exit(f"report: {err}")
+    for path in paths:
         print(path)
 
 

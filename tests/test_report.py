@@ -260,3 +260,14 @@ def test_scale_claim_reads_the_normalised_drop_across_sizes(tmp_path, drops, ver
         mean = float(re.search(rf"N = {size} ([-\d.]+)", claims[0].numbers).group(1))
         assert mean == pytest.approx(drop, abs=0.005)
     assert figure_scale(df, world, tmp_path).stat().st_size > 0
+
+
+def test_report_on_a_store_that_does_not_exist_says_so_and_creates_nothing(tmp_path):
+    db = tmp_path / "mlruns" / "mlflow.db"
+    db.parent.mkdir()
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--experiment", "thesis_cliffworld", "--tracking-uri", f"sqlite:///{db}"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 1 and "no FINISHED runs in experiments ['thesis_cliffworld']" in proc.stderr
+    assert "Traceback" not in proc.stderr and not db.exists()
