@@ -303,6 +303,15 @@ def by_seed(df: pd.DataFrame, metric: str) -> pd.DataFrame:
     return table.join(clean, on=["env", "seed"])
 
 
+def normalised_drops(df: pd.DataFrame, world: dict, metric: str) -> pd.DataFrame:
+    """:func:`by_seed` at δ > 0 as drops on one scale per world: per (world, δ, ε, seed),
+    one column per attacker, ``(clean(seed) − metric) / (optimal − uniform)``."""
+    seeds = by_seed(df, metric)
+    seeds = seeds[seeds.index.get_level_values("delta") > 0]
+    span = seeds.index.get_level_values("env").map({env: stats["span"] for env, stats in world.items()})
+    return seeds.drop(columns="clean").rsub(seeds["clean"], axis=0).div(np.asarray(span, dtype=float), axis=0)
+
+
 def paired_table(df: pd.DataFrame) -> pd.DataFrame:
     """For every (world, metric, δ > 0, ε): the paired difference random − malicious over
     seeds (positive: the malicious data hurts more), its mean, 95% interval and count."""
@@ -438,13 +447,10 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
     # 4. Four Rooms degrades more gracefully than CliffWorld (normalised malicious drops).
     if {"cliffworld", "fourrooms"} <= set(world):
         for metric in METRICS:
-            seeds = by_seed(df, metric)
+            normalised = normalised_drops(df, world, metric)
             drops = {}
             for env in ("cliffworld", "fourrooms"):
-                part = seeds.xs(env, level="env")
-                part = part[part.index.get_level_values("delta") > 0]
-                per_seed = ((part["clean"] - part["qclp"]) / world[env]["span"]).groupby(level="seed").mean()
-                drops[env] = interval(per_seed)
+                drops[env] = interval(normalised.xs(env, level="env")["qclp"].groupby(level="seed").mean())
             out.append(
                 Claim(
                     4,

@@ -25,7 +25,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from advirl.report import ATTACKERS, METRICS, PALETTE, Claim, _fmt, interval
+from advirl.report import ATTACKERS, METRICS, PALETTE, Claim, _fmt, interval, normalised_drops
 
 #: The ``env`` name of an open grid, as :func:`advirl.envs.open_grid` labels it.
 OPEN_GRID = re.compile(r"open_grid(\d+)")
@@ -41,14 +41,6 @@ def grid_sizes(df: pd.DataFrame) -> dict[str, int]:
     return dict(sorted(sizes.items(), key=lambda kv: kv[1]))
 
 
-def normalised_drops(df: pd.DataFrame, world: dict, metric: str) -> pd.DataFrame:
-    """Per (world, attacker, δ > 0, seed): ``(clean(seed) − metric) / (optimal − uniform)``."""
-    clean = df[df.delta == 0].groupby(["env", "seed"])[metric].mean().rename("clean")
-    part = df[(df.delta > 0) & df.attacker.isin(ATTACKERS)].join(clean, on=["env", "seed"])
-    span = part.env.map({env: stats["span"] for env, stats in world.items()})
-    return part.assign(drop=(part["clean"] - part[metric]) / span)[["env", "attacker", "delta", "seed", "drop"]]
-
-
 def figure_scale(df: pd.DataFrame, world: dict, out: Path) -> Path:
     """Normalised drop against δ, one line per grid size (mean and 95% interval over seeds)."""
     sizes = grid_sizes(df)
@@ -59,8 +51,9 @@ def figure_scale(df: pd.DataFrame, world: dict, out: Path) -> Path:
         drops = normalised_drops(df, world, metric)
         for ax, (attacker, label) in zip(row, ATTACKERS.items(), strict=True):
             for (env, size), colour in zip(sizes.items(), shades, strict=True):
-                cells = drops[(drops.env == env) & (drops.attacker == attacker)].groupby("delta")["drop"]
-                ivs = cells.apply(interval)
+                if attacker not in drops:  # no runs of it
+                    break
+                ivs = drops.xs(env, level="env")[attacker].groupby(level="delta").apply(interval)
                 deltas = list(ivs.index)
                 ax.plot(deltas, [iv[0] for iv in ivs], marker="o", color=colour, label=f"N = {size}")
                 ax.fill_between(deltas, [iv[1] for iv in ivs], [iv[2] for iv in ivs], color=colour, alpha=0.2, lw=0)
@@ -81,9 +74,8 @@ def scale_claims(df: pd.DataFrame, world: dict) -> list[Claim]:
     sizes = grid_sizes(df)
     out = []
     for metric in METRICS:
-        drops = normalised_drops(df, world, metric)
-        malicious = drops[drops.attacker == "qclp"]
-        ivs = {env: interval(malicious[malicious.env == env].groupby("seed")["drop"].mean()) for env in sizes}
+        malicious = normalised_drops(df, world, metric)["qclp"]
+        ivs = {env: interval(malicious.xs(env, level="env").groupby(level="seed").mean()) for env in sizes}
         falls = all(later[0] < earlier[0] for earlier, later in pairwise(ivs.values()))
         first, *_, last = ivs.values()
         separated = last[2] < first[1]

@@ -175,10 +175,6 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     path = sqlalchemy.engine.make_url(uri).database
     if not path or not Path(path).is_file():  # connecting would create an empty file
         return pd.DataFrame()
-    with _engine(uri).connect() as connection:
-        if not sqlalchemy.inspect(connection).has_table("runs"):
-            return pd.DataFrame()
-
     runs_query = sqlalchemy.text(
         "SELECT r.run_uuid AS run_id, r.start_time, r.artifact_uri FROM runs r "
         "JOIN experiments e ON r.experiment_id = e.experiment_id "
@@ -187,6 +183,8 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     selected = "SELECT run_uuid AS run_id, key, value{} FROM {} WHERE run_uuid IN ({})"
     ids = runs_query.text.replace("r.run_uuid AS run_id, r.start_time, r.artifact_uri", "r.run_uuid")
     with _engine(uri).connect() as connection:
+        if not sqlalchemy.inspect(connection).has_table("runs"):
+            return pd.DataFrame()
         runs = pd.read_sql(runs_query, connection, params={"names": list(experiments)})
         parts = {}
         for prefix, table, extra in (("params", "params", ""), ("metrics", "latest_metrics", ", is_nan"),
