@@ -12,14 +12,17 @@ composed and validated, and rejected, without paying for that import.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
 import os
+import shutil
 import sqlite3
 import time
 import urllib.error
 import urllib.request
+import uuid
 from collections import Counter
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -52,11 +55,14 @@ def quiet_mlflow() -> None:
 
 
 def resolve_uri(uri: str, launch_dir: Path) -> str:
-    """Make a relative SQLite path absolute against the launch directory (and create its folder)."""
+    """Make a relative SQLite path absolute against the launch directory, create its
+    folder, and seed a missing database from :func:`empty_store`."""
     if uri.startswith(SQLITE):
         path = Path(uri[len(SQLITE) :])
         path = path if path.is_absolute() else launch_dir / path
         path.parent.mkdir(parents=True, exist_ok=True)
+        if not path.exists():
+            _seed(path)
         return SQLITE + str(path)
     if "://" not in uri:
         raise ConfigError(
@@ -64,6 +70,38 @@ def resolve_uri(uri: str, launch_dir: Path) -> str:
             "use sqlite:///mlruns/mlflow.db or an http(s) server address"
         )
     return uri
+
+
+def empty_store() -> Path:
+    """An SQLite database that MLflow has created and migrated, less its Default
+    experiment (whose artifact root names the folder it was made in; MLflow adds it back
+    on first open). Made once per MLflow version in the user's cache folder: migrating a
+    new database takes MLflow ~1.6 s, copying this one milliseconds."""
+    from importlib.metadata import version
+
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "advirl"
+    template = cache / f"mlflow-{version('mlflow')}-empty.db"
+    if not template.exists():
+        from mlflow.tracking import MlflowClient
+
+        cache.mkdir(parents=True, exist_ok=True)
+        scratch = cache / f".{uuid.uuid4().hex}.db"
+        MlflowClient(SQLITE + str(scratch)).search_experiments()
+        with contextlib.closing(sqlite3.connect(scratch)) as db, db:
+            db.execute("DELETE FROM experiments")
+        os.replace(scratch, template)  # atomic: a racing process finds a whole file or none
+    return template
+
+
+def _seed(path: Path) -> None:
+    """Copy :func:`empty_store` to ``path`` unless a racing process created it first."""
+    scratch = path.with_name(f".{uuid.uuid4().hex}.db")
+    shutil.copyfile(empty_store(), scratch)
+    # A link fails where path exists, so a store in use is never replaced; where the
+    # file system has no hard links it fails too, and MLflow creates the store itself.
+    with contextlib.suppress(OSError):
+        os.link(scratch, path)
+    scratch.unlink()
 
 
 def artifact_location(uri: str, experiment: str) -> str | None:

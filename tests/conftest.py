@@ -4,6 +4,16 @@ import pytest
 from advirl.mdp import TabularMDP
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _user_cache(tmp_path_factory):
+    """The tests' own user cache (the empty MLflow store of ``tracking.empty_store``), not
+    the home folder's; subprocesses inherit it."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("user-cache")))
+    yield
+    mp.undo()
+
+
 def random_mdp(
     seed: int,
     n_states: int = 6,

@@ -1,6 +1,9 @@
 """The direct database writer against MLflow's own client, run for run."""
 
+import contextlib
 import math
+import sqlite3
+from pathlib import Path
 
 import mlflow
 import pandas as pd
@@ -127,3 +130,31 @@ def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
         records[0].run_id, records[2].run_id
     }  # fmt: skip
     assert not any(r.artifacts.exists() for r in records)
+
+
+def _schema(path):
+    with contextlib.closing(sqlite3.connect(path)) as db:
+        tables = db.execute("SELECT name, sql FROM sqlite_master ORDER BY name").fetchall()
+        return tables, db.execute("SELECT version_num FROM alembic_version").fetchall()
+
+
+def test_a_seeded_store_is_the_one_mlflow_creates(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MLflow names the Default experiment's artifacts from the cwd
+    own = tmp_path / "own.db"
+    MlflowClient(f"sqlite:///{own}").search_experiments()
+    seeded = Path(tracking.resolve_uri("sqlite:///seeded.db", tmp_path)[len(tracking.SQLITE) :])
+    assert seeded.exists() and _schema(seeded) == _schema(own)
+    experiments = [
+        [(e.experiment_id, e.name, e.artifact_location) for e in MlflowClient(f"sqlite:///{db}").search_experiments()]
+        for db in (own, seeded)
+    ]
+    assert experiments[0] == experiments[1] and experiments[0][0][1] == "Default"
+
+
+def test_seeding_never_replaces_a_store(tmp_path):
+    uri = tracking.resolve_uri("sqlite:///m.db", tmp_path)
+    client = MlflowClient(uri)
+    experiment = tracking.experiment_id(client, "kept", uri)
+    tracking._seed(tmp_path / "m.db")
+    assert MlflowClient(uri).get_experiment(experiment).name == "kept"
+    assert [p.name for p in tmp_path.iterdir()] == ["m.db"]  # no scratch copy left behind
