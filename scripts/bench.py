@@ -23,8 +23,8 @@
     ``ŵ = 0`` (memory 20), each relearned return within the tolerance's bound of the other's.
 (h) tracking: a block of runs written in one transaction vs MLflow's client, run by run.
 (i) scaling: open N×N grids, seconds against T·S·A for soft VI, the learner and the attack
-    (with Clarabel on the whole program while it finishes in a minute), and the log-log
-    figure with each curve's slope, next to the JSON.
+    (with Clarabel on the whole program while it finishes in a minute), the process's peak
+    RSS so far, and the log-log figure with each curve's slope, next to the JSON.
 
 Writes ``docs/bench/<name>.json``. Every comparison checks that both sides agree and
 prints the check; the exit status is non-zero if any check fails.
@@ -36,6 +36,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -377,6 +378,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
             variables=poly.n_vars, soft_vi_s=vi_t, learner_s=learner_t, learner_iterations=fit.iterations,
             learner_converged=fit.converged, attack_s=attack_t,
             attack_gap=float("nan") if found is None else found.objective - found.lower_bound,
+            attack_rounds=0 if found is None else found.rounds,
         )  # fmt: skip
         whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
         start = time.perf_counter()
@@ -395,6 +397,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
             rel = abs(found.objective - reference) / max(abs(reference), 1e-12)
             check = f"optimum {found.objective:.6f} vs whole program {reference:.6f} (relative difference {rel:.1e})"
             row |= dict(agree=bool(rel <= 1e-5), check=f"{check}, certified gap {row['attack_gap']:.1e}")
+        row["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
         rows.append(row)
     return rows
 
@@ -499,8 +502,8 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
-#: Open-grid sizes N of the scaling bench.
-SCALING_SIZES = [8, 16, 24, 32, 48, 64]
+#: Open-grid sizes N of the scaling bench (N = 100: 10⁴ states, dynamics of 3.2 GB held dense).
+SCALING_SIZES = [8, 16, 24, 32, 48, 64, 100]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
 BENCHES = ("learner", "batch", "start", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
@@ -510,7 +513,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
     parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
-    parser.add_argument("--scaling", action="store_true", help="also time open grids up to N = 64 (and its figure)")
+    parser.add_argument("--scaling", action="store_true", help="also time open grids up to N = 100 (and its figure)")
+    parser.add_argument("--sizes", nargs="+", type=int, default=SCALING_SIZES, help="the open grids' N for --scaling")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
     parser.add_argument("--sweep-dir", type=Path, default=None, help="keep the grids' runs here (default: scratch)")
     parser.add_argument("--only", nargs="+", choices=BENCHES, help="run only these benchmarks")
@@ -538,7 +542,7 @@ def main() -> None:
     if "cli" in only:
         rows += bench_cli(1 if args.quick else 5)
     if (args.scaling or args.quick) and "scaling" in only:
-        rows += bench_scaling([4, 6] if args.quick else SCALING_SIZES)
+        rows += bench_scaling([4, 6] if args.quick else args.sizes)
     if (args.sweep or args.quick) and "sweep" in only:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
             rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset)

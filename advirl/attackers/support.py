@@ -35,7 +35,9 @@ is solved on a support, and the answer is certified by weak duality:
    columns: those whose reduced cost ``Q_t(s,a) − V_t(s)`` under ``c + Fᵀz`` is within
    :data:`NEAR_GREEDY` of the current gap, at the pairs that such actions reach from
    ``p0``. By the reduced-cost identity ``c·x ≥ L(z) + Σ (Q − V)·x`` for every feasible
-   ``x``, a column far above the gap carries little of any optimum.
+   ``x``, a column far above the gap carries little of any optimum. While the gap is
+   large, that share of it would price in most of the polytope; the margin is capped at
+   :data:`NEAR_GREEDY_CAP` of the answer's return.
 
 After :data:`MAX_ROUNDS` uncertified rounds, or where the smoothed dual fails, the
 caller solves the full program instead: the answer is the same to the certificate's
@@ -72,8 +74,12 @@ FEASIBILITY_RTOL = 1e-6
 BALL_MARGIN = 1e-7
 #: Restricted solves before the caller falls back to the full program.
 MAX_ROUNDS = 16
-#: Columns whose reduced cost is within this share of the gap ``c·x − L(z)`` join the support.
-NEAR_GREEDY = 0.02
+#: Columns whose reduced cost is within this share of the gap ``c·x − L(z)`` join the support ...
+NEAR_GREEDY = 0.3
+#: ... or within this share of ``max(1, |c·x|)``, whichever is smaller. Measured against
+#: 0.02 of the gap uncapped, on Four Rooms at ε = 1 and the open grid N = 32 (T = 64,
+#: ε = 5): 4 rounds instead of 7, and 3 instead of 5.
+NEAR_GREEDY_CAP = 1e-4
 #: ``method=auto`` solves on a support from this many variables: below it one conic solve
 #: of the whole program is faster (CliffWorld, 1k variables: 0.02 s against 0.06 s).
 AUTO_MIN_VARS = 5000
@@ -112,7 +118,8 @@ def lagrangian_bound(
     """``L(z)`` of the module docstring, and the columns to price in: the variables the
     minimising policy visits, and its action at every ``(t, s)`` that ``support`` (a
     boolean over variables) already reaches; given the current answer's ``objective``,
-    also the near-greedy columns within ``NEAR_GREEDY·(objective − L(z))``."""
+    also the near-greedy columns within ``min(NEAR_GREEDY·(objective − L(z)),
+    NEAR_GREEDY_CAP·max(1, |objective|))``."""
     state_cost = mdp.reward + mdp.features @ z
     plan = value_iteration(mdp, -state_cost)  # maximising −cost is minimising cost
     dp_min = -float(mdp.initial @ plan.values[0])
@@ -122,7 +129,8 @@ def lagrangian_bound(
     reached[poly.t[support], poly.s[support]] = True
     priced = (poly.from_full(occupancy(mdp, plan.policy)[1]) > 0) | (best & reached[poly.t, poly.s])
     if objective is not None and objective > bound:
-        priced |= poly.from_full(_near_greedy(mdp, plan.values, -state_cost, NEAR_GREEDY * (objective - bound)))
+        within = min(NEAR_GREEDY * (objective - bound), NEAR_GREEDY_CAP * max(1.0, abs(objective)))
+        priced |= poly.from_full(_near_greedy(mdp, plan.values, -state_cost, within))
     return bound, priced
 
 
