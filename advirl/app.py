@@ -155,7 +155,7 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
     pending: tuple[str, RunRecord] | None = None
     try:
         resolved = validate(cfg)
-        uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir)
+        uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir, create=True)
         if parent is None:  # a sweep's callback has checked the server already
             tracking.check_reachable(uri, cfg.tracking.timeout)
         stages, world = _built(cfg, resolved)

@@ -40,7 +40,7 @@ class ParentRun(Callback):
         from mlflow.tracking import MlflowClient
 
         launch_dir = Path(config.hydra.runtime.cwd)
-        uri = tracking.resolve_uri(config.tracking.uri, launch_dir)
+        uri = tracking.resolve_uri(config.tracking.uri, launch_dir, create=True)
         tracking.check_reachable(uri, config.tracking.timeout)
         client = MlflowClient(uri)
         experiment = tracking.experiment_id(client, config.tracking.experiment, uri)

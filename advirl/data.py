@@ -85,7 +85,7 @@ def _successor_cdf(mdp: TabularMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     first position whose sum reaches ``u·total`` carries probability. It costs ``K``
     comparisons a draw instead of ``S``.
     """
-    P = mdp.transitions_sparse
+    P = mdp.transitions
     counts = np.diff(P.indptr)
     rows = np.repeat(np.arange(P.shape[0]), counts)
     position = np.arange(P.nnz) - P.indptr[rows]

@@ -6,7 +6,7 @@ Conventions (shared by the planner, the attacker, the learner and the evaluator)
 * Rewards are state rewards ``r(s) = φ(s)ᵀw*``; a return sums the reward of the state
   acted in, ``G = Σ_{t=0}^{T-1} γ^t r(s_t)``, and feature counts likewise
   ``φ(τ) = Σ_{t=0}^{T-1} γ^t φ(s_t)``.
-* Transitions ``P[s, a, s'] = P(s' | s, a)``; every row sums to one.
+* Transitions ``P(s' | s, a)``, held sparse, row ``s·A + a``; every row sums to one.
 """
 
 from __future__ import annotations
@@ -59,12 +59,63 @@ def _first_bad_index(mask: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.argwhere(mask)[0])
 
 
+def _transitions_csr(transitions: np.ndarray | sp.spmatrix) -> sp.csr_matrix:
+    """Check the dynamics and return them as a canonical CSR ``(S·A, S)`` matrix (sorted,
+    summed duplicates, no stored zeros), whichever form they came in."""
+    if sp.issparse(transitions):
+        P = sp.csr_matrix(transitions, dtype=float, copy=True)
+        if P.shape[1] == 0 or P.shape[0] == 0 or P.shape[0] % P.shape[1]:
+            raise ValueError(f"transitions: a sparse matrix must have shape (S·A, S), row s·A + a; got {P.shape}")
+    else:
+        dense = np.asarray(transitions, dtype=float)
+        if dense.ndim != 3 or dense.shape[0] != dense.shape[2] or dense.shape[0] == 0 or dense.shape[1] == 0:
+            raise ValueError(f"transitions: expected shape (S, A, S), got {dense.shape}")
+        P = sp.csr_matrix(dense.reshape(-1, dense.shape[2]))
+    P.sum_duplicates()
+    P.eliminate_zeros()
+    S = P.shape[1]
+    A = P.shape[0] // S
+
+    def where(k: int) -> tuple[int, int, int]:
+        row = int(np.searchsorted(P.indptr, k, side="right")) - 1
+        return (*divmod(row, A), int(P.indices[k]))
+
+    if not np.all(np.isfinite(P.data)):
+        raise ValueError(f"transitions: non-finite entry at (s, a, s')={where(int(np.argmin(np.isfinite(P.data))))}")
+    if np.any(P.data < 0):
+        raise ValueError(f"transitions: negative probability at (s, a, s')={where(int(np.argmax(P.data < 0)))}")
+    sums = np.asarray(P.sum(axis=1)).ravel()
+    bad = np.abs(sums - 1.0) > PROB_ATOL
+    if bad.any():
+        s, a = divmod(int(np.argmax(bad)), A)
+        raise ValueError(
+            f"transitions: row (s={s}, a={a}) sums to {sums[s * A + a]:.10g}, not 1 (tolerance {PROB_ATOL:g})"
+        )
+    for part in (P.data, P.indices, P.indptr):
+        part.setflags(write=False)
+    return P
+
+
+def summed_over_actions(transitions: sp.csr_matrix) -> sp.csr_matrix:
+    """``Σ_a P(s' | s, a)`` as a sparse ``(S, S)`` matrix, from the ``(S·A, S)`` rows: a
+    state's rows ``s·A .. s·A + A − 1`` are contiguous, so every ``A``-th row pointer
+    starts its row (duplicate columns stand for their sum)."""
+    S = transitions.shape[1]
+    A = transitions.shape[0] // S
+    return sp.csr_matrix(
+        (transitions.data, transitions.indices, np.ascontiguousarray(transitions.indptr[::A])), shape=(S, S)
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A finite-horizon MDP with state features and a linear true reward.
 
     Attributes:
-        transitions: ``(S, A, S)`` array, ``P[s, a, s'] = P(s' | s, a)``.
+        transitions: ``P(s' | s, a)``, held as a sparse CSR ``(S·A, S)`` matrix whose row
+            ``s·A + a`` is ``P(· | s, a)``. It may be given so, or as a dense ``(S, A, S)``
+            array ``P[s, a, s']``; a grid's rows have a few successors each, while a dense
+            array grows as ``S²·A`` (3.2 GB at ``S = 10⁴``).
         initial: ``(S,)`` start distribution ``p0``.
         horizon: ``T >= 1``, the number of actions in an episode.
         features: ``(S, d)`` state features ``φ``.
@@ -78,7 +129,7 @@ class TabularMDP:
             first offending index.
     """
 
-    transitions: np.ndarray
+    transitions: sp.csr_matrix
     initial: np.ndarray
     horizon: int
     features: np.ndarray
@@ -86,7 +137,6 @@ class TabularMDP:
     discount: float = 1.0
     grid: GridInfo | None = None
     name: str = "mdp"
-    _transitions_sparse: sp.csr_matrix = field(init=False, repr=False)
     _transitions_by_action: sp.csr_matrix = field(init=False, repr=False)
     _inflow_by_action: sp.csr_matrix = field(init=False, repr=False)
     _features_t_sparse: sp.csr_matrix = field(init=False, repr=False)
@@ -94,20 +144,9 @@ class TabularMDP:
     _reachable: np.ndarray | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
-        P = np.asarray(self.transitions, dtype=float)
-        if P.ndim != 3 or P.shape[0] != P.shape[2] or P.shape[0] == 0 or P.shape[1] == 0:
-            raise ValueError(f"transitions: expected shape (S, A, S), got {P.shape}")
-        S, A, _ = P.shape
-        if not np.all(np.isfinite(P)):
-            raise ValueError(f"transitions: non-finite entry at (s, a, s')={_first_bad_index(~np.isfinite(P))}")
-        if np.any(P < 0):
-            raise ValueError(f"transitions: negative probability at (s, a, s')={_first_bad_index(P < 0)}")
-        row_err = np.abs(P.sum(axis=2) - 1.0)
-        if np.any(row_err > PROB_ATOL):
-            s, a = _first_bad_index(row_err > PROB_ATOL)
-            raise ValueError(
-                f"transitions: row (s={s}, a={a}) sums to {P[s, a].sum():.10g}, not 1 (tolerance {PROB_ATOL:g})"
-            )
+        P = _transitions_csr(self.transitions)
+        S = P.shape[1]
+        A = P.shape[0] // S
 
         p0 = np.asarray(self.initial, dtype=float)
         if p0.shape != (S,):
@@ -136,14 +175,13 @@ class TabularMDP:
         if self.grid is not None and self.grid.cells.shape != (S, 2):
             raise ValueError(f"grid.cells: expected shape ({S}, 2), got {self.grid.cells.shape}")
 
-        for name, value in [("transitions", P), ("initial", p0), ("features", phi), ("reward_weights", w)]:
+        for name, value in [("initial", p0), ("features", phi), ("reward_weights", w)]:
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "transitions", P)
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "discount", float(self.discount))
-        sparse = sp.csr_matrix(P.reshape(S * A, S))
-        object.__setattr__(self, "_transitions_sparse", sparse)
-        by_action = sp.csr_matrix(P.transpose(1, 0, 2).reshape(A * S, S))
+        by_action = P[np.arange(S * A).reshape(S, A).T.ravel()]  # row a·S + s is P's row s·A + a
         object.__setattr__(self, "_transitions_by_action", by_action)
         object.__setattr__(self, "_inflow_by_action", by_action.T.tocsr())
         object.__setattr__(self, "_features_t_sparse", sp.csr_matrix(phi.T))
@@ -151,11 +189,11 @@ class TabularMDP:
 
     @property
     def n_states(self) -> int:
-        return self.transitions.shape[0]
+        return self.transitions.shape[1]
 
     @property
     def n_actions(self) -> int:
-        return self.transitions.shape[1]
+        return self.transitions.shape[0] // self.transitions.shape[1]
 
     @property
     def n_features(self) -> int:
@@ -166,10 +204,10 @@ class TabularMDP:
         """True state reward ``r(s) = φ(s)ᵀw*``, shape ``(S,)``."""
         return self.features @ self.reward_weights
 
-    @property
-    def transitions_sparse(self) -> sp.csr_matrix:
-        """Transitions as a sparse ``(S·A, S)`` matrix, row ``s·A + a``."""
-        return self._transitions_sparse
+    def dense_transitions(self) -> np.ndarray:
+        """``P[s, a, s']`` as a new dense ``(S, A, S)`` array, for small worlds."""
+        S, A = self.n_states, self.n_actions
+        return self.transitions.toarray().reshape(S, A, S)
 
     @property
     def transitions_by_action(self) -> sp.csr_matrix:
@@ -199,10 +237,8 @@ class TabularMDP:
         from ``p0``? Computed once per MDP."""
         if self._reachable is not None:
             return self._reachable
-        S, A = self.n_states, self.n_actions
-        by_state = sp.csr_matrix((np.ones(S * A), (np.repeat(np.arange(S), A), np.arange(S * A))), shape=(S, S * A))
-        step_back = (by_state @ self.transitions_sparse).T.tocsr()  # (S', S): some action leads s → s'
-        mask = np.zeros((self.horizon, S), dtype=bool)
+        step_back = summed_over_actions(self.transitions).T.tocsr()  # (S', S): some action leads s → s'
+        mask = np.zeros((self.horizon, self.n_states), dtype=bool)
         mask[0] = self.initial > 0
         for t in range(1, self.horizon):
             mask[t] = (step_back @ mask[t - 1].astype(float)) > 0
@@ -219,7 +255,10 @@ class TabularMDP:
         """A content hash of everything that determines results: dynamics, start, horizon,
         discount, features and true reward (not the name or the drawing information)."""
         h = hashlib.sha256()
-        for arr in (self.transitions, self.initial, self.features, self.reward_weights):
+        P = self.transitions  # canonical, so one MDP has one hash whichever form it was given in
+        h.update(f"{P.shape}".encode())
+        arrays = (P.indptr.astype(np.int64), P.indices.astype(np.int64), P.data)
+        for arr in (*arrays, self.initial, self.features, self.reward_weights):
             h.update(f"{arr.shape}".encode())
             h.update(np.ascontiguousarray(arr).tobytes())
         h.update(f"{self.horizon}/{self.discount!r}".encode())

@@ -54,14 +54,15 @@ def quiet_mlflow() -> None:
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
 
 
-def resolve_uri(uri: str, launch_dir: Path) -> str:
-    """Make a relative SQLite path absolute against the launch directory, create its
-    folder, and seed a missing database from :func:`empty_store`."""
+def resolve_uri(uri: str, launch_dir: Path, *, create: bool = False) -> str:
+    """Make a relative SQLite path absolute against the launch directory and create its
+    folder; with ``create`` (a caller about to write runs), seed a missing database from
+    :func:`empty_store`."""
     if uri.startswith(SQLITE):
         path = Path(uri[len(SQLITE) :])
         path = path if path.is_absolute() else launch_dir / path
         path.parent.mkdir(parents=True, exist_ok=True)
-        if not path.exists():
+        if create and not path.exists():
             _seed(path)
         return SQLITE + str(path)
     if "://" not in uri:

@@ -77,7 +77,7 @@ def timed(repeats: int, fn, *args, **kwargs):
 def naive_qclp(mdp: TabularMDP, mu_hat: np.ndarray, epsilon: float) -> float:
     """The straightforward cvxpy build: a constraint per (t, s), every (t, s, a), default Clarabel."""
     T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-    P = mdp.transitions.reshape(S * A, S)
+    P = mdp.dense_transitions().reshape(S * A, S)
     x = cp.Variable((T, S * A), nonneg=True)
     constraints = []
     for s in range(S):
@@ -201,7 +201,7 @@ def bench_tracking(runs: int) -> list[dict]:
         (folder / "figures" / "point.npz").write_bytes(bytes(20000))
         times, seen = {}, {}
         for direct in (True, False):
-            uri = tracking.resolve_uri(f"sqlite:///{tmp}/{direct}.db", Path(tmp))
+            uri = tracking.resolve_uri(f"sqlite:///{tmp}/{direct}.db", Path(tmp), create=True)
             writer = RunWriter(uri)
             writer.direct = direct
             experiment = tracking.experiment_id(writer.client, "bench", uri)

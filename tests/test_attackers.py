@@ -30,7 +30,7 @@ def cliff():
 
 def _flow_residual(mdp, x):
     D = x.sum(axis=2)
-    inflow = np.einsum("tsa,sap->tp", x[:-1], mdp.transitions)
+    inflow = np.einsum("tsa,sap->tp", x[:-1], mdp.dense_transitions())
     return max(np.abs(D[0] - mdp.initial).max(), np.abs(D[1:] - inflow).max())
 
 
@@ -129,7 +129,7 @@ def _causal_entropy(mdp, policy):
     D = np.zeros((mdp.horizon, mdp.n_states))
     D[0] = mdp.initial
     for t in range(mdp.horizon - 1):
-        D[t + 1] = np.einsum("s,sa,sap->p", D[t], policy[t], mdp.transitions)
+        D[t + 1] = np.einsum("s,sa,sap->p", D[t], policy[t], mdp.dense_transitions())
     logs = np.log(np.where(policy > 0, policy, 1.0))
     return float(-np.einsum("ts,tsa,tsa->", D, policy, logs))
 

@@ -69,7 +69,8 @@ def parents_and_children(uri: str, experiment: str):
 def check_sweep(uri: str, experiment: str, points: int) -> None:
     """One FINISHED parent, its `points` FINISHED children, each a distinct point, config.yaml readable."""
     client, parents, children = parents_and_children(uri, experiment)
-    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    errors = {r.data.tags["error"] for r in children if "error" in r.data.tags}
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED", f"points failed with: {sorted(errors)[:3]}"
     parent = parents[0]
     assert parent.data.metrics["n_finished"] == points and parent.data.metrics["n_jobs"] == points
     assert len(children) == points

@@ -63,7 +63,7 @@ def test_samples_follow_the_dynamics_and_are_seeded():
     assert a.states.shape == (200, 11) and a.actions.shape == (200, 10)
     assert np.all(a.states[:, 0] == 0)
     # Every sampled step has positive probability under P.
-    assert np.all(mdp.transitions[a.states[:, :-1], a.actions, a.states[:, 1:]] > 0)
+    assert np.all(mdp.dense_transitions()[a.states[:, :-1], a.actions, a.states[:, 1:]] > 0)
 
 
 @pytest.mark.parametrize("make", [lambda: fourrooms(slip=0.2), lambda: random_mdp(7, discount=0.9)])
@@ -83,7 +83,7 @@ def test_next_states_are_the_draws_of_an_inverse_cdf_over_the_dense_row(make):
     for t in range(mdp.horizon):
         s, a = states[:, t], draw(np.cumsum(pi[t, states[:, t]], axis=1))
         assert np.array_equal(a, traj.actions[:, t])
-        states[:, t + 1] = draw(np.cumsum(mdp.transitions[s, a], axis=1))
+        states[:, t + 1] = draw(np.cumsum(mdp.dense_transitions()[s, a], axis=1))
     np.testing.assert_array_equal(states, traj.states)
 
 

@@ -15,7 +15,7 @@ def _cell(mdp, row, col):
 @pytest.mark.parametrize("make", [cliffworld, fourrooms, open_grid])
 def test_transition_rows_sum_to_one(make):
     mdp = make()
-    np.testing.assert_allclose(mdp.transitions.sum(axis=2), 1.0, atol=1e-12)
+    np.testing.assert_allclose(mdp.dense_transitions().sum(axis=2), 1.0, atol=1e-12)
 
 
 def test_cliffworld_layout_and_rewards():
@@ -32,26 +32,26 @@ def test_cliffworld_layout_and_rewards():
 
 def test_cliffworld_hand_checked_transitions():
     mdp = cliffworld()
-    down_right = mdp.transitions[_cell(mdp, 1, 1), 3]
+    down_right = mdp.dense_transitions()[_cell(mdp, 1, 1), 3]
     assert down_right[_cell(mdp, 2, 2)] == pytest.approx(0.7)
     assert down_right[_cell(mdp, 1, 2)] == pytest.approx(0.3)
     assert down_right.sum() == pytest.approx(1.0)
     # Top row: up-right is clamped to a move right, wind or not.
     for col in range(6):
-        assert mdp.transitions[_cell(mdp, 0, col), 1, _cell(mdp, 0, col + 1)] == pytest.approx(1.0)
+        assert mdp.dense_transitions()[_cell(mdp, 0, col), 1, _cell(mdp, 0, col + 1)] == pytest.approx(1.0)
     # Up-left from (2, 3): (1, 2) without wind, (0, 2) with it.
-    up_left = mdp.transitions[_cell(mdp, 2, 3), 0]
+    up_left = mdp.dense_transitions()[_cell(mdp, 2, 3), 0]
     assert up_left[_cell(mdp, 1, 2)] == pytest.approx(0.7)
     assert up_left[_cell(mdp, 0, 2)] == pytest.approx(0.3)
     # Bottom-right corner: down-right clamps to staying put, and so does the wind's (row+1-1, col+1).
-    assert mdp.transitions[_cell(mdp, 3, 6), 3, _cell(mdp, 3, 6)] == pytest.approx(1.0)
+    assert mdp.dense_transitions()[_cell(mdp, 3, 6), 3, _cell(mdp, 3, 6)] == pytest.approx(1.0)
 
 
 def test_cliffworld_parameters():
     mdp = cliffworld(width=5, height=3, horizon=4, fail_p=0.0, reward_goal=3.0)
     assert mdp.n_states == 15 and mdp.horizon == 4
     assert mdp.reward[4] == 3.0
-    assert mdp.transitions[_cell(mdp, 1, 1), 3, _cell(mdp, 2, 2)] == 1.0
+    assert mdp.dense_transitions()[_cell(mdp, 1, 1), 3, _cell(mdp, 2, 2)] == 1.0
     with pytest.raises(ValueError, match="fail_p"):
         cliffworld(fail_p=1.5)
     with pytest.raises(ValueError, match="width >= 3"):
@@ -75,7 +75,7 @@ def _bfs_distance(layout, start, goal):
 def test_fourrooms_layout_and_shortest_path():
     mdp = fourrooms()
     layout = load_layout("fourrooms")
-    assert mdp.n_states == 260 and mdp.horizon == 50
+    assert mdp.n_states == 260 and mdp.horizon == 50 and mdp.grid.layout == layout
     assert layout[1][1] == "S" and layout[16][14] == "B" and layout[17][17] == "G"
     steps = _bfs_distance(layout, (1, 1), (17, 17))
     assert steps == 32
@@ -87,16 +87,16 @@ def test_fourrooms_layout_and_shortest_path():
 def test_fourrooms_goal_is_absorbing_and_walls_block():
     mdp = fourrooms()
     goal = _cell(mdp, 17, 17)
-    np.testing.assert_array_equal(mdp.transitions[goal, :, goal], 1.0)
+    np.testing.assert_array_equal(mdp.dense_transitions()[goal, :, goal], 1.0)
     start = _cell(mdp, 1, 1)
-    assert mdp.transitions[start, 0, start] == 1.0  # up into the wall
-    assert mdp.transitions[start, 1, _cell(mdp, 1, 2)] == 1.0
+    assert mdp.dense_transitions()[start, 0, start] == 1.0  # up into the wall
+    assert mdp.dense_transitions()[start, 1, _cell(mdp, 1, 2)] == 1.0
 
 
 def test_slip_spreads_probability():
     mdp = fourrooms(slip=0.2)
     centre = _cell(mdp, 3, 3)
-    row = mdp.transitions[centre, 1]
+    row = mdp.dense_transitions()[centre, 1]
     assert row[_cell(mdp, 3, 4)] == pytest.approx(0.8 + 0.05)
     assert row[_cell(mdp, 2, 3)] == pytest.approx(0.05)
 
@@ -133,17 +133,17 @@ def test_open_grid_reaches_every_cell_and_its_optimum_is_the_shortest_path(size)
     rows = layout.splitlines()
     assert mdp.n_states == size * size and mdp.horizon == 3 * size and mdp.name == f"open_grid{size}"
     assert rows[1][1] == "S" and rows[size][size] == "G" and rows[1 + size // 2][1 + size // 2] == "B"
-    np.testing.assert_allclose(mdp.transitions.sum(axis=2), 1.0)
+    np.testing.assert_allclose(mdp.dense_transitions().sum(axis=2), 1.0)
     # Every cell is reachable from the start within the horizon.
     D = np.zeros(mdp.n_states)
     D[_cell(mdp, 1, 1)] = 1.0
     seen = D > 0
-    step = mdp.transitions.sum(axis=1) > 0
+    step = mdp.dense_transitions().sum(axis=1) > 0
     for _ in range(mdp.horizon):
         seen |= (seen.astype(float) @ step) > 0
     assert seen.all()
     goal = _cell(mdp, size, size)
-    np.testing.assert_array_equal(mdp.transitions[goal, :, goal], 1.0)
+    np.testing.assert_array_equal(mdp.dense_transitions()[goal, :, goal], 1.0)
     # The optimum: -1 on each of the BFS distance's cells before G, then +1 a step at G
     # (a shortest path goes round the hazard).
     steps = _bfs_distance(rows, (1, 1), (size, size))

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from advirl.mdp import TabularMDP
 
@@ -18,7 +19,7 @@ def _valid():
 def test_valid_mdp_builds_and_exposes_sparse_rows():
     mdp = TabularMDP(**_valid())
     assert mdp.n_states == 3 and mdp.n_actions == 2 and mdp.n_features == 3
-    np.testing.assert_allclose(mdp.transitions_sparse.toarray().sum(axis=1), 1.0)
+    np.testing.assert_allclose(mdp.transitions.toarray().sum(axis=1), 1.0)
     np.testing.assert_allclose(mdp.reward, [1.0, 0, -1])
 
 
@@ -43,12 +44,49 @@ def test_bad_fields_raise_naming_the_field(field, value, message):
         TabularMDP(**kwargs)
 
 
-def test_negative_probability_names_its_index():
+def _as_rows(P: np.ndarray) -> sp.csr_matrix:
+    return sp.csr_matrix(P.reshape(-1, P.shape[2]))
+
+
+@pytest.mark.parametrize("form", [np.asarray, _as_rows])
+def test_negative_probability_names_its_index(form):
     kwargs = _valid()
     P = kwargs["transitions"].copy()
     P[1, 1] = [1.2, -0.2, 0.0]
     with pytest.raises(ValueError, match=r"negative probability at \(s, a, s'\)=\(1, 1, 1\)"):
-        TabularMDP(**kwargs | {"transitions": P})
+        TabularMDP(**kwargs | {"transitions": form(P)})
+
+
+@pytest.mark.parametrize("form", [np.asarray, _as_rows])
+def test_non_finite_probability_names_its_index(form):
+    kwargs = _valid()
+    P = kwargs["transitions"].copy()
+    P[2, 1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"non-finite entry at \(s, a, s'\)=\(2, 1, 2\)"):
+        TabularMDP(**kwargs | {"transitions": form(P)})
+
+
+def test_sparse_rows_must_stack_whole_states():
+    with pytest.raises(ValueError, match=r"shape \(S·A, S\), row s·A \+ a; got \(5, 3\)"):
+        TabularMDP(**_valid() | {"transitions": sp.csr_matrix(np.full((5, 3), 1 / 3))})
+
+
+def test_dense_and_sparse_dynamics_give_one_mdp(small_mdp):
+    P = small_mdp.dense_transitions()
+    np.testing.assert_allclose(P.sum(axis=2), 1.0)
+    # Duplicates (summed) and stored zeros (dropped) in the sparse form change nothing.
+    rows = sp.coo_matrix(P.reshape(-1, P.shape[2]))
+    half = rows.data / 2
+    messy = sp.coo_matrix(
+        (np.concatenate([half, half, [0.0]]), (np.r_[rows.row, rows.row, 0], np.r_[rows.col, rows.col, 0])),
+        shape=rows.shape,
+    )
+    fields = dict(initial=small_mdp.initial, horizon=small_mdp.horizon, features=small_mdp.features,
+                  reward_weights=small_mdp.reward_weights, discount=small_mdp.discount)  # fmt: skip
+    for transitions in (P, messy):  # halving is exact, so the halves add up to P exactly
+        other = TabularMDP(transitions, **fields)
+        assert (other.transitions != small_mdp.transitions).nnz == 0
+        assert other.fingerprint() == small_mdp.fingerprint()
 
 
 def test_row_not_summing_to_one_names_its_index():
@@ -64,4 +102,4 @@ def test_row_not_summing_to_one_names_its_index():
 def test_fields_are_read_only():
     mdp = TabularMDP(**_valid())
     with pytest.raises(ValueError):
-        mdp.transitions[0, 0, 0] = 1.0
+        mdp.transitions.data[0] = 1.0

@@ -70,7 +70,7 @@ def test_soft_value_iteration_matches_a_dense_logsumexp_recursion(small_mdp, alp
     # The recursion of the docstring, written independently on the dense (S, A, S) tensor.
     V = np.zeros(mdp.n_states)
     for t in range(mdp.horizon - 1, -1, -1):
-        Q = mdp.reward[:, None] + mdp.discount * np.einsum("sap,p->sa", mdp.transitions, V)
+        Q = mdp.reward[:, None] + mdp.discount * np.einsum("sap,p->sa", mdp.dense_transitions(), V)
         V = alpha * logsumexp(Q / alpha, axis=1)
         np.testing.assert_allclose(soft.values[t], V, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(soft.policy[t], np.exp((Q - V[:, None]) / alpha), rtol=1e-10, atol=1e-14)
@@ -86,7 +86,7 @@ def test_occupancy_conserves_flow(make):
     np.testing.assert_allclose(x.sum(axis=2), D)
     np.testing.assert_allclose(D[0], mdp.initial)
     # Bellman flow, written with the dense tensor rather than the sparse matrix.
-    np.testing.assert_allclose(D[1:], np.einsum("tsa,sap->tp", x[:-1], mdp.transitions), atol=1e-12)
+    np.testing.assert_allclose(D[1:], np.einsum("tsa,sap->tp", x[:-1], mdp.dense_transitions()), atol=1e-12)
 
 
 def _enumerate_trajectories(mdp, policy):
@@ -94,7 +94,7 @@ def _enumerate_trajectories(mdp, policy):
     paths = [(p, (s,)) for s, p in enumerate(mdp.initial) if p > 0]
     for t in range(mdp.horizon):
         paths = [
-            (p * policy[t, states[-1], a] * mdp.transitions[states[-1], a, s2], (*states, s2))
+            (p * policy[t, states[-1], a] * mdp.dense_transitions()[states[-1], a, s2], (*states, s2))
             for p, states in paths
             for a in range(mdp.n_actions)
             for s2 in range(mdp.n_states)

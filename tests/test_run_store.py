@@ -133,17 +133,22 @@ def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
 
 
 def _schema(path):
+    """Tables with their columns, indexes and the schema version. Not the CREATE text:
+    MLflow's migrations write a table's constraints in an order that varies from run to run."""
     with contextlib.closing(sqlite3.connect(path)) as db:
-        tables = db.execute("SELECT name, sql FROM sqlite_master ORDER BY name").fetchall()
-        return tables, db.execute("SELECT version_num FROM alembic_version").fetchall()
+        names = [n for (n,) in db.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")]
+        columns = {n: db.execute(f'PRAGMA table_info("{n}")').fetchall() for n in names}
+        indexes = db.execute("SELECT name, tbl_name FROM sqlite_master WHERE type = 'index' ORDER BY name").fetchall()
+        return columns, indexes, db.execute("SELECT version_num FROM alembic_version").fetchall()
 
 
 def test_a_seeded_store_is_the_one_mlflow_creates(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MLflow names the Default experiment's artifacts from the cwd
     own = tmp_path / "own.db"
     MlflowClient(f"sqlite:///{own}").search_experiments()
-    seeded = Path(tracking.resolve_uri("sqlite:///seeded.db", tmp_path)[len(tracking.SQLITE) :])
+    seeded = Path(tracking.resolve_uri("sqlite:///seeded.db", tmp_path, create=True)[len(tracking.SQLITE) :])
     assert seeded.exists() and _schema(seeded) == _schema(own)
+    assert not Path(tracking.resolve_uri("sqlite:///read.db", tmp_path)[len(tracking.SQLITE) :]).exists()
     experiments = [
         [(e.experiment_id, e.name, e.artifact_location) for e in MlflowClient(f"sqlite:///{db}").search_experiments()]
         for db in (own, seeded)
@@ -152,7 +157,7 @@ def test_a_seeded_store_is_the_one_mlflow_creates(tmp_path, monkeypatch):
 
 
 def test_seeding_never_replaces_a_store(tmp_path):
-    uri = tracking.resolve_uri("sqlite:///m.db", tmp_path)
+    uri = tracking.resolve_uri("sqlite:///m.db", tmp_path, create=True)
     client = MlflowClient(uri)
     experiment = tracking.experiment_id(client, "kept", uri)
     tracking._seed(tmp_path / "m.db")

@@ -55,7 +55,7 @@ class FlowPolytope:
         # Outflow: +x_t(s, a) in the row of (t, s).
         out = sp.csr_matrix((np.ones(n), (own_row, np.arange(n))), shape=(m, n))
         # Inflow: -P(s'|s, a) x_t(s, a) in the row of (t+1, s'), for t < T-1.
-        succ = mdp.transitions_sparse[self.s * A + self.a].tocoo()  # (n, S)
+        succ = mdp.transitions[self.s * A + self.a].tocoo()  # (n, S)
         var, nxt, prob = succ.row, succ.col, succ.data
         keep = self.t[var] < T - 1
         var, nxt, prob = var[keep], nxt[keep], prob[keep]

@@ -15,9 +15,10 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
-from advirl.mdp import CELL_KINDS, GridInfo, TabularMDP
+from advirl.mdp import CELL_KINDS, GridInfo, TabularMDP, summed_over_actions
 
 
 def parse_layout(layout: str | Sequence[str]) -> tuple[str, ...]:
@@ -137,22 +138,25 @@ def grid_mdp(
     target[..., 1] = target[..., 1].clip(0, kinds.shape[1] - 1)
     nxt = ids[target[..., 0], target[..., 1]]
     nxt = np.where(nxt < 0, np.arange(S)[:, None, None], nxt)  # into a wall: stay put
-    P = np.zeros((S, A, S))
-    s_idx, a_idx, _ = np.indices(nxt.shape)
-    np.add.at(P, (s_idx, a_idx, nxt), np.broadcast_to(probs, nxt.shape))
     absorbing_states = np.isin(cell_kind, list(absorbing))
-    P[absorbing_states] = 0.0
-    P[absorbing_states, :, np.flatnonzero(absorbing_states)] = 1.0
+    nxt[absorbing_states] = np.flatnonzero(absorbing_states)[:, None, None]
+    stay = np.eye(1, K)[0]  # an absorbing state's every action stays, with probability exactly 1
+    weight = np.where(absorbing_states[:, None, None], stay, probs[None])
+    source = np.broadcast_to(np.arange(S * A).reshape(S, A, 1), nxt.shape)
+    # Row s·A + a of P(s' | s, a); outcomes that land in one cell add up.
+    P = sp.csr_matrix((weight.ravel(), (source.ravel(), nxt.ravel())), shape=(S * A, S))
 
     start = int(np.flatnonzero(cell_kind == "S")[0])
-    reachable = breadth_first_order(P.sum(axis=1) > 0, start, directed=True, return_predecessors=False)
+    reachable = breadth_first_order(summed_over_actions(P), start, directed=True, return_predecessors=False)
     if not np.isin(np.flatnonzero(cell_kind == "G"), reachable).any():
         raise ValueError("layout: no goal cell 'G' can be reached from the start 'S'")
 
     reward = np.array([rewards[k] for k in cell_kind], dtype=float)
+    initial = np.zeros(S)
+    initial[start] = 1.0
     return TabularMDP(
         transitions=P,
-        initial=np.eye(S)[start],
+        initial=initial,
         horizon=horizon,
         features=np.eye(S),
         reward_weights=reward,
