@@ -458,8 +458,9 @@ def write_figures(point: PointResult, folder: Path, full: bool) -> None:
     arrays = PointArrays.of(point)
     (folder / "figures").mkdir()
     arrays.save(folder / "figures" / "point.npz")
-    # Pillow directly: matplotlib's imsave of the same RGB array takes 6.5 ms, this 1.6 ms.
-    Image.fromarray(compact_image(arrays)).save(folder / "figures" / "compact.png")
+    # Pillow directly: matplotlib's imsave of the same RGB array takes 6.5 ms. At zlib level 1
+    # this takes 1.2 ms for Four Rooms' 3 kB; Pillow's default, level 6, 1.8 ms for 2 kB.
+    Image.fromarray(compact_image(arrays)).save(folder / "figures" / "compact.png", compress_level=1)
     if full:
         import matplotlib.pyplot as plt
 
