@@ -382,8 +382,9 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
         )  # fmt: skip
         whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
         start = time.perf_counter()
+        tried = not out_of_time
         try:
-            reference = None if out_of_time else whole.attack(mdp, mu, epsilon).objective
+            reference = whole.attack(mdp, mu, epsilon).objective if tried else None
         except SolverError:
             reference = None
         out_of_time = reference is None  # a larger world would not finish either
@@ -391,8 +392,11 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
         if found is None:
             row |= dict(agree=False, check=f"no certificate within the support method's rounds ({attack_t:.1f} s)")
         elif reference is None:
-            row |= dict(agree=True, check=f"certified gap {row['attack_gap']:.1e}; Clarabel on the whole program "
-                        f"did not finish in {WHOLE_PROGRAM_LIMIT_S:g} s")  # fmt: skip
+            why = (
+                f"did not finish in {WHOLE_PROGRAM_LIMIT_S:g} s" if tried else "not run (a smaller one did not finish)"
+            )
+            check = f"certified gap {row['attack_gap']:.1e}; Clarabel on the whole program {why}"
+            row |= dict(agree=True, check=check)
         else:
             rel = abs(found.objective - reference) / max(abs(reference), 1e-12)
             check = f"optimum {found.objective:.6f} vs whole program {reference:.6f} (relative difference {rel:.1e})"
