@@ -506,8 +506,9 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
-#: Open-grid sizes N of the scaling bench (N = 100: 10⁴ states, dynamics of 3.2 GB held dense).
-SCALING_SIZES = [8, 16, 24, 32, 48, 64, 100]
+#: Open-grid sizes N of the scaling bench. ``--sizes 100`` (10⁴ states, 4M variables) builds
+#: and fits in minutes, but its attack ran for over an hour without finishing.
+SCALING_SIZES = [8, 16, 24, 32, 48, 64]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
 BENCHES = ("learner", "batch", "start", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
@@ -517,7 +518,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="small cases, one repeat")
     parser.add_argument("--sweep", action="store_true", help="also run the thesis grids end to end")
-    parser.add_argument("--scaling", action="store_true", help="also time open grids up to N = 100 (and its figure)")
+    parser.add_argument("--scaling", action="store_true", help="also time open grids up to N = 64 (and its figure)")
     parser.add_argument("--sizes", nargs="+", type=int, default=SCALING_SIZES, help="the open grids' N for --scaling")
     parser.add_argument("--out", type=Path, default=None, help="JSON path (default docs/bench/<full|quick>.json)")
     parser.add_argument("--sweep-dir", type=Path, default=None, help="keep the grids' runs here (default: scratch)")
