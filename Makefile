@@ -1,6 +1,6 @@
 # `make run` and `make test` each bootstrap .venv with $(PYTHON) when it is missing.
 PYTHON ?= python3
-# The extras `make test` installs; .ci/run adds `cluster` for the cluster tests.
+# The extras `make test` installs; .ci/run adds `cluster` for the cluster tests and `scale` (MKL's Pardiso).
 EXTRAS ?= test,detect
 comma := ,
 VENV := .venv

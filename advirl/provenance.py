@@ -24,7 +24,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 SOURCE_DIRS = (PACKAGE_DIR, PACKAGE_DIR.parent / "hydra_plugins")
 SOURCE_SUFFIXES = (".py", ".txt")
 #: Libraries whose versions can change a point's numbers.
-NUMERICAL_LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel")
+NUMERICAL_LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel", "mkl")  # mkl: Clarabel's Pardiso (attackers/kkt.py)
 
 
 def _version(distribution: str) -> str:

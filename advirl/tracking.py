@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from advirl.cache import user_cache
 from advirl.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -80,7 +81,7 @@ def empty_store() -> Path:
     new database takes MLflow ~1.6 s, copying this one milliseconds."""
     from importlib.metadata import version
 
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "advirl"
+    cache = user_cache()
     template = cache / f"mlflow-{version('mlflow')}-empty.db"
     if not template.exists():
         from mlflow.tracking import MlflowClient

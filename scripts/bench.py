@@ -42,12 +42,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from importlib import metadata
 from pathlib import Path
 
 import cvxpy as cp
 import numpy as np
 
 from advirl.attackers import QCLPAttacker, RandomAttacker
+from advirl.attackers.kkt import PARDISO_MIN_VARS, pardiso_available
 from advirl.attackers.support import MAX_ROUNDS
 from advirl.data import mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld, fourrooms, open_grid
@@ -371,7 +373,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
         learner_t, fit = timed(1, MaxEntIRL().fit, mdp.without_reward(), mu)
         poly = polytope(mdp)
         start = time.perf_counter()
-        found = solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {"direct_solve_method": "qdldl"})
+        found = solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {})
         attack_t = time.perf_counter() - start
         row = dict(
             bench="scaling", world=mdp.name, size=size, T_S_A=mdp.horizon * mdp.n_states * mdp.n_actions,
@@ -560,6 +562,10 @@ def main() -> None:
         platform=platform.platform(),
         cvxpy=cp.__version__,
         numpy=np.__version__,
+        clarabel=metadata.version("clarabel"),
+        kkt=f"Pardiso (mkl {metadata.version('mkl')}) from {PARDISO_MIN_VARS} variables, else QDLDL"
+        if pardiso_available()
+        else "QDLDL",
     )
     out.write_text(json.dumps(dict(machine=machine, quick=args.quick, rows=rows), indent=2))
     scaling = [r for r in rows if r["bench"] == "scaling"]

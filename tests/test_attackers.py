@@ -420,7 +420,7 @@ def test_support_method_matches_the_whole_conic_program_and_is_exactly_feasible(
     _, mu = _expert_data(mdp)
     whole = QCLPAttacker(method="conic", solver_options=TIGHT).attack(mdp, mu, epsilon)
     poly = FlowPolytope(mdp)
-    found = support.solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {"direct_solve_method": "qdldl"})
+    found = support.solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {})
     assert found is not None  # certified, not the fallback
     # bound <= optimum <= the answer's return; the tight conic reference is the optimum to ~1e-9.
     slack = 1e-8 * max(1.0, abs(whole.objective))

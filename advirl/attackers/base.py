@@ -15,6 +15,7 @@ if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its i
 
 from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.attackers.kkt import clarabel_options
 from advirl.data import Trajectories, sample_trajectories
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
@@ -223,7 +224,8 @@ class OccupancyAttacker(Attacker):
         norm: ``p`` of the stealth constraint (1, 2 or ``"inf"``).
         solver: a cvxpy solver name; Clarabel by default.
         solver_options: keyword options passed to the solver (for Clarabel, these are
-            its settings; ``direct_solve_method`` defaults to ``"qdldl"``).
+            its settings; ``direct_solve_method`` is chosen by the program's size unless
+            given, :mod:`advirl.attackers.kkt`).
     """
 
     #: L-BFGS gradient tolerance of the entropy dual (attackers that have one).
@@ -235,11 +237,7 @@ class OccupancyAttacker(Attacker):
         self.norm = parse_norm(norm)
         self.solver = str(solver).upper()
         check_solver(self.solver)
-        # Clarabel's default KKT solver (faer) runs two threads; single-threaded QDLDL is
-        # faster here (2.6 s against 4.6 s on Four Rooms) and leaves the second core to
-        # the other joblib worker.
-        defaults = {"direct_solve_method": "qdldl"} if self.solver == "CLARABEL" else {}
-        self.solver_options = defaults | dict(solver_options or {})
+        self.solver_options = dict(solver_options or {})
 
     @abstractmethod
     def _objective(
@@ -272,9 +270,10 @@ class OccupancyAttacker(Attacker):
     def _solve(self, problem: cp.Problem) -> tuple[str, float]:
         import cvxpy as cp
 
+        options = clarabel_options(self.solver, self.solver_options, problem.size_metrics.num_scalar_variables)
         start = time.perf_counter()
         try:
-            problem.solve(solver=self.solver, **self.solver_options)
+            problem.solve(solver=self.solver, **options)
         except cp.SolverError as err:
             raise SolverError(f"solver {self.solver} failed: {err}; try another `attacker.solver`") from err
         return problem.status, time.perf_counter() - start

@@ -53,6 +53,7 @@ import numpy as np
 
 from advirl.attackers.dual import DualNotConverged, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.attackers.kkt import clarabel_options
 from advirl.mdp import TabularMDP
 from advirl.planning import occupancy, value_iteration
 
@@ -215,7 +216,7 @@ def _restricted(
         [flow[rows] @ x == poly.b[rows], link, cp.norm(deviation, 2) <= epsilon * (1 - BALL_MARGIN) + slack],
     )
     try:
-        problem.solve(solver=solver, **solver_options)
+        problem.solve(solver=solver, **clarabel_options(solver, solver_options, len(columns)))
     except cp.SolverError:
         return None
     if problem.status != cp.OPTIMAL or x.value is None:
