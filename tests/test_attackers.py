@@ -379,6 +379,27 @@ def test_near_greedy_columns_run_from_the_greedy_path_to_every_reachable_column(
     assert np.all(poly.from_full(everything)) and everything.sum() == poly.n_vars
 
 
+def test_near_greedy_pricing_at_most_doubles_the_support(monkeypatch):
+    # A margin of 1 prices ~600 columns in around a support of 50 (a greedy path); the cut
+    # keeps the new near-greedy columns to at most the support's own count.
+    from advirl.attackers import support
+
+    mdp = fourrooms()
+    _, mu = _expert_data(mdp)
+    poly = FlowPolytope(mdp)
+    z = np.random.default_rng(2).normal(scale=0.1, size=mdp.n_features)  # no ties between actions
+    path = poly.from_full(occupancy(mdp, value_iteration(mdp, -(mdp.reward + mdp.features @ z)).policy)[1]) > 0
+    _, base = support.lagrangian_bound(mdp, poly, mu, 1.0, z, path)  # without the near-greedy columns
+    objective = 1e4  # margin min(0.3 gap, 1e-4 |objective|) = 1
+    _, capped = support.lagrangian_bound(mdp, poly, mu, 1.0, z, path, objective)
+    monkeypatch.setattr(support, "MAX_GROWTH", np.inf)
+    _, uncapped = support.lagrangian_bound(mdp, poly, mu, 1.0, z, path, objective)
+    new = lambda priced: int((priced & ~path).sum())  # noqa: E731
+    assert new(uncapped) > 2 * path.sum()  # the cut had work to do
+    assert new(base) <= new(capped) <= new(base) + path.sum()
+    assert np.all(capped <= uncapped) and np.all(base <= capped)
+
+
 def test_support_method_certifies_four_rooms_at_the_smallest_thesis_budget():
     # epsilon = 1 fell back to the whole program (~12 s) before the near-greedy pricing.
     from advirl.attackers import support

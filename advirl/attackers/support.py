@@ -37,7 +37,8 @@ is solved on a support, and the answer is certified by weak duality:
    ``p0``. By the reduced-cost identity ``c·x ≥ L(z) + Σ (Q − V)·x`` for every feasible
    ``x``, a column far above the gap carries little of any optimum. While the gap is
    large, that share of it would price in most of the polytope; the margin is capped at
-   :data:`NEAR_GREEDY_CAP` of the answer's return.
+   :data:`NEAR_GREEDY_CAP` of the answer's return, and shrunk until a round at most
+   doubles the support.
 
 After :data:`MAX_ROUNDS` uncertified rounds, or where the smoothed dual fails, the
 caller solves the full program instead: the answer is the same to the certificate's
@@ -81,6 +82,11 @@ NEAR_GREEDY = 0.3
 #: 0.02 of the gap uncapped, on Four Rooms at ε = 1 and the open grid N = 32 (T = 64,
 #: ε = 5): 4 rounds instead of 7, and 3 instead of 5.
 NEAR_GREEDY_CAP = 1e-4
+#: ... and cut by 4 at a time (down to :data:`CERTIFIED_RTOL`) until it adds at most this many
+#: columns per column of the support: a degenerate optimum can put most of the polytope
+#: within the margin (the open grid at N = 100, T = 200: 2.0M new columns on a support of
+#: 0.3M, in its third round).
+MAX_GROWTH = 1.0
 #: ``method=auto`` solves on a support from this many variables: below it one conic solve
 #: of the whole program is faster (CliffWorld, 1k variables: 0.02 s against 0.06 s).
 AUTO_MIN_VARS = 5000
@@ -120,7 +126,8 @@ def lagrangian_bound(
     minimising policy visits, and its action at every ``(t, s)`` that ``support`` (a
     boolean over variables) already reaches; given the current answer's ``objective``,
     also the near-greedy columns within ``min(NEAR_GREEDY·(objective − L(z)),
-    NEAR_GREEDY_CAP·max(1, |objective|))``."""
+    NEAR_GREEDY_CAP·max(1, |objective|))``, that margin divided by 4 until they number
+    at most :data:`MAX_GROWTH` times ``support``'s columns."""
     state_cost = mdp.reward + mdp.features @ z
     plan = value_iteration(mdp, -state_cost)  # maximising −cost is minimising cost
     dp_min = -float(mdp.initial @ plan.values[0])
@@ -130,8 +137,13 @@ def lagrangian_bound(
     reached[poly.t[support], poly.s[support]] = True
     priced = (poly.from_full(occupancy(mdp, plan.policy)[1]) > 0) | (best & reached[poly.t, poly.s])
     if objective is not None and objective > bound:
-        within = min(NEAR_GREEDY * (objective - bound), NEAR_GREEDY_CAP * max(1.0, abs(objective)))
-        priced |= poly.from_full(_near_greedy(mdp, plan.values, -state_cost, within))
+        scale = max(1.0, abs(objective))
+        within = min(NEAR_GREEDY * (objective - bound), NEAR_GREEDY_CAP * scale)
+        near = poly.from_full(_near_greedy(mdp, plan.values, -state_cost, within))
+        while (near & ~support).sum() > MAX_GROWTH * support.sum() and within > CERTIFIED_RTOL * scale:
+            within /= 4
+            near = poly.from_full(_near_greedy(mdp, plan.values, -state_cost, within))
+        priced |= near
     return bound, priced
 
 
