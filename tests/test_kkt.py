@@ -2,6 +2,9 @@
 
 import ctypes
 import os
+import pickle
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +50,33 @@ def test_without_mkl_every_program_uses_qdldl(monkeypatch, tmp_path, fresh_looku
     monkeypatch.setattr(kkt.sys, "prefix", str(tmp_path))  # an environment whose lib/ has no libmkl_rt
     assert not kkt.pardiso_available()
     assert kkt.direct_solve_method(10**9) == "qdldl"
+
+
+def test_asking_for_pardiso_where_it_does_not_load_names_the_fix(monkeypatch, tmp_path, fresh_lookup):
+    monkeypatch.setattr(kkt.sys, "prefix", str(tmp_path))
+    with pytest.raises(ValueError, match=r"direct_solve_method=mkl: .* install the `scale` extra"):
+        QCLPAttacker(solver_options={"direct_solve_method": "mkl"})
+    QCLPAttacker(solver="SCS", solver_options={"direct_solve_method": "mkl"})  # not Clarabel's setting there
+
+
+def test_a_fresh_process_asked_for_pardiso_sets_it_up_itself(pardiso):
+    # As a sweep's worker does: the attacker comes unpickled, so only its solve can set MKL up.
+    script = """
+import pickle, sys
+import numpy as np
+from advirl.attackers import QCLPAttacker
+from advirl.envs import open_grid
+attacker = pickle.loads(sys.stdin.buffer.read())
+mdp = open_grid(6, horizon=12)
+print(attacker.attack(mdp, np.full(mdp.n_features, 0.3), 3.0).objective)
+"""
+    attacker = QCLPAttacker(method="conic", solver_options={"direct_solve_method": "mkl"})
+    env = {k: v for k, v in os.environ.items() if k != "MKL_PARDISO_PATH"}  # as this process had it before
+    done = subprocess.run(
+        [sys.executable, "-c", script], input=pickle.dumps(attacker), capture_output=True, check=True, env=env
+    )
+    reference = QCLPAttacker(method="conic").attack(open_grid(6, horizon=12), np.full(36, 0.3), 3.0).objective
+    assert float(done.stdout) == pytest.approx(reference, rel=1e-7)
 
 
 def test_pardiso_factorises_on_one_thread(pardiso):

@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its i
 
 from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
-from advirl.attackers.kkt import clarabel_options
+from advirl.attackers.kkt import check_options, clarabel_options
 from advirl.data import Trajectories, sample_trajectories
 from advirl.errors import InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
@@ -238,6 +238,7 @@ class OccupancyAttacker(Attacker):
         self.solver = str(solver).upper()
         check_solver(self.solver)
         self.solver_options = dict(solver_options or {})
+        check_options(self.solver, self.solver_options)
 
     @abstractmethod
     def _objective(

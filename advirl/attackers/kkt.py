@@ -42,10 +42,26 @@ def direct_solve_method(n_vars: int) -> str:
 
 
 def clarabel_options(solver: str, options: dict[str, Any], n_vars: int) -> dict[str, Any]:
-    """``options`` with Clarabel's KKT solver chosen for ``n_vars`` variables, unless set there."""
-    if solver != "CLARABEL" or "direct_solve_method" in options:
+    """``options`` with Clarabel's KKT solver chosen for ``n_vars`` variables, unless set there.
+
+    Raises:
+        ValueError: ``direct_solve_method="mkl"`` asked for where Pardiso does not load.
+    """
+    if solver != "CLARABEL":
         return options
-    return {"direct_solve_method": direct_solve_method(n_vars), **options}
+    if "direct_solve_method" not in options:
+        return {"direct_solve_method": direct_solve_method(n_vars), **options}
+    check_options(solver, options)  # in this process too: Clarabel finds MKL only once it is set up
+    return options
+
+
+def check_options(solver: str, options: dict[str, Any]) -> None:
+    """Raise ``ValueError`` if ``options`` ask Clarabel for Pardiso and it does not load here."""
+    if solver == "CLARABEL" and options.get("direct_solve_method") == "mkl" and not pardiso_available():
+        raise ValueError(
+            "attacker.solver_options.direct_solve_method=mkl: MKL's Pardiso does not load here; "
+            "install the `scale` extra (pip install -e '.[scale]', x86-64 Linux) or leave the option unset"
+        )
 
 
 @functools.cache
