@@ -33,6 +33,7 @@ prints the check; the exit status is non-zero if any check fails.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -353,6 +354,20 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
     return [row]
 
 
+def new_peak_rss() -> None:
+    """Start this process's peak resident memory afresh (Linux: writing 5 to clear_refs resets VmHWM)."""
+    with contextlib.suppress(OSError):
+        Path("/proc/self/clear_refs").write_text("5")
+
+
+def peak_rss_gb() -> float:
+    """This process's peak resident memory since :func:`new_peak_rss` (Linux), else since it started."""
+    with contextlib.suppress(OSError, StopIteration):
+        status = Path("/proc/self/status").read_text().splitlines()
+        return int(next(line for line in status if line.startswith("VmHWM:")).split()[1]) / 2**20  # kB
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
+
+
 #: Seconds Clarabel may spend on the whole program in the scaling bench.
 WHOLE_PROGRAM_LIMIT_S = 60.0
 
@@ -367,6 +382,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
     rows = []
     out_of_time = False
     for size in sizes:
+        new_peak_rss()
         mdp = open_grid(size, horizon=2 * size)
         mu = expert_features(mdp)
         vi_t, _ = timed(3, soft_value_iteration, mdp)
@@ -382,6 +398,8 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
             attack_gap=float("nan") if found is None else found.objective - found.lower_bound,
             attack_rounds=0 if found is None else found.rounds,
         )  # fmt: skip
+        row["peak_rss_gb"] = peak_rss_gb()  # the world, the learner and the attack
+        new_peak_rss()
         whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
         start = time.perf_counter()
         tried = not out_of_time
@@ -403,7 +421,7 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
             rel = abs(found.objective - reference) / max(abs(reference), 1e-12)
             check = f"optimum {found.objective:.6f} vs whole program {reference:.6f} (relative difference {rel:.1e})"
             row |= dict(agree=bool(rel <= 1e-5), check=f"{check}, certified gap {row['attack_gap']:.1e}")
-        row["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # Linux: KiB
+        row["reference_peak_rss_gb"] = peak_rss_gb() if tried else float("nan")
         rows.append(row)
     return rows
 
