@@ -454,6 +454,22 @@ def test_support_method_matches_the_whole_conic_program_and_is_exactly_feasible(
     assert _flow_residual(mdp, res.occupancy) <= 1e-9
 
 
+def test_support_method_certifies_an_open_grid_beyond_the_reach_of_these_tests_references():
+    # N = 24, T = 48: 58k variables, 2 rounds; the whole program takes ~9 s, so its bound is the check.
+    from advirl.attackers import support
+    from advirl.envs import open_grid
+
+    mdp = open_grid(24, horizon=48)
+    _, mu = _expert_data(mdp)
+    poly = FlowPolytope(mdp)
+    found = support.solve_on_support(mdp, poly, mu, 5.0, "CLARABEL", {})
+    assert found is not None and found.rounds >= 2  # priced columns in at least once
+    assert found.lower_bound <= found.objective <= found.lower_bound + support.CERTIFIED_RTOL * abs(found.objective)
+    assert found.objective == pytest.approx(policy_return(mdp, found.policy), rel=1e-12)
+    assert np.linalg.norm(feature_expectation(mdp, found.policy) - mu) <= 5.0 * (1 + 1e-6)
+    assert _flow_residual(mdp, found.occupancy) <= 1e-9
+
+
 def test_support_method_falls_back_to_the_whole_program_without_a_certificate(cliff, monkeypatch):
     from advirl.attackers import support
 
