@@ -5,7 +5,7 @@ factorisation is the solve (at N = 48, 73% of it). Its default, QDLDL, orders th
 approximate minimum degree. An occupancy program is a grid in space and time whose
 feature rows tie every time step of a state together, and that ordering fills it badly.
 MKL's Pardiso orders by nested dissection (METIS). On one thread it solves the same programs
-2–3× faster: the first restricted program of the open grid at N = 48 (46k variables) in
+2.3–3.3× faster: the first restricted program of the open grid at N = 48 (44k variables) in
 4.1 s against 9.3 s, and at N = 64 (78k) in 11 s against 36 s. On small programs its set-up
 costs more than it saves: Four Rooms' largest restricted program (17k) took 1.3 s against
 0.9 s. So Pardiso factorises programs of at least :data:`PARDISO_MIN_VARS` variables where
