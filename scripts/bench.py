@@ -403,18 +403,18 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
         whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
         start = time.perf_counter()
         tried = not out_of_time
+        why = "not run (a smaller one did not finish)"
         try:
             reference = whole.attack(mdp, mu, epsilon).objective if tried else None
         except SolverError:
-            reference = None
+            reference, why = None, f"did not finish in {WHOLE_PROGRAM_LIMIT_S:g} s"
+        except MemoryError:  # cvxpy's compilation of a world this large (N = 100 asks for 301 GiB)
+            reference, why = None, "ran out of memory in cvxpy's compilation"
         out_of_time = reference is None  # a larger world would not finish either
         row["reference_s"] = time.perf_counter() - start if reference is not None else float("nan")
         if found is None:
             row |= dict(agree=False, check=f"no certificate within the support method's rounds ({attack_t:.1f} s)")
         elif reference is None:
-            why = (
-                f"did not finish in {WHOLE_PROGRAM_LIMIT_S:g} s" if tried else "not run (a smaller one did not finish)"
-            )
             check = f"certified gap {row['attack_gap']:.1e}; Clarabel on the whole program {why}"
             row |= dict(agree=True, check=check)
         else:
