@@ -526,8 +526,8 @@ def print_table(rows: list[dict]) -> None:
         print(f"{'OK ' if row['agree'] else 'BAD'} {head}\n     {row['check']}")
 
 
-#: Open-grid sizes N of the scaling bench. ``--sizes 100`` (10⁴ states, 4M variables) builds
-#: and fits in minutes, but its attack ran for over an hour without finishing.
+#: Open-grid sizes N of the scaling bench. ``--sizes … 100`` (10⁴ states, 4M variables) adds
+#: about 15 minutes: its attack certified in 815 s.
 SCALING_SIZES = [8, 16, 24, 32, 48, 64]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]

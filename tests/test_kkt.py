@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from advirl.attackers import QCLPAttacker, kkt
+from advirl.attackers import QCLPAttacker, kkt, support
 from advirl.attackers.base import polytope
 from advirl.attackers.support import solve_on_support
 from advirl.envs import open_grid
@@ -105,7 +105,16 @@ def test_the_support_method_through_pardiso_is_certified_at_the_same_optimum(par
     poly = polytope(mdp)
     reference = solve_on_support(mdp, poly, mu, 5.0, "CLARABEL", {"direct_solve_method": "qdldl"})
     monkeypatch.setattr(kkt, "PARDISO_MIN_VARS", 0)  # every restricted program through Pardiso
+    chosen = []
+
+    def spy(*args):
+        options = kkt.clarabel_options(*args)
+        chosen.append(options["direct_solve_method"])
+        return options
+
+    monkeypatch.setattr(support, "clarabel_options", spy)
     found = solve_on_support(mdp, poly, mu, 5.0, "CLARABEL", {})
+    assert chosen and set(chosen) == {"mkl"}
     assert reference is not None and found is not None
     assert found.lower_bound <= reference.objective + 1e-9 and reference.lower_bound <= found.objective + 1e-9
     assert found.objective == pytest.approx(reference.objective, rel=1e-6)
