@@ -5,12 +5,14 @@ A point's run is written once, complete, after the point is computed. Through th
 client, one run costs a create, a batch of params, metrics and tags, and a terminate:
 four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a SQLite store (a
 ``sqlite:`` tracking URI) :class:`RunWriter` instead inserts a whole
-block of runs in one transaction of plain INSERTs into MLflow's own tables (the ORM
-models of ``mlflow.store.tracking.dbmodels``, created and migrated by MLflow itself),
-rows exactly as the client writes them: the run, its tags with ``mlflow.runName``, its
-params, and each metric in both ``metrics`` and ``latest_metrics``. Any other store (a
-tracking server, ``http[s]:``, or a database this is not tested on) gets the client's
-calls, one run at a time.
+block of runs in one transaction of plain INSERTs into MLflow's own tables (created and
+migrated by MLflow itself), rows exactly as the client writes them: the run, its tags
+with ``mlflow.runName``, its params, and each metric in both ``metrics`` and
+``latest_metrics``; and it copies a run's artifacts into a local artifact root itself.
+That path imports neither MLflow nor SQLAlchemy (~2.3 s of imports in every sweep
+worker). Any other store (a tracking server, ``http[s]:``, or a database this is not
+tested on) gets the client's calls, one run at a time, as does an artifact root that is
+not a local folder.
 
 Reading a sweep's runs back through ``mlflow.search_runs`` loads every run as ORM objects
 (~3 ms a run, most of an end-of-sweep report); :func:`search_finished` reads the same
@@ -20,10 +22,14 @@ own client.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+import shutil
 import sqlite3
 import time
+import urllib.parse
+import urllib.request
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +39,7 @@ from advirl import tracking
 
 if TYPE_CHECKING:
     import pandas as pd
+    from mlflow.tracking import MlflowClient
     from sqlalchemy.engine import Engine
 
 #: MLflow stores a NaN metric as 0 with ``is_nan``, and ±inf as the largest float.
@@ -69,28 +76,55 @@ def _metric_value(value: float) -> tuple[bool, float]:
 def _engine(uri: str) -> Engine:
     import sqlalchemy
 
-    # Wait up to a minute for another worker's transaction instead of failing at once.
+    # Reads wait up to a minute for a worker's transaction instead of failing at once.
     return sqlalchemy.create_engine(uri, connect_args={"timeout": 60}, poolclass=sqlalchemy.pool.NullPool)
+
+
+def _database(uri: str) -> str:
+    """The database file of a ``sqlite:///path`` URI (relative, or absolute with four slashes)."""
+    return uri.split(":///", 1)[1].split("?", 1)[0]
+
+
+def local_folder(location: str) -> Path | None:
+    """The folder of a local artifact location (a ``file:`` URI or a plain path), else ``None``."""
+    parsed = urllib.parse.urlparse(location)
+    if parsed.scheme == "file" and parsed.netloc in ("", "localhost") and not parsed.query:
+        return Path(urllib.request.url2pathname(parsed.path))
+    return Path(location) if not parsed.scheme else None
 
 
 class RunWriter:
     """Writes :class:`RunRecord` s to the store at ``uri`` (module docstring)."""
 
     def __init__(self, uri: str):
+        self.uri = uri
+        self.direct = uri.startswith(DATABASES)
+
+    @functools.cached_property
+    def client(self) -> MlflowClient:
         from mlflow.tracking import MlflowClient
 
-        self.uri = uri
-        self.client = MlflowClient(uri)
-        self.direct = uri.startswith(DATABASES)
+        return MlflowClient(self.uri)
 
     @functools.cache  # noqa: B019 (one writer per store and process)
     def _artifact_root(self, experiment_id: str) -> str:
-        return self.client.get_experiment(experiment_id).artifact_location
+        if not self.direct:
+            return self.client.get_experiment(experiment_id).artifact_location
+        query = "SELECT artifact_location FROM experiments WHERE experiment_id = ?"
+        with contextlib.closing(sqlite3.connect(_database(self.uri), timeout=60)) as db:
+            found = db.execute(query, (int(experiment_id),)).fetchone()
+        if found is None:
+            raise ValueError(f"experiment {experiment_id}: not in the store at {self.uri}")
+        return found[0]
 
     def artifact_uri(self, record: RunRecord) -> str:
+        """``<experiment's artifact root>/<run id>/artifacts``, as MLflow's ``create_run`` makes it."""
+        root = self._artifact_root(record.experiment_id)
+        if local_folder(root) is not None:
+            return f"{root.rstrip('/')}/{record.run_id}/artifacts"
         from mlflow.utils.uri import append_to_uri_path
 
-        return append_to_uri_path(self._artifact_root(record.experiment_id), record.run_id, "artifacts")
+        return append_to_uri_path(root, record.run_id, "artifacts")
 
     def write(self, records: list[RunRecord]) -> None:
         """Write every record: on SQLite, artifacts first, then all runs in one
@@ -103,24 +137,27 @@ class RunWriter:
             return
         for record in records:
             if record.artifacts is not None:
-                tracking.upload_artifacts(self.artifact_uri(record), record.artifacts, self.uri)
+                self._copy_artifacts(record)
         rows = self._rows(records)
         tracking.retry_locked(functools.partial(self._insert, rows))
 
-    def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
-        import sqlalchemy
-        from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric, SqlParam, SqlRun, SqlTag
+    def _copy_artifacts(self, record: RunRecord) -> None:
+        assert record.artifacts is not None
+        artifact_uri = self.artifact_uri(record)
+        folder = local_folder(artifact_uri)
+        if folder is None:
+            tracking.upload_artifacts(artifact_uri, record.artifacts, self.uri)
+        else:  # as MLflow's local artifact repository copies: file contents, not permissions
+            shutil.copytree(record.artifacts, folder, copy_function=shutil.copyfile, dirs_exist_ok=True)
 
-        models: dict[str, Any] = dict(
-            runs=SqlRun, tags=SqlTag, params=SqlParam, metrics=SqlMetric, latest_metrics=SqlLatestMetric
-        )
-        try:
-            with _engine(self.uri).begin() as connection:  # runs first: the others refer to them
-                for name, model in models.items():
-                    if rows[name]:
-                        connection.execute(sqlalchemy.insert(model.__table__), rows[name])
-        except (sqlalchemy.exc.OperationalError, sqlite3.OperationalError) as err:
-            raise sqlite3.OperationalError(str(err)) from err  # retry_locked retries "locked"
+    def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
+        # Wait up to a minute for another worker's transaction; retry_locked then retries.
+        with contextlib.closing(sqlite3.connect(_database(self.uri), timeout=60)) as db, db:
+            for table, values in rows.items():  # runs first: the others refer to them
+                if values:
+                    columns = list(values[0])
+                    names, marks = ", ".join(columns), ", ".join(f":{c}" for c in columns)
+                    db.executemany(f"INSERT INTO {table} ({names}) VALUES ({marks})", values)
 
     def _rows(self, records: list[RunRecord]) -> dict[str, list[dict[str, Any]]]:
         rows: dict[str, list[dict[str, Any]]] = {k: [] for k in ("runs", "tags", "params", "metrics")}

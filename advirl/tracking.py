@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import sqlite3
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -133,12 +134,14 @@ RETRIES: Counter[str] = Counter()
 
 def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
     """Run ``fn``, retrying with backoff while SQLite reports the database as locked."""
-    from mlflow.exceptions import MlflowException
-
+    # MLflow raises its own exception only where it is imported; a sweep worker writing
+    # to SQLite directly never imports it.
+    mlflow_errors = sys.modules.get("mlflow.exceptions")
+    errors = (sqlite3.OperationalError, *([mlflow_errors.MlflowException] if mlflow_errors else []))
     for attempt in range(attempts):
         try:
             return fn()
-        except (MlflowException, sqlite3.OperationalError) as err:
+        except errors as err:
             if "locked" not in str(err) or attempt == attempts - 1:
                 raise
             RETRIES["locked"] += 1

@@ -3,12 +3,15 @@
 import contextlib
 import math
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
 import mlflow
 import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
+from mlflow.utils.uri import append_to_uri_path
 
 from advirl import tracking
 from advirl.run_store import RunRecord, RunWriter, search_finished
@@ -67,6 +70,9 @@ def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
         seen[direct] = _seen(writer.client, experiment_id)
         assert {r.run_id for r in records} == {r.info.run_id for r in writer.client.search_runs([experiment_id])}
     assert len(seen[True]) == 3 and seen[True] == seen[False]
+    for run in writer.client.search_runs([experiment_id]):  # the artifact URI that create_run makes
+        root = writer.client.get_experiment(experiment_id).artifact_location
+        assert run.info.artifact_uri == append_to_uri_path(root, run.info.run_id, "artifacts")
     # Filters and ordering on metrics read latest_metrics, which the direct path fills too.
     client = MlflowClient(tracking.resolve_uri(f"sqlite:///{tmp_path}/True.db", tmp_path))
     experiment_id = client.get_experiment_by_name("x").experiment_id
@@ -74,6 +80,37 @@ def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
         [experiment_id], "metrics.i >= 1 and attributes.status = 'FINISHED'", order_by=["metrics.i DESC"]
     )
     assert [r.info.run_name for r in found] == ["point-2", "point-1"]
+
+
+WORKER = """
+import sys
+from pathlib import Path
+from hydra import compose, initialize_config_dir
+from advirl.app import CONF_DIR, JobContext, run_job, write_pending
+from advirl.sweep import SweepState
+
+uri, launch_dir, experiment_id = sys.argv[1:]
+with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    cfg = compose("config", overrides=["n_demos=60", "evaluator.n_eval=20", "tracking.uri=" + uri])
+ctx = JobContext(True, Path(launch_dir), SweepState("parent-id", experiment_id, uri), 0, {"attacker": "qclp"})
+[(_, outcome)] = write_pending([(0, run_job(cfg, ctx, defer=True))])
+print(outcome.outcome, outcome.run_id, "mlflow" in sys.modules, "sqlalchemy" in sys.modules)
+"""
+
+
+def test_a_sweep_worker_writes_its_runs_to_sqlite_without_importing_mlflow(tmp_path):
+    uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path, create=True)
+    experiment_id = tracking.experiment_id(MlflowClient(uri), "Default", uri)
+    proc = subprocess.run([sys.executable, "-c", WORKER, uri, str(tmp_path), experiment_id],
+                          capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+    outcome, run_id, mlflow_imported, sqlalchemy_imported = proc.stdout.split()
+    assert (outcome, mlflow_imported, sqlalchemy_imported) == ("finished", "False", "False")
+    client = MlflowClient(uri)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["mlflow.parentRunId"] == "parent-id"
+    assert "return_deployed" in run.data.metrics and run.data.params["n_demos"] == "60"
+    assert {a.path for a in client.list_artifacts(run_id)} == {"config.yaml", "figures"}
+    assert {a.path for a in client.list_artifacts(run_id, "figures")} == {"figures/compact.png", "figures/point.npz"}
 
 
 def test_a_failed_transaction_writes_no_run(tmp_path):
