@@ -33,7 +33,7 @@ from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, normalised_score
 from advirl.learners import LearnerResult, MaxEntIRL, PrefittedIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import policy_return, soft_value_iteration
+from advirl.planning import occupancy, policy_return, soft_value_iteration
 
 if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
     from advirl.attackers import Attacker, AttackResult
@@ -67,13 +67,17 @@ def streams(seed: int) -> dict[str, np.random.Generator]:
 
 @dataclass(frozen=True)
 class Demonstrations:
-    """The δ-independent part of a point: the expert, its data, the attack and its data."""
+    """The δ-independent part of a point: the expert, its data, the attack and its data,
+    and the expected visits ``Σ_t D_t(s)`` of the expert's and the adversary's policies
+    (for the figures of every δ)."""
 
     expert_policy: np.ndarray
     expert: Trajectories
     mu_expert: np.ndarray
     attack: AttackResult
     adversary: Trajectories
+    expert_visits: np.ndarray
+    adversary_visits: np.ndarray
 
 
 def demonstrations(
@@ -93,7 +97,8 @@ def _demonstrations(
     mu_expert = mean_feature_counts(mdp, expert)
     attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rngs["adversary"])
     adversary = attack.sample(mdp, n_demos, rngs["adversary"])
-    return Demonstrations(expert_policy, expert, mu_expert, attack, adversary)
+    visits = [occupancy(mdp, policy)[0].sum(axis=0) for policy in (expert_policy, attack.policy)]
+    return Demonstrations(expert_policy, expert, mu_expert, attack, adversary, *visits)
 
 
 @dataclass(frozen=True)

@@ -58,8 +58,9 @@ class PointArrays:
         mdp = point.mdp
         if mdp.grid is None:
             raise ValueError(f"{mdp.name}: not a grid world, so it has no map to draw")
-        policies = (point.demos.expert_policy, point.demos.attack.policy, point.deployed_policy)
-        visits = {name: occupancy(mdp, policy)[0].sum(axis=0) for name, policy in zip(VISITED, policies, strict=True)}
+        demos = point.demos
+        deployed = occupancy(mdp, point.deployed_policy)[0].sum(axis=0)
+        visits = dict(zip(VISITED, (demos.expert_visits, demos.adversary_visits, deployed), strict=True))
         return PointArrays(
             mdp.name, mdp.grid, mdp.reward, point.learned.reward, visits, np.asarray(point.learned.trace)
         )

@@ -24,7 +24,9 @@ def test_arrays_hold_the_points_visits_and_round_trip_through_npz(point, tmp_pat
     # Expected visits sum to the horizon (one state per step), and match the occupancy.
     for name in VISITED:
         assert arrays.visits[name].sum() == pytest.approx(point.mdp.horizon)
-    np.testing.assert_allclose(arrays.visits["deployed"], occupancy(point.mdp, point.deployed_policy)[0].sum(0))
+    policies = (point.demos.expert_policy, point.demos.attack.policy, point.deployed_policy)
+    for name, policy in zip(VISITED, policies, strict=True):
+        np.testing.assert_allclose(arrays.visits[name], occupancy(point.mdp, policy)[0].sum(0))
     arrays.save(tmp_path / "p.npz")
     back = PointArrays.load(tmp_path / "p.npz")
     assert back.name == "cliffworld" and back.grid.layout == point.mdp.grid.layout
