@@ -211,6 +211,8 @@ def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_
     # Not a terminal: progress lines, then the summary table, and no per-point summaries.
     assert "advirl sweep: 4/4 points (100%): 2 finished, 2 failed, 0 skipped" in proc.stdout
     assert "advirl sweep: 4 points in" in proc.stdout and "return_deployed" not in proc.stdout
+    # The workers are stopped and joblib's temporary folder removed before the quick exit.
+    assert "leaked" not in proc.stderr and "Traceback" not in proc.stderr
     all_runs = runs(tmp_path)
     parents = [r for r in all_runs if r.data.tags.get("advirl.sweep") == "true"]
     children = [r for r in all_runs if "mlflow.parentRunId" in r.data.tags]

@@ -51,6 +51,7 @@ class AdvirlLauncher(TaskLauncher):
 
     def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
         from joblib import Parallel, delayed
+        from joblib.externals.loky import get_reusable_executor
 
         from advirl.tasks import run_task
 
@@ -61,6 +62,13 @@ class AdvirlLauncher(TaskLauncher):
                 yield None, results
         except Exception as err:  # a worker died: loky cannot say which tasks went with it
             yield None, err
+        finally:
+            if self.workers() > 1:  # joblib runs one worker's tasks in this process
+                # The workers are idle: killing them (and removing joblib's temporary folder)
+                # takes milliseconds, where loky's graceful shutdown at interpreter exit takes
+                # ~0.5 s, each worker tearing its modules down. ``reuse=True``: the executor
+                # joblib made for this sweep, as it is (a joblib ``MemmappingExecutor``).
+                get_reusable_executor(reuse=True).terminate(kill_workers=True)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="advirl", node=AdvirlLauncherConf, provider="advirl")
