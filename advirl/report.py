@@ -209,9 +209,11 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
             spread = line["std"].fillna(0.0)
             ax.fill_between(line[x], line["mean"] - spread, line["mean"] + spread, color=colour, alpha=0.2, lw=0)
         ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
-        ax.set_title(f"{panel} = {value:g}", fontsize=9)
+        # A set title height spares matplotlib placing each title clear of the tick labels.
+        ax.set_title(f"{panel} = {value:g}", fontsize=9, y=1.0)
         if x == "epsilon":
             ax.set_xscale("log")
+            ax.minorticks_off()
     for ax in axes[-1]:
         ax.set_xlabel(x)
     for ax in axes[:, 0]:
