@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
 import shutil
 import sqlite3
 import time
@@ -147,8 +148,14 @@ class RunWriter:
         folder = local_folder(artifact_uri)
         if folder is None:
             tracking.upload_artifacts(artifact_uri, record.artifacts, self.uri)
-        else:  # as MLflow's local artifact repository copies: file contents, not permissions
-            shutil.copytree(record.artifacts, folder, copy_function=shutil.copyfile, dirs_exist_ok=True)
+            return
+        # As MLflow's local artifact repository copies: folders made afresh (with the
+        # umask's permissions, not those of the temporary folder), files with their own.
+        for parent, _, files in os.walk(record.artifacts):
+            into = folder / Path(parent).relative_to(record.artifacts)
+            into.mkdir(parents=True, exist_ok=True)
+            for name in files:
+                shutil.copy2(Path(parent, name), into / name)
 
     def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
         # Wait up to a minute for another worker's transaction; retry_locked then retries.

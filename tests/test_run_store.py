@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from mlflow.utils.uri import append_to_uri_path
 
 from advirl import tracking
-from advirl.run_store import RunRecord, RunWriter, search_finished
+from advirl.run_store import RunRecord, RunWriter, local_folder, search_finished
 
 
 def _records(experiment_id, tmp_path):
@@ -22,6 +22,7 @@ def _records(experiment_id, tmp_path):
     (folder / "figures").mkdir(parents=True)
     (folder / "config.yaml").write_text("delta: 0.1\n")
     (folder / "figures" / "compact.png").write_bytes(b"\x89PNG not really")
+    folder.chmod(0o700)  # as tempfile.mkdtemp makes a point's artifact folder
     metrics = {"return_deployed": -3.25, "gap": float("nan"), "huge": float("inf"), "tiny": -float("inf"), "n": 7}
     return [
         RunRecord(
@@ -59,7 +60,7 @@ def _seen(client, experiment_id):
 
 
 def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
-    seen = {}
+    seen, modes = {}, {}
     for direct in (True, False):
         uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/{direct}.db", tmp_path)
         writer = RunWriter(uri)
@@ -68,8 +69,11 @@ def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
         records = _records(experiment_id, tmp_path / str(direct))
         writer.write(records)
         seen[direct] = _seen(writer.client, experiment_id)
+        folders = [local_folder(r.info.artifact_uri) for r in writer.client.search_runs([experiment_id])]
+        modes[direct] = {oct(p.stat().st_mode) for folder in folders for p in [folder, *folder.rglob("*")]}
         assert {r.run_id for r in records} == {r.info.run_id for r in writer.client.search_runs([experiment_id])}
     assert len(seen[True]) == 3 and seen[True] == seen[False]
+    assert modes[True] == modes[False]  # artifact folders and files get the permissions MLflow gives them
     for run in writer.client.search_runs([experiment_id]):  # the artifact URI that create_run makes
         root = writer.client.get_experiment(experiment_id).artifact_location
         assert run.info.artifact_uri == append_to_uri_path(root, run.info.run_id, "artifacts")
