@@ -11,12 +11,20 @@ quiet_mlflow()
 
 from advirl.app import main  # noqa: E402
 
+
+def nothing_left_running() -> bool:
+    """No worker process is left (another launcher's, such as Hydra's joblib) and no Ray
+    driver is connected (a local Ray instance is stopped at exit)."""
+    ray = sys.modules.get("ray")
+    return not multiprocessing.active_children() and (ray is None or not ray.is_initialized())
+
+
 main()  # Hydra exits non-zero itself when a run fails
 # A sweep's parent holds MLflow, SQLAlchemy, pandas and matplotlib: tearing those modules
 # down takes ~0.6 s and frees nothing the system does not free at exit. Every run is
-# written by now, so flush what is buffered and leave at once, unless worker processes
-# are left (another launcher's, such as Hydra's joblib): those shut down at exit as usual.
-if not multiprocessing.active_children():
+# written by now, so where nothing else needs the interpreter's exit, flush what is
+# buffered and leave at once.
+if nothing_left_running():
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()

@@ -211,8 +211,10 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
         ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
         # A set title height spares matplotlib placing each title clear of the tick labels.
         ax.set_title(f"{panel} = {value:g}", fontsize=9, y=1.0)
-        if x == "epsilon":
+        if x == "epsilon":  # the grid's own ε as the ticks: readable, and cheaper than log ticks
             ax.set_xscale("log")
+            ticks = sorted(cells[x].unique())
+            ax.set_xticks(ticks, labels=[f"{v:g}" for v in ticks])
             ax.minorticks_off()
     for ax in axes[-1]:
         ax.set_xlabel(x)
