@@ -72,6 +72,8 @@ def resolve_uri(uri: str, launch_dir: Path, *, create: bool = False) -> str:
             f"tracking.uri={uri!r}: MLflow no longer accepts a plain file store; "
             "use sqlite:///mlruns/mlflow.db or an http(s) server address"
         )
+    if uri.startswith("sqlite:"):  # sqlite:// alone is an in-memory database, gone with its connection
+        raise ConfigError(f"tracking.uri={uri!r}: a SQLite store needs a file, e.g. sqlite:///mlruns/mlflow.db")
     return uri
 
 

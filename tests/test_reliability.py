@@ -59,6 +59,7 @@ CATALOGUE = [
         "learner weights exploded",
         True,
     ),
+    ("SQLite store without a file", ["tracking.uri=sqlite://"], "a SQLite store needs a file", False),
     (
         "unreachable tracking server",
         ["tracking.uri=http://127.0.0.1:9"],
