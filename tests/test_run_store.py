@@ -69,14 +69,14 @@ def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
         records = _records(experiment_id, tmp_path / str(direct))
         writer.write(records)
         seen[direct] = _seen(writer.client, experiment_id)
-        folders = [local_folder(r.info.artifact_uri) for r in writer.client.search_runs([experiment_id])]
+        written = writer.client.search_runs([experiment_id])
+        assert {r.run_id for r in records} == {r.info.run_id for r in written}
+        root = writer.client.get_experiment(experiment_id).artifact_location
+        assert all(r.info.artifact_uri == append_to_uri_path(root, r.info.run_id, "artifacts") for r in written)
+        folders = [local_folder(r.info.artifact_uri) for r in written]
         modes[direct] = {oct(p.stat().st_mode) for folder in folders for p in [folder, *folder.rglob("*")]}
-        assert {r.run_id for r in records} == {r.info.run_id for r in writer.client.search_runs([experiment_id])}
     assert len(seen[True]) == 3 and seen[True] == seen[False]
     assert modes[True] == modes[False]  # artifact folders and files get the permissions MLflow gives them
-    for run in writer.client.search_runs([experiment_id]):  # the artifact URI that create_run makes
-        root = writer.client.get_experiment(experiment_id).artifact_location
-        assert run.info.artifact_uri == append_to_uri_path(root, run.info.run_id, "artifacts")
     # Filters and ordering on metrics read latest_metrics, which the direct path fills too.
     client = MlflowClient(tracking.resolve_uri(f"sqlite:///{tmp_path}/True.db", tmp_path))
     experiment_id = client.get_experiment_by_name("x").experiment_id
