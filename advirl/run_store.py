@@ -81,11 +81,6 @@ def _engine(uri: str) -> Engine:
     return sqlalchemy.create_engine(uri, connect_args={"timeout": 60}, poolclass=sqlalchemy.pool.NullPool)
 
 
-def _database(uri: str) -> str:
-    """The database file of a ``sqlite:///path`` URI (relative, or absolute with four slashes)."""
-    return uri.split(":///", 1)[1].split("?", 1)[0]
-
-
 def local_folder(location: str) -> Path | None:
     """The folder of a local artifact location (a ``file:`` URI or a plain path), else ``None``."""
     parsed = urllib.parse.urlparse(location)
@@ -107,12 +102,16 @@ class RunWriter:
 
         return MlflowClient(self.uri)
 
+    def _connect(self) -> sqlite3.Connection:
+        # Wait up to a minute for another worker's transaction; retry_locked then retries.
+        return sqlite3.connect(tracking.sqlite_file(self.uri), timeout=60)
+
     @functools.cache  # noqa: B019 (one writer per store and process)
     def _artifact_root(self, experiment_id: str) -> str:
         if not self.direct:
             return self.client.get_experiment(experiment_id).artifact_location
         query = "SELECT artifact_location FROM experiments WHERE experiment_id = ?"
-        with contextlib.closing(sqlite3.connect(_database(self.uri), timeout=60)) as db:
+        with contextlib.closing(self._connect()) as db:
             found = db.execute(query, (int(experiment_id),)).fetchone()
         if found is None:
             raise ValueError(f"experiment {experiment_id}: not in the store at {self.uri}")
@@ -158,8 +157,7 @@ class RunWriter:
                 shutil.copy2(Path(parent, name), into / name)
 
     def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
-        # Wait up to a minute for another worker's transaction; retry_locked then retries.
-        with contextlib.closing(sqlite3.connect(_database(self.uri), timeout=60)) as db, db:
+        with contextlib.closing(self._connect()) as db, db:
             for table, values in rows.items():  # runs first: the others refer to them
                 if values:
                     columns = list(values[0])

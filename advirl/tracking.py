@@ -109,10 +109,15 @@ def _seed(path: Path) -> None:
     scratch.unlink()
 
 
+def sqlite_file(uri: str) -> Path:
+    """The database file of a ``sqlite:///`` URI (relative, or absolute with four slashes)."""
+    return Path(uri[len(SQLITE) :].split("?", 1)[0])
+
+
 def artifact_location(uri: str, experiment: str) -> str | None:
     """Artifacts of a SQLite store live beside the database; a server chooses its own."""
     if uri.startswith(SQLITE):
-        return (Path(uri[len(SQLITE) :]).parent / experiment).as_uri()
+        return (sqlite_file(uri).parent / experiment).as_uri()
     return None
 
 
