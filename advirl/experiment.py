@@ -33,7 +33,7 @@ from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, normalised_score
 from advirl.learners import LearnerResult, MaxEntIRL, PrefittedIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy, policy_return, soft_value_iteration
+from advirl.planning import expected_visits, policy_return, soft_value_iteration
 
 if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
     from advirl.attackers import Attacker, AttackResult
@@ -97,7 +97,7 @@ def _demonstrations(
     mu_expert = mean_feature_counts(mdp, expert)
     attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rngs["adversary"])
     adversary = attack.sample(mdp, n_demos, rngs["adversary"])
-    visits = [occupancy(mdp, policy)[0].sum(axis=0) for policy in (expert_policy, attack.policy)]
+    visits = [expected_visits(mdp, policy) for policy in (expert_policy, attack.policy)]
     return Demonstrations(expert_policy, expert, mu_expert, attack, adversary, *visits)
 
 

@@ -175,6 +175,11 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return D, D[:, :, None] * pi
 
 
+def expected_visits(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
+    """Expected visits ``Σ_t D_t(s)`` of each state, undiscounted (a count of steps), shape ``(S,)``."""
+    return _state_occupancy(mdp, _internal(check_policy(mdp, policy)))[..., 0].sum(axis=0)
+
+
 def _features_of(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
     """``μ`` of shape ``(d, K)`` from ``D`` of shape ``(T, S, K)``."""
     return mdp.features_t_sparse @ _discounted_visits(mdp, D)

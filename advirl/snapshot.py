@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from advirl.mdp import GridInfo
-from advirl.planning import occupancy
+from advirl.planning import expected_visits
 
 if TYPE_CHECKING:
     from advirl.experiment import PointResult
@@ -59,7 +59,7 @@ class PointArrays:
         if mdp.grid is None:
             raise ValueError(f"{mdp.name}: not a grid world, so it has no map to draw")
         demos = point.demos
-        deployed = occupancy(mdp, point.deployed_policy)[0].sum(axis=0)
+        deployed = expected_visits(mdp, point.deployed_policy)
         visits = dict(zip(VISITED, (demos.expert_visits, demos.adversary_visits, deployed), strict=True))
         return PointArrays(
             mdp.name, mdp.grid, mdp.reward, point.learned.reward, visits, np.asarray(point.learned.trace)
