@@ -29,7 +29,7 @@ from typing import Any
 from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override, OverrideType
-from omegaconf import DictConfig, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from advirl.sweep import SweepState
 
@@ -133,35 +133,63 @@ def group_jobs(
 class Composer:
     """Composes each signature once (in this process) and derives its jobs' configs from it.
 
-    Derivation applies the job's plain overrides, in place, to the signature's task
-    config with ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's
-    composition itself ends with; jobs of one signature set the same keys, so each job
-    overwrites all that the previous one set. The returned config is therefore only valid
-    until the next :meth:`job_config` call of the same signature.
+    A job's config is the signature's with the job's plain overrides applied by
+    ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's composition itself
+    ends with. It applies them in place, and it *merges* a dict value into the dict there,
+    as Hydra does into the composed default; so every key the signature's jobs set is
+    first put back as the signature's own composition has it, and each job starts from
+    the config Hydra would apply its overrides to. The returned config is valid until
+    the next :meth:`job_config` call of the same signature.
     """
 
     def __init__(self, config_loader: Any, master_config: DictConfig):
         self._loader = config_loader
         self._master = master_config
         self._splitter = OverrideSplitter(config_loader)
-        self._composed: dict[Signature, tuple[DictConfig, dict[str, Any]]] = {}
+        self._composed: dict[Signature, tuple[DictConfig, dict[str, Any], dict[str, Any]]] = {}
 
     def composed(self, signature: Signature) -> tuple[DictConfig, dict[str, Any]]:
         """The task config (no ``hydra`` node) and the group choices of a signature."""
+        return self._signature(signature)[:2]
+
+    def _signature(self, signature: Signature) -> tuple[DictConfig, dict[str, Any], dict[str, Any]]:
         if signature not in self._composed:
             full = self._loader.load_sweep_config(self._master, list(signature.structural))
             choices = dict(full.hydra.runtime.choices)
             task_cfg = copy.deepcopy(full)
             with read_write(task_cfg), open_dict(task_cfg):
                 del task_cfg["hydra"]
-            self._composed[signature] = (task_cfg, choices)
+            # What each plain key holds as composed: a container as a copy of its node
+            # (which keeps a structured node's type), a value unresolved (an interpolation
+            # stays one). A key the composition lacks is left for its override to refuse.
+            raw = OmegaConf.to_container(task_cfg, resolve=False)
+            originals = {}
+            for key in signature.plain_keys:
+                found = OmegaConf.select(task_cfg, key, default=_ABSENT, throw_on_resolution_failure=False)
+                if OmegaConf.is_config(found):
+                    originals[key] = copy.deepcopy(found)
+                elif found is not _ABSENT:
+                    originals[key] = _lookup(raw, key)
+            self._composed[signature] = (task_cfg, choices, originals)
         return self._composed[signature]
 
     def job_config(self, signature: Signature, job: Job) -> tuple[DictConfig, dict[str, Any]]:
-        task_cfg, choices = self.composed(signature)
+        task_cfg, choices, originals = self._signature(signature)
+        for key, value in originals.items():  # back to the composition's value
+            OmegaConf.update(task_cfg, key, copy.deepcopy(value), merge=False)
         plain = [_parse(o) for o in job.overrides if self._splitter.is_plain(o)]
         ConfigLoaderImpl._apply_overrides_to_config(plain, task_cfg)
         return task_cfg, choices
+
+
+_ABSENT = object()
+
+
+def _lookup(tree: Any, dotted: str) -> Any:
+    """``tree["a"]["b"]`` for ``"a.b"`` in plain containers."""
+    for part in dotted.split("."):
+        tree = tree[int(part)] if isinstance(tree, list) else tree[part]
+    return tree
 
 
 def _block(task: Task) -> tuple[tuple[int | None, float], ...]:

@@ -96,3 +96,57 @@ def test_progress_without_a_terminal_prints_a_line_every_five_percent():
         ["failed", "10"],
         ["skipped", "10"],
     ]
+
+
+MAP = "#####\n#S.G#\n#.B.#\n#####\n"
+#: Jobs of every override kind; the first two share a signature and set a dict-valued key,
+#: so a derivation that merged into the previous job's config would give the second G = 5.
+KINDS = [
+    ["env=grid", "env.layout=MAP", "env.rewards={G:5}", "delta=0.1"],
+    ["env=grid", "env.layout=MAP", "env.rewards={B:-1}", "delta=0.2"],
+    ["env=grid", "env.layout=MAP", "env.rewards={X:2}", "delta=0.3"],  # refused by Hydra (a new key in a struct dict)
+    ["env=grid", "env.layout=MAP", "env.absorbing=[G,B]", "delta=0.1"],  # a list value
+    ["env=grid", "env.layout=MAP", "env.absorbing=[]", "delta=0.2"],
+    ["env=grid", "env.layout=MAP", "~env.rewards.G", "delta=0.2"],  # ~key
+    ["attacker.solver_options={max_iter:20}", "seed=2"],  # refused likewise
+    ["+attacker.solver_options.max_iter=50", "seed=3"],  # +key
+    ["++attacker.solver_options.max_iter=60", "seed=4"],  # ++key
+    ["++evaluator.n_eval=7", "seed=5"],  # ++ on a key that exists
+    ["+detect=default", "~detect", "seed=6"],  # a group added, then deleted
+    ["epsilon=${delta}", "delta=0.3"],  # interpolations, resolved per job
+    ["epsilon=${n_demos}", "delta=0.4", "n_demos=9"],
+    ["epsilon=2", "delta=0.4", "n_demos=9"],
+    ["expert={alpha:0.5}", "seed=7"],  # a dict on a structured node
+    ["expert={alpha:2}", "seed=8"],
+]
+
+
+@pytest.fixture
+def kinds(tmp_path):
+    layout = tmp_path / "map.txt"
+    layout.write_text(MAP)
+    return [[o.replace("MAP", str(layout)) for o in job] for job in KINDS]
+
+
+@pytest.mark.parametrize("order", ["forward", "reversed"])
+def test_derived_configs_equal_hydras_for_every_override_kind_in_either_order(hydra_env, kinds, order):
+    master, loader = hydra_env
+    jobs = kinds if order == "forward" else kinds[::-1]
+    splitter = OverrideSplitter(loader)
+    composer = Composer(loader, master)  # one worker's composer, reused by every job in turn
+    checked = 0
+    for task in group_jobs(jobs, 0, splitter, points_per_task=1):
+        for job in task.jobs:
+            try:
+                expected = _full(loader, master, job.overrides)[0]
+            except Exception as err:  # Hydra refuses it: so must the derivation, and leave no trace
+                with pytest.raises(type(err)):
+                    composer.job_config(task.signature, job)
+                continue
+            derived, _ = composer.job_config(task.signature, job)
+            assert OmegaConf.to_container(derived, resolve=True) == expected, job.overrides
+            checked += 1
+    assert checked == len(jobs) - 2  # the two refused ones
+    # The reproduction, as Hydra composes it: the second job's G is the default.
+    second = _full(loader, master, kinds[1])[0]["env"]["rewards"]
+    assert second["G"] == 1.0 and second["B"] == -1.0
