@@ -11,7 +11,7 @@ with a one-line message (``HYDRA_FULL_ERROR=1`` shows the traceback).
 Order of work in a job, cheapest first, so that a bad value costs as little as possible
 and never leaves a run behind:
 
-1. range checks of the top-level values and of the ``_target_`` names (pure Python);
+1. range checks of the top-level values, then of the ``_target_`` names (:mod:`advirl.targets`);
 2. the stages are built from the config (their constructors validate their settings);
 3. the point's config hash (config, world content, code), and the resume check;
 4. the point is computed, its δ-free part (expert data and attack) shared in memory with
@@ -52,6 +52,7 @@ from advirl.memo import BoundedCache
 from advirl.provenance import code_fingerprint, code_version
 from advirl.run_store import RunRecord, RunWriter
 from advirl.sweep import JobRecord, SweepDir, SweepState
+from advirl.targets import check_targets
 
 if TYPE_CHECKING:
     from advirl.attackers import Attacker
@@ -65,7 +66,6 @@ log = logging.getLogger(__name__)
 
 #: Errors whose message is the whole story for the user: printed as one line.
 USER_ERRORS = (AdvirlError, ValueError, InstantiationException)
-TRUSTED_PREFIX = "advirl."
 #: The config tree at the top of the repository (the project is installed editable).
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 #: Config groups whose members are stages of a point, in the order they are built.
@@ -238,16 +238,16 @@ class Stages:
 
 
 def validate(cfg: DictConfig) -> dict[str, Any]:
-    """Check what needs no import beyond Hydra: mandatory values, ``_target_`` names, the
-    ranges of the top-level values and ``figures``. Returns the resolved config as plain
-    containers."""
+    """Check a config before any work: mandatory values, the ranges of the top-level values
+    and ``figures``, then the ``_target_`` names (:mod:`advirl.targets`, which imports the
+    allowed modules they name). Returns the resolved config as plain containers."""
     resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
     missing = sorted(missing_keys(resolved))
     if missing:
         raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=...")
-    check_targets(resolved, bool(cfg.trusted_targets))
     check_point(cfg.delta, cfg.epsilon, cfg.n_demos, cfg.expert.alpha, cfg.seed)
     figure_mode(cfg.figures, multirun=False)
+    check_targets(resolved, bool(cfg.trusted_targets), resolved.get("trusted_packages") or ())
     return resolved
 
 
@@ -490,19 +490,6 @@ def detection(cfg: DictConfig, point: PointResult, folder: Path) -> tuple[dict[s
         figure.savefig(folder / "figures" / "detection.png")
         plt.close(figure)
     return found, {}
-
-
-def check_targets(tree: Any, trusted: bool, path: str = "") -> None:
-    """Only the project's own classes may be instantiated, unless ``trusted_targets=true``."""
-    if isinstance(tree, dict):
-        target = tree.get("_target_")
-        if isinstance(target, str) and not trusted and not target.startswith(TRUSTED_PREFIX):
-            raise ConfigError(
-                f"{path}_target_={target!r} is outside the advirl package; "
-                "set trusted_targets=true if you trust this code"
-            )
-        for key, value in tree.items():
-            check_targets(value, trusted, f"{path}{key}.")
 
 
 def one_line(err: BaseException) -> str:

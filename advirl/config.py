@@ -3,8 +3,9 @@
 Each config group mirrors a package: ``env`` → :mod:`advirl.envs`, ``attacker`` →
 :mod:`advirl.attackers`, ``defence`` → :mod:`advirl.defences`, ``learner`` →
 :mod:`advirl.learners`, ``evaluator`` → :mod:`advirl.evaluation`. Group members name their
-code with ``_target_``; the app only instantiates targets inside the ``advirl`` package
-unless ``trusted_targets=true``.
+code with ``_target_``; the app only instantiates classes and functions defined in
+``advirl`` or a package listed in ``trusted_packages`` (:mod:`advirl.targets`), unless
+``trusted_targets=true``.
 
 A new stage (as the ``defence`` group was) is one schema here, one YAML file per member
 under ``conf/``, and one module.
@@ -202,6 +203,7 @@ class Config:
     figures: str = "full"  # full | compact | false; a sweep logs at least the compact picture
     verbose: bool = False  # in a sweep, print each point's summary and errors as they happen
     trusted_targets: bool = False
+    trusted_packages: list[str] = field(default_factory=list)  # packages whose _target_s are allowed, besides advirl
     cache: CacheConf = field(default_factory=CacheConf)
     tracking: TrackingConf = field(default_factory=TrackingConf)
     detect: Any = None  # +detect=default adds detection (needs advirl[detect])

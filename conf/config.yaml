@@ -19,7 +19,8 @@ expert:
 figures: full       # full: annotated figure + compact picture + arrays (single runs); compact: picture + arrays
                     # (every run of a sweep gets at least this; scripts/figure.py RUN_ID draws the full one); false
 verbose: false      # in a sweep, print every point's summary (a single run always does)
-trusted_targets: false  # allow _target_ outside the advirl package (runs that code)
+trusted_targets: false  # allow any _target_ (runs that code)
+trusted_packages: []    # also allow classes and functions defined in these packages, e.g. [mypkg]
 
 cache:
   enabled: true

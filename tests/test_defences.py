@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import minimize
 
 from advirl.attackers import QCLPAttacker, RandomAttacker
-from advirl.data import Trajectories, mix, sample_trajectories
+from advirl.data import mix, sample_trajectories
 from advirl.defences import (
     GeometricMedian,
     LikelihoodFilter,
@@ -19,13 +19,15 @@ from advirl.defences import (
     defence_metrics,
 )
 from advirl.defences.base import affine_projection
+from advirl.defences.metrics import certified_states
 from advirl.defences.partition import hash_groups
 from advirl.defences.robust_mean import geometric_median, median_of_means, trimmed_mean
 from advirl.envs import cliffworld, gridworld
 from advirl.evaluation import Evaluator
-from advirl.experiment import demonstrations, run_point, streams
+from advirl.experiment import demonstrations, run_point
 from advirl.learners import MaxEntIRL
-from advirl.planning import soft_value_iteration
+from advirl.planning import occupancy, soft_value_iteration
+from tests.conftest import random_mdp
 
 # --- the estimators on synthetic data ---
 
@@ -189,7 +191,7 @@ def test_the_clean_cost_is_the_same_seed_at_delta_zero():
     assert deployed(0.25, TrimmedMean())["defence_clean_cost"] == pytest.approx(expected, abs=1e-12)
 
 
-def test_partition_groups_follow_content_and_its_certificate_is_sound():
+def test_partition_groups_follow_content():
     mdp = cliffworld()
     expert = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 400, np.random.default_rng(0))
     key = b"k" * 16
@@ -197,21 +199,33 @@ def test_partition_groups_follow_content_and_its_certificate_is_sound():
     order = np.random.default_rng(1).permutation(len(expert))
     np.testing.assert_array_equal(hash_groups(expert[order], 40, key), groups[order])
 
-    # Two adversarial demonstrations reach at most two groups: where the margin exceeds 4,
-    # no choice of their content changes the deployed action.
-    defence, learner = Partition(groups=40), MaxEntIRL()
-    first = sample_trajectories(mdp, np.full((mdp.horizon, mdp.n_states, 4), 0.25), 2, np.random.default_rng(2))
-    other = sample_trajectories(mdp, np.full((mdp.horizon, mdp.n_states, 4), 0.25), 2, np.random.default_rng(3))
-    is_adv = np.arange(402) >= 400
-    results = []
-    for adversary in (first, other):
-        rng = streams(0)["defence"]
-        results.append(defence.defend(mdp, Trajectories.concatenate(expert, adversary), learner, rng))
-    certified = results[0].vote_margin > 4
-    assert certified.any()
-    np.testing.assert_array_equal(results[0].deployed_policy[certified], results[1].deployed_policy[certified])
-    found = defence_metrics(mdp, results[0], is_adv)
-    assert 0 < found["certified_fraction"] <= 1 and found["partition_groups_touched"] <= 2
+
+def test_partition_certificate_is_sound_when_the_adversary_replaces_demonstrations():
+    # Small random worlds with random experts (votes spread over actions) and N = k = 10,
+    # so that one replaced demonstration moves two groups' votes: at every certified
+    # (t, s) the deployed action must be the clean data's vote (the replaced expert
+    # demonstrations put back), with the same key.
+    learner, checked = MaxEntIRL(), 0
+    unsound_if_insertion = 0  # what counting m = min(k, n), right only for added data, would certify wrongly
+    for seed in range(300):
+        mdp = random_mdp(seed, n_states=3, n_actions=2, horizon=3)
+        rng = np.random.default_rng(seed)
+        expert = sample_trajectories(mdp, rng.dirichlet(np.ones(2), size=(3, 3)), 10, rng)
+        adversary = sample_trajectories(mdp, rng.dirichlet(np.full(2, 0.3), size=(3, 3)), 10, rng)
+        replaced = 1 + seed % 2
+        mixed, is_adv = mix(expert, adversary, replaced / 10, rng)
+        defence = Partition(groups=10 + 2 * (seed % 3))
+        poisoned = defence.defend(mdp, mixed, learner, np.random.default_rng(seed + 1000))
+        clean = defence.defend(mdp, expert, learner, np.random.default_rng(seed + 1000))
+        agrees = poisoned.deployed_policy.argmax(-1) == clean.deployed_policy.argmax(-1)
+        certified = certified_states(poisoned, int(is_adv.sum()))
+        assert agrees[certified].all(), f"seed {seed}: certified (t, s) {np.argwhere(certified & ~agrees).tolist()}"
+        checked += int(certified.sum())
+        unsound_if_insertion += int(((poisoned.vote_margin > 2 * replaced) & ~agrees).sum())
+        found = defence_metrics(mdp, poisoned, is_adv)
+        visits = occupancy(mdp, poisoned.deployed_policy)[0]
+        assert found["certified_fraction"] == pytest.approx((visits * certified).sum() / mdp.horizon)
+    assert checked > 100 and unsound_if_insertion > 0  # the sample certifies states, and has teeth
 
 
 @pytest.mark.parametrize(

@@ -48,7 +48,7 @@ CATALOGUE = [
     (
         "untrusted target",
         ["hydra.searchpath=[file://TESTCONF]", "env=leaky"],
-        "env._target_='tests.bad_worlds.leaky' is outside the advirl package",
+        "env._target_='tests.bad_worlds.leaky' is outside the allowed packages (advirl)",
         False,
     ),
     ("unknown attack norm", ["attacker.norm=3"], "norm: must be 1, 2 or inf", False),

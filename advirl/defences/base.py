@@ -35,6 +35,7 @@ class Defended:
             ``None`` (the evaluator deploys on ``learned.reward``).
         vote_margin: for a partition, ``(T, S)``: votes for the winning action minus the runner-up's.
         groups: for a partition, each trajectory's group.
+        group_count: for a partition, its number of groups ``k`` (some may be empty).
     """
 
     estimate: np.ndarray
@@ -44,6 +45,7 @@ class Defended:
     deployed_policy: np.ndarray | None = None
     vote_margin: np.ndarray | None = field(default=None, repr=False)
     groups: np.ndarray | None = field(default=None, repr=False)
+    group_count: int | None = None
 
 
 class Defence:

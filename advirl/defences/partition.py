@@ -2,19 +2,24 @@
 
 The demonstrations are split into ``k`` disjoint groups by a keyed hash of each
 trajectory's content (BLAKE2b, keyed from the defence's seed stream): where a trajectory
-lands depends on it alone, so whatever their content, an adversary's ``n`` demonstrations
-land in at most ``m = min(k, n)`` groups, and every other group is exactly what the clean
-data (the adversary's demonstrations removed) would give. One reward
-is learned per non-empty group, each is planned greedily, and the deployed policy takes, at
-every ``(t, s)``, the action most groups choose (ties to the lowest action).
+lands depends on it alone. One reward is learned per non-empty group, each is planned
+greedily, and the deployed policy takes, at every ``(t, s)``, the action most groups
+choose (ties to the lowest action).
 
-**Certificate.** At ``(t, s)`` let the margin be the winning action's votes minus the
-runner-up's. Each group the adversary touches can move one vote from the winner to the
-runner-up, so where the margin exceeds ``2m`` the action is the one the clean data would
-vote for, whatever the adversary's trajectories. ``certified_fraction`` is the share of the deployed policy's visits,
-``(1/T) Σ_t Σ_s D_t(s)·[margin_t(s) > 2m]``, at which the action is certified
-(:func:`advirl.defences.metrics.defence_metrics`). It is zero whenever ``k ≤ 2m``: with
-``δN`` adversarial demonstrations, only ``k > 2δN`` groups can certify anything.
+**Certificate.** The counterfactual is the *clean data*: the ``N`` expert demonstrations
+the mix drew from, with the ``n`` that the adversary's replaced put back and the
+adversary's ``n`` taken out, partitioned with the same key. The poisoned and the clean
+data then differ in at most ``m = min(k, 2n)`` groups: up to ``n`` gained an adversarial
+demonstration and up to ``n`` others lost an expert one (each group keeps the rest of its
+demonstrations, whatever the adversary's content). At ``(t, s)`` let the margin be the
+winning action's votes minus the runner-up's. A group that differs moves at most one
+vote, which changes the margin by at most 2; so where the margin exceeds ``2m`` the
+deployed action is the one the clean data would vote for. ``certified_fraction`` is the
+share of the deployed policy's visits, ``(1/T) Σ_t Σ_s D_t(s)·[margin_t(s) > 2m]``, at
+which the action is certified (:func:`advirl.defences.metrics.defence_metrics`). A margin
+is at most ``k``, so with ``n = δN`` replaced demonstrations only ``k > 4δN`` groups can
+certify anything. (Were the adversary's demonstrations *added* to the expert's instead,
+``m = min(k, n)`` would do.)
 
 The relearned return is the mean over groups of each group's relearned soft policy, and
 the defended estimate the mean of the groups' feature means, so Theorem 1 holds group by
@@ -83,4 +88,7 @@ class Partition(Defence):
         )
         estimate = means.mean(axis=0)
         relearned = float(np.mean([policy_return(mdp, fit.policy) for fit in fits]))
-        return Defended(estimate, learned, relearned, deployed_policy=deployed, vote_margin=margin, groups=group)
+        return Defended(
+            estimate, learned, relearned, deployed_policy=deployed, vote_margin=margin, groups=group,
+            group_count=self.groups,
+        )  # fmt: skip
