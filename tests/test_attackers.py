@@ -434,7 +434,7 @@ SMALL_ROOMS = """
     ],
 )
 @pytest.mark.parametrize("epsilon", [0.5, 2.5, 5.0])
-def test_support_method_matches_the_whole_conic_program_and_is_exactly_feasible(world, epsilon):
+def test_support_method_matches_the_whole_conic_program_conserves_flow_and_keeps_its_budget(world, epsilon):
     from advirl.attackers import support
 
     mdp = world()
@@ -450,7 +450,12 @@ def test_support_method_matches_the_whole_conic_program_and_is_exactly_feasible(
     assert res.status == "certified"
     assert res.objective == pytest.approx(whole.objective, rel=1e-5, abs=1e-7)
     assert res.true_return == pytest.approx(res.objective, rel=1e-6, abs=1e-8)
-    assert res.distance <= epsilon * (1 + 1e-6)
+    # Its features, from its occupancy by hand: within ε to the documented tolerance, as reported.
+    discounts = mdp.discount ** np.arange(mdp.horizon)
+    features = np.einsum("t,tsa,sd->d", discounts, res.occupancy, mdp.features)
+    distance = np.linalg.norm(features - mu)
+    assert distance <= epsilon * (1 + support.FEASIBILITY_RTOL)
+    assert res.distance == pytest.approx(distance, rel=1e-12, abs=1e-12)
     assert _flow_residual(mdp, res.occupancy) <= 1e-9
 
 

@@ -35,15 +35,33 @@ def pardiso():
         pytest.skip("MKL is not installed (the `scale` extra)")
 
 
-def test_the_programs_size_chooses_the_kkt_solver_unless_the_options_do():
+@pytest.mark.parametrize("available, expected", [(True, "mkl"), (False, "qdldl")])
+def test_the_programs_size_chooses_the_kkt_solver_unless_the_options_do(monkeypatch, available, expected):
+    monkeypatch.setattr(kkt, "pardiso_available", lambda: available)
     large = kkt.PARDISO_MIN_VARS
     assert kkt.clarabel_options("CLARABEL", {"max_iter": 50}, large - 1) == {
         "direct_solve_method": "qdldl", "max_iter": 50,
     }  # fmt: skip
-    expected = "mkl" if kkt.pardiso_available() else "qdldl"
     assert kkt.clarabel_options("CLARABEL", {}, large) == {"direct_solve_method": expected}
     assert kkt.clarabel_options("CLARABEL", {"direct_solve_method": "faer"}, large) == {"direct_solve_method": "faer"}
     assert kkt.clarabel_options("SCS", {"eps": 1e-6}, large) == {"eps": 1e-6}
+
+
+def test_pardiso_is_available_exactly_where_the_mkl_wheel_is_installed():
+    # Only on the platforms the `scale` extra installs it for (pyproject.toml).
+    import platform
+    from importlib import metadata
+
+    try:
+        metadata.version("mkl")
+        installed = sys.platform == "linux" and platform.machine() == "x86_64"
+    except metadata.PackageNotFoundError:
+        installed = False
+    kkt.pardiso_available.cache_clear()
+    try:
+        assert kkt.pardiso_available() == installed
+    finally:
+        kkt.pardiso_available.cache_clear()
 
 
 def test_without_mkl_every_program_uses_qdldl(monkeypatch, tmp_path, fresh_lookup):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from advirl import provenance
 from advirl.envs import gridworld
 from advirl.provenance import code_fingerprint, source_fingerprint
 from advirl.tracking import config_hash
@@ -49,8 +50,20 @@ def test_the_world_fingerprint_sees_a_map_edited_in_place(tmp_path):
     assert gridworld(str(path)).fingerprint() != first
 
 
-def test_code_fingerprint_is_stable_within_a_process():
-    assert code_fingerprint() == code_fingerprint() and len(code_fingerprint()) == 16
+def test_code_fingerprint_is_the_same_in_a_fresh_process_and_follows_library_versions(monkeypatch):
+    # A launcher and its workers must agree on it (resume compares their hashes).
+    script = "from advirl.provenance import code_fingerprint; print(code_fingerprint())"
+    fresh = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip()
+    assert len(fresh) == 16 and code_fingerprint() == fresh
+    real = provenance._version
+    monkeypatch.setattr(provenance, "_version", lambda name: "0.0.1" if name == "clarabel" else real(name))
+    code_fingerprint.cache_clear()
+    try:
+        assert code_fingerprint() != fresh  # another solver version: other numbers, another fingerprint
+    finally:
+        monkeypatch.undo()
+        code_fingerprint.cache_clear()
+    assert code_fingerprint() == fresh
 
 
 PROBE = textwrap.dedent("""
