@@ -1,29 +1,37 @@
-"""Runs on a SQLite store, read and written without MLflow's ORM: a block's runs in one
+"""Runs on a SQLite store, read and written without MLflow's ORM: a point's run in one
 transaction, a sweep's runs in four queries.
 
 A point's run is written once, complete, after the point is computed. Through the
 client, one run costs a create, a batch of params, metrics and tags, and a terminate:
 four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a SQLite store (a
-``sqlite:`` tracking URI) :class:`RunWriter` instead inserts a whole
-block of runs in one transaction of plain INSERTs into MLflow's own tables (created and
-migrated by MLflow itself), rows exactly as the client writes them: the run, its tags
-with ``mlflow.runName``, its params, and each metric in both ``metrics`` and
-``latest_metrics``; and it copies a run's artifacts into a local artifact root itself.
-That path imports neither MLflow nor SQLAlchemy (~2.3 s of imports in every sweep
-worker). Any other store (a tracking server, ``http[s]:``, or a database this is not
-tested on) gets the client's calls, one run at a time, as does an artifact root that is
-not a local folder.
+``sqlite:`` tracking URI) :class:`RunWriter` instead inserts runs in one transaction of
+plain INSERTs into MLflow's own tables (created and migrated by MLflow itself), rows
+exactly as the client writes them: the run, its tags with ``mlflow.runName``, its params,
+and each metric in both ``metrics`` and ``latest_metrics``; and it copies a run's
+artifacts into a local artifact root itself. That path imports neither MLflow nor
+SQLAlchemy (~2.3 s of imports in every sweep worker).
+
+It does so only on a store whose schema revision (``alembic_version``) is one of
+:data:`VERIFIED_SCHEMAS`, the revisions of the MLflow releases ``tests/test_run_store.py``
+checked row for row; on any other it says so once and writes through MLflow's client,
+which migrates or refuses the store as MLflow decides. It refuses an experiment that is
+not active, as the client does. A run's artifacts are copied before its rows are
+inserted, and removed again if the transaction fails, so a failed write leaves neither
+a run without artifacts nor artifacts without a run (a process killed between the two
+leaves a folder no run names). Any other store (a tracking server, ``http[s]:``, or a
+database this is not tested on) gets the client's calls, one run at a time, as does an
+artifact root that is not a local folder.
 
 Reading a sweep's runs back through ``mlflow.search_runs`` loads every run as ORM objects
 (~3 ms a run, most of an end-of-sweep report); :func:`search_finished` reads the same
-columns with four plain queries. ``tests/test_run_store.py`` checks both against MLflow's
-own client.
+columns with four plain queries, on the same verified schemas.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import math
 import os
 import shutil
@@ -32,11 +40,13 @@ import time
 import urllib.parse
 import urllib.request
 import uuid
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from advirl import tracking
+from advirl.sweep import SweepState
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -47,6 +57,14 @@ if TYPE_CHECKING:
 LARGEST = 1.7976931348623157e308
 #: Tracking URIs whose database the writer inserts into directly (the tested ones).
 DATABASES = ("sqlite:",)
+#: MLflow's schema revisions (``alembic_version``) whose tables the direct writer and reader
+#: were checked on, row for row against MLflow's client, with the releases that create them.
+VERIFIED_SCHEMAS = {
+    "1b5f0d9ad7c1": "3.10", "7d34483879f0": "3.12", "da6fb0208061": "3.13", "b7e4c1a90f23": "3.14",
+    "6f8d9c3b2a1e": "3.15", "b7e2c1a4d9f3": "3.16", "dc11669786a5": "3.17", "f4a9b2c7d1e6": "3.18",
+}  # fmt: skip
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -89,12 +107,46 @@ def local_folder(location: str) -> Path | None:
     return Path(location) if not parsed.scheme else None
 
 
+def schema_revision(uri: str) -> str | None:
+    """The MLflow schema revision of a SQLite store, ``None`` where it has none (yet)."""
+    path = tracking.sqlite_file(uri)
+    if not path.is_file():
+        return None
+    with contextlib.closing(sqlite3.connect(path, timeout=60)) as db:
+        try:
+            found = db.execute("SELECT version_num FROM alembic_version").fetchone()
+        except sqlite3.OperationalError:  # no such table: MLflow has not set the store up
+            return None
+    return found[0] if found else None
+
+
+@functools.cache
+def verified(uri: str) -> bool:
+    """Whether ``uri`` is a SQLite store of a :data:`VERIFIED_SCHEMAS` revision; says once
+    per process and store why not, when it is SQLite."""
+    if not uri.startswith(DATABASES):
+        return False
+    revision = schema_revision(uri)
+    if revision in VERIFIED_SCHEMAS:
+        return True
+    log.warning(
+        "advirl: the store %s has MLflow schema revision %s, not one advirl's direct writer was checked on "
+        "(%s); writing through MLflow's client instead", uri, revision,
+        ", ".join(f"{k} of MLflow {v}" for k, v in VERIFIED_SCHEMAS.items()),
+    )  # fmt: skip
+    return False
+
+
 class RunWriter:
     """Writes :class:`RunRecord` s to the store at ``uri`` (module docstring)."""
 
     def __init__(self, uri: str):
         self.uri = uri
-        self.direct = uri.startswith(DATABASES)
+
+    @functools.cached_property
+    def direct(self) -> bool:
+        """Whether runs go straight into the database (else through MLflow's client)."""
+        return verified(self.uri)
 
     @functools.cached_property
     def client(self) -> MlflowClient:
@@ -127,37 +179,68 @@ class RunWriter:
         return append_to_uri_path(root, record.run_id, "artifacts")
 
     def write(self, records: list[RunRecord]) -> None:
-        """Write every record: on SQLite, artifacts first, then all runs in one
-        transaction; else run by run through the client (which assigns the run ids)."""
+        """Write every record: on a verified SQLite store, artifacts first, then all runs
+        in one transaction (the artifacts removed again if it fails); else run by run
+        through the client (which assigns the run ids)."""
         if not records:
             return
         if not self.direct:
             for record in records:
                 self._write_through_client(record)
             return
-        for record in records:
-            if record.artifacts is not None:
-                self._copy_artifacts(record)
-        rows = self._rows(records)
-        tracking.retry_locked(functools.partial(self._insert, rows))
+        copied: list[Path] = []
+        try:
+            for record in records:
+                if record.artifacts is not None:
+                    copied += self._copy_artifacts(record)
+            rows = self._rows(records)
+            tracking.retry_locked(functools.partial(self._insert, rows))
+        except BaseException:
+            for folder in copied:
+                shutil.rmtree(folder, ignore_errors=True)
+            raise
 
-    def _copy_artifacts(self, record: RunRecord) -> None:
+    def _copy_artifacts(self, record: RunRecord) -> list[Path]:
+        """Copy a record's artifacts; returns the run's local folder made for them, if any."""
         assert record.artifacts is not None
         artifact_uri = self.artifact_uri(record)
         folder = local_folder(artifact_uri)
         if folder is None:
             tracking.upload_artifacts(artifact_uri, record.artifacts, self.uri)
-            return
-        # As MLflow's local artifact repository copies: folders made afresh (with the
-        # umask's permissions, not those of the temporary folder), files with their own.
-        for parent, _, files in os.walk(record.artifacts):
-            into = folder / Path(parent).relative_to(record.artifacts)
-            into.mkdir(parents=True, exist_ok=True)
-            for name in files:
-                shutil.copy2(Path(parent, name), into / name)
+            return []
+        made = [] if folder.parent.exists() else [folder.parent]  # <root>/<run id>
+        try:
+            # As MLflow's local artifact repository copies: folders made afresh (with the
+            # umask's permissions, not those of the temporary folder), files with their own.
+            for parent, _, files in os.walk(record.artifacts):
+                into = folder / Path(parent).relative_to(record.artifacts)
+                into.mkdir(parents=True, exist_ok=True)
+                for name in files:
+                    shutil.copy2(Path(parent, name), into / name)
+        except BaseException:
+            for path in made:
+                shutil.rmtree(path, ignore_errors=True)
+            raise
+        return made
 
     def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
         with contextlib.closing(self._connect()) as db, db:
+            experiments = sorted({row["experiment_id"] for row in rows["runs"]})
+            marks = ", ".join("?" * len(experiments))
+            stages = dict(
+                db.execute(
+                    f"SELECT experiment_id, lifecycle_stage FROM experiments WHERE experiment_id IN ({marks})",
+                    experiments,
+                ).fetchall()
+            )
+            for experiment in experiments:  # as MLflow's client refuses a run in a deleted experiment
+                stage = stages.get(experiment, "missing")
+                if stage != "active":
+                    raise ValueError(
+                        f"experiment {experiment} must be in the 'active' state to take runs, it is {stage}; "
+                        f"restore it (mlflow experiments restore --experiment-id {experiment}) "
+                        "or use another tracking.experiment"
+                    )
             for table, values in rows.items():  # runs first: the others refer to them
                 if values:
                     columns = list(values[0])
@@ -206,9 +289,9 @@ class RunWriter:
 def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     """The active FINISHED runs of ``experiments`` as ``mlflow.search_runs`` gives them
     (``run_id``, ``start_time`` and ``artifact_uri``, then ``params.*``, ``metrics.*`` and
-    ``tags.*``), read straight from a SQLite store (empty where the file holds no store);
-    ``None`` for any other store."""
-    if not uri.startswith(DATABASES):
+    ``tags.*``), read straight from a SQLite store of a verified schema (empty where the
+    file holds no store); ``None`` for any other store (the caller uses the client)."""
+    if not uri.startswith(DATABASES) or (tracking.sqlite_file(uri).is_file() and not verified(uri)):
         return None
     import numpy as np
     import pandas as pd
@@ -242,3 +325,28 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
         wide = rows.pivot(index="run_id", columns="key", values="value")
         found = found.join(wide.add_prefix(f"{prefix}."))
     return found.reset_index()
+
+
+def job_runs(uri: str, parent: SweepState, nums: Collection[int]) -> dict[int, tuple[str, str]]:
+    """``{job number: (run id, status)}`` of the sweep's child runs for the jobs ``nums``:
+    what a task that died or was cancelled wrote before it ended. Plain queries on a
+    verified SQLite store, the client's search elsewhere."""
+    wanted = {str(num) for num in nums}
+    if not wanted:
+        return {}
+    if verified(uri):
+        query = (
+            "SELECT j.value, r.run_uuid, r.status FROM runs r "
+            "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' AND p.value = ? "
+            "JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'hydra_job_num' "
+            "WHERE r.lifecycle_stage = 'active' AND r.experiment_id = ?"
+        )
+        with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri), timeout=60)) as db:
+            rows = db.execute(query, (parent.run_id, int(parent.experiment_id))).fetchall()
+    else:
+        from mlflow.tracking import MlflowClient
+
+        filter_string = f"tags.mlflow.parentRunId = '{parent.run_id}'"
+        runs = tracking.search_all(MlflowClient(uri), parent.experiment_id, filter_string)
+        rows = [(r.data.tags.get("hydra_job_num"), r.info.run_id, r.info.status) for r in runs]
+    return {int(num): (run_id, status) for num, run_id, status in rows if num in wanted}

@@ -90,14 +90,14 @@ WORKER = """
 import sys
 from pathlib import Path
 from hydra import compose, initialize_config_dir
-from advirl.app import CONF_DIR, JobContext, run_job, write_pending
+from advirl.app import CONF_DIR, JobContext, run_job
 from advirl.sweep import SweepState
 
 uri, launch_dir, experiment_id = sys.argv[1:]
 with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
     cfg = compose("config", overrides=["n_demos=60", "evaluator.n_eval=20", "tracking.uri=" + uri])
 ctx = JobContext(True, Path(launch_dir), SweepState("parent-id", experiment_id, uri), 0, {"attacker": "qclp"})
-[(_, outcome)] = write_pending([(0, run_job(cfg, ctx, defer=True))])
+outcome = run_job(cfg, ctx)
 print(outcome.outcome, outcome.run_id, "mlflow" in sys.modules, "sqlalchemy" in sys.modules)
 """
 
@@ -146,31 +146,81 @@ def test_search_finished_reads_what_search_runs_reads(tmp_path):
     assert search_finished("http://127.0.0.1:1", ["x"]) is None  # a server: the caller uses the client
 
 
-def test_a_task_whose_runs_cannot_be_written_records_its_jobs_failed(tmp_path):
-    from advirl.app import JobOutcome, write_pending
+def test_a_point_whose_run_cannot_be_written_fails_naming_the_store(tmp_path):
+    from hydra import compose, initialize_config_dir
 
-    good = tracking.resolve_uri(f"sqlite:///{tmp_path}/ok.db", tmp_path)
-    experiment_id = tracking.experiment_id(RunWriter(good).client, "x", good)
+    from advirl.app import CONF_DIR, JobContext, run_job
+    from advirl.sweep import SweepState
+
+    bad = f"sqlite:///{tmp_path}/m.db"
+    store = tracking.resolve_uri(bad, tmp_path, create=True)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=["n_demos=30", "evaluator.n_eval=5", "figures=false", f"tracking.uri={bad}"])
+    # A parent in an experiment the store does not hold: the insert refuses it, and the point fails.
+    ctx = JobContext(True, tmp_path, SweepState("parent-id", "42", store), 0, {"attacker": "qclp"})
+    outcome = run_job(cfg, ctx)
+    assert outcome.outcome == "failed" and outcome.run_id is None
+    assert outcome.error.startswith(f"its run could not be written to {store}: experiment 42")
+    assert not (tmp_path / "mlruns").exists() or not list((tmp_path / "mlruns").rglob("config.yaml"))
+
+
+def _store_with_experiment(tmp_path, name="x"):
+    uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path, create=True)
+    client = MlflowClient(uri)
+    return uri, client, tracking.experiment_id(client, name, uri)
+
+
+def test_a_failed_write_leaves_no_artifacts_behind(tmp_path):
+    uri, client, experiment_id = _store_with_experiment(tmp_path)
     records = _records(experiment_id, tmp_path)
-    for record in records:  # each its own artifact folder, deleted once written (or not)
-        record.artifacts = tmp_path / record.run_id
-        record.artifacts.mkdir()
-        (record.artifacts / "config.yaml").write_text("delta: 0\n")
-    bad = f"sqlite:///{tmp_path}/missing-dir/no.db"  # no such folder: the store cannot open
-    results = [
-        (0, JobOutcome("finished", records[0].run_id, 1.0, pending=(good, records[0]))),
-        (1, JobOutcome("finished", records[1].run_id, 2.0, pending=(bad, records[1]))),
-        (2, JobOutcome("failed", records[2].run_id, error="the point raised", pending=(good, records[2]))),
-        (3, JobOutcome("skipped", "done-before")),
-    ]
-    written = dict(write_pending(results))
-    assert written[0].outcome == "finished" and written[2].error == "the point raised"
-    assert written[1].outcome == "failed" and "could not be written" in written[1].error and bad in written[1].error
-    assert written[3] == results[3][1] and all(o.pending is None for o in written.values())
-    assert {r.info.run_id for r in MlflowClient(good).search_runs([experiment_id])} == {
-        records[0].run_id, records[2].run_id
-    }  # fmt: skip
-    assert not any(r.artifacts.exists() for r in records)
+    records[2].run_id = records[0].run_id  # the transaction fails on the duplicate key
+    root = local_folder(client.get_experiment(experiment_id).artifact_location)
+    with pytest.raises(Exception, match=r"(?i)unique"):
+        RunWriter(uri).write(records)
+    assert client.search_runs([experiment_id]) == []
+    assert not root.exists() or list(root.iterdir()) == []
+
+
+def test_a_deleted_experiment_is_refused_as_the_client_refuses_it(tmp_path):
+    uri, client, experiment_id = _store_with_experiment(tmp_path)
+    client.delete_experiment(experiment_id)
+    with pytest.raises(Exception, match=r"must be in the 'active' state"):  # MLflow's own refusal
+        client.create_run(experiment_id)
+    writer = RunWriter(uri)
+    assert writer.direct
+    with pytest.raises(ValueError, match=r"experiment \d+ must be in the 'active' state to take runs, it is deleted"):
+        writer.write(_records(experiment_id, tmp_path))
+    client.restore_experiment(experiment_id)
+    assert client.search_runs([experiment_id]) == []
+
+
+def test_a_store_of_another_schema_is_written_through_mlflows_client(tmp_path, caplog):
+    # (MLflow's client, opening such a store in a fresh process, refuses or migrates it itself.)
+    from advirl import run_store
+
+    uri, client, experiment_id = _store_with_experiment(tmp_path)
+    assert run_store.schema_revision(uri) in run_store.VERIFIED_SCHEMAS
+    with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri))) as db, db:
+        db.execute("UPDATE alembic_version SET version_num = 'not-a-release'")
+    run_store.verified.cache_clear()
+    try:
+        writer = RunWriter(uri)
+        assert not writer.direct and "schema revision not-a-release" in caplog.text
+        assert search_finished(uri, ["x"]) is None  # the reader steps aside too
+        through_client = []
+        writer._write_through_client = through_client.append  # what MLflow then does is MLflow's call
+        records = _records(experiment_id, tmp_path)
+        writer.write(records)
+        assert through_client == records
+    finally:
+        run_store.verified.cache_clear()
+    assert run_store.VERIFIED_SCHEMAS[run_store.schema_revision(f"sqlite:///{_fresh_store(tmp_path)}")]
+
+
+def _fresh_store(tmp_path):
+    path = tmp_path / "fresh.db"
+    MlflowClient(f"sqlite:///{path}").search_experiments()
+    return path
 
 
 def _schema(path):
