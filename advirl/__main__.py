@@ -19,7 +19,9 @@ def nothing_left_running() -> bool:
     return not multiprocessing.active_children() and (ray is None or not ray.is_initialized())
 
 
-main()  # Hydra exits non-zero itself when a run fails
+main()  # Hydra exits non-zero itself when a single run or a sweep's set-up fails
+# A sweep's exit status says how its points ended (advirl.callbacks.sweep_exit_status).
+status = sys.modules["advirl.callbacks"].exit_status if "advirl.callbacks" in sys.modules else 0
 # A sweep's parent holds MLflow, SQLAlchemy, pandas and matplotlib: tearing those modules
 # down takes ~0.6 s and frees nothing the system does not free at exit. Every run is
 # written by now, so where nothing else needs the interpreter's exit, flush what is
@@ -28,4 +30,5 @@ if nothing_left_running():
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(0)
+    os._exit(status)
+sys.exit(status)

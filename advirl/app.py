@@ -32,7 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -46,9 +46,11 @@ from omegaconf import DictConfig, OmegaConf
 
 import advirl.config  # noqa: F401  (registers the schemas)
 from advirl import tracking
+from advirl.cancel import critical_section
 from advirl.checks import check_point
-from advirl.errors import AdvirlError, ConfigError
+from advirl.errors import AdvirlError, ConfigError, RunNotWrittenError
 from advirl.memo import BoundedCache
+from advirl.processes import age_seconds
 from advirl.provenance import code_fingerprint, code_version
 from advirl.run_store import RunRecord, RunWriter
 from advirl.sweep import JobRecord, SweepDir, SweepState
@@ -119,14 +121,12 @@ class JobContext:
 
 @dataclass(frozen=True)
 class JobOutcome:
-    """How a job ended: ``finished``, ``failed`` or ``skipped``, its run, value and error;
-    ``pending``: the tracking URI and the run still to be written (:func:`write_pending`)."""
+    """How a job ended: ``finished``, ``failed``, ``skipped`` or ``lost``, its run, value and error."""
 
     outcome: str
     run_id: str | None = None
     value: float | None = None
     error: str | None = None
-    pending: tuple[str, RunRecord] | None = None
 
     def record(self, num: int) -> JobRecord:
         return JobRecord(num, self.outcome, self.run_id, self.error)
@@ -143,16 +143,12 @@ def run(cfg: DictConfig) -> float | None:
     return outcome.value
 
 
-def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome:
-    """Run and track one point of a sweep or a single run (see the module docstring).
-
-    With ``defer`` (the jobs of a task), a run bound for a SQLite store is not written
-    here: the outcome carries it (``pending``), and the task writes its runs together
-    (:func:`write_pending`). Outcomes go back to the caller, which records them.
+def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
+    """Run and track one point of a sweep or a single run (see the module docstring); its
+    run is in the store when this returns. Outcomes go back to the caller, which records them.
     """
     parent = ctx.sweep
     run_id: str | None = None
-    pending: tuple[str, RunRecord] | None = None
     try:
         resolved = validate(cfg)
         uri = tracking.resolve_uri(cfg.tracking.uri, ctx.launch_dir, create=True)
@@ -166,17 +162,17 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
                 log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
                 return JobOutcome("skipped", done)
         point, record, failure = point_record(cfg, resolved, stages, uri, parent, chash, ctx)
-        if defer and run_writer(uri).direct:
-            pending = (uri, record)
-        else:
+        try:
             write_runs(uri, [record])
+        except Exception as err:
+            raise RunNotWrittenError(f"its run could not be written to {uri}: {one_line(err)}") from err
         run_id = record.run_id  # the client path assigns it as it writes
         if failure is not None:
             raise failure
         assert point is not None
         if not ctx.multirun or cfg.verbose:
             print(summary(cfg, point, run_id, uri))
-        return JobOutcome("finished", run_id, float(point.metrics["return_deployed"]), pending=pending)
+        return JobOutcome("finished", run_id, float(point.metrics["return_deployed"]))
     except Exception as err:
         message = one_line(err)
         if os.environ.get("HYDRA_FULL_ERROR") == "1" or not (ctx.multirun or isinstance(err, USER_ERRORS)):
@@ -187,7 +183,7 @@ def run_job(cfg: DictConfig, ctx: JobContext, defer: bool = False) -> JobOutcome
             raise SystemExit(1) from None
         if cfg.get("verbose", False):
             print(f"advirl: error in job {ctx.job_num}: {message}", file=sys.stderr)
-        return JobOutcome("failed", run_id, error=message, pending=pending)
+        return JobOutcome("failed", run_id, error=message)
 
 
 #: One writer (MLflow client, database engine) per tracking URI and process.
@@ -197,33 +193,12 @@ run_writer = functools.cache(RunWriter)
 def write_runs(uri: str, records: list[RunRecord]) -> None:
     """Write the records to the store at ``uri``, then delete their artifact folders."""
     try:
-        run_writer(uri).write(records)
+        with critical_section():  # a cancelled task finishes the write it started
+            run_writer(uri).write(records)
     finally:
         for record in records:
             if record.artifacts is not None:
                 shutil.rmtree(record.artifacts, ignore_errors=True)
-
-
-def write_pending(results: list[tuple[int, JobOutcome]]) -> list[tuple[int, JobOutcome]]:
-    """Write the pending runs of a task's jobs, one transaction per store; a job whose run
-    could not be written is failed."""
-    by_uri: dict[str, list[int]] = {}
-    for i, (_, outcome) in enumerate(results):
-        if outcome.pending is not None:
-            by_uri.setdefault(outcome.pending[0], []).append(i)
-    written = list(results)
-    for uri, indices in by_uri.items():
-        try:
-            write_runs(uri, [cast(tuple, results[i][1].pending)[1] for i in indices])
-            error = None
-        except Exception as err:
-            error = f"its run could not be written to {uri}: {one_line(err)}"
-        for i in indices:
-            num, outcome = results[i]
-            if error is not None:
-                outcome = JobOutcome("failed", error=error)
-            written[i] = (num, replace(outcome, pending=None))
-    return written
 
 
 @dataclass(frozen=True)
@@ -272,13 +247,18 @@ def figure_mode(value: Any, multirun: bool) -> str:
     return "compact" if multirun else mode
 
 
-def build_stages(cfg: DictConfig) -> Stages:
-    """Instantiate every stage; a bad setting raises before any work is done."""
+def build_world(cfg: DictConfig) -> TabularMDP:
+    """Instantiate the ``env`` stage; a bad setting raises before any work is done."""
     horizon = cfg.env.get("horizon")  # None: the world's own default (open_grid: 3 * size)
     if horizon is not None and not horizon >= 1:
         raise ConfigError(f"env.horizon={horizon}: the horizon must be >= 1")
-    built = {group: instantiate(cfg[group], _convert_="all") for group in STAGES}
-    return Stages(*(built[group] for group in STAGES))
+    return instantiate(cfg.env, _convert_="all")
+
+
+def build_stages(cfg: DictConfig) -> Stages:
+    """Instantiate every stage; a bad setting raises before any work is done."""
+    mdp = build_world(cfg)
+    return Stages(mdp, *(instantiate(cfg[group], _convert_="all") for group in STAGES[1:]))
 
 
 # The δ-free part of the last points this process computed: a block of points that share
@@ -296,6 +276,20 @@ CLEAN_KEYS = ("env", "learner", "evaluator", "n_demos", "seed", "expert")
 
 def _key(resolved: dict[str, Any], keys: tuple[str, ...]) -> str:
     return json.dumps({k: resolved.get(k) for k in keys}, sort_keys=True, default=str)
+
+
+_WORLDS: dict[str, str] = {}  # env config → world fingerprint, for point_hash
+
+
+def point_hash(cfg: DictConfig) -> str:
+    """A point's config hash as :func:`run_job` computes it, from its config and its world
+    alone (each world built once per process): a launcher's resume check before it
+    hands out tasks. Raises what :func:`validate` or the world's builder raises."""
+    resolved = validate(cfg)
+    key = _key(resolved, ("env",))
+    if key not in _WORLDS:
+        _WORLDS[key] = build_world(cfg).fingerprint()
+    return tracking.config_hash(resolved, _WORLDS[key], code_fingerprint())
 
 
 def _built(cfg: DictConfig, resolved: dict[str, Any]) -> tuple[Stages, str]:
@@ -325,7 +319,7 @@ def point_record(
     timing: dict[str, float] = {}
     found: tuple[dict[str, float], dict[str, str]] = ({}, {})
     point: PointResult | None = None
-    if not ctx.multirun and (age := process_age()) is not None:
+    if not ctx.multirun and (age := age_seconds()) is not None:
         timing["time_startup"] = age
     artifacts = Path(tempfile.mkdtemp(prefix="advirl-"))
     try:  # the artifact folder goes with the record, or is deleted here
@@ -378,17 +372,6 @@ def point_record(
         shutil.rmtree(artifacts, ignore_errors=True)
         raise
     return point, record, failure
-
-
-def process_age() -> float | None:
-    """Seconds since this process started (Linux ``/proc``, 10 ms resolution), else ``None``:
-    how long imports, composition and validation took before the point's work began."""
-    try:
-        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
-        uptime = float(Path("/proc/uptime").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return None
-    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
 def compute(

@@ -31,3 +31,7 @@ class SolverError(AdvirlError, RuntimeError):
 
 class LearnerDivergedError(AdvirlError, RuntimeError):
     """The IRL learner produced non-finite or exploding weights."""
+
+
+class RunNotWrittenError(AdvirlError, RuntimeError):
+    """A point's run could not be written to the tracking store."""

@@ -18,7 +18,8 @@ LINES = 20
 
 
 class SweepProgress:
-    """Counts outcomes (``finished``, ``failed``, ``skipped``, ``lost``) of ``total`` points as they end."""
+    """Counts outcomes (``finished``, ``failed``, ``skipped``, ``lost``) of ``total`` points as
+    they end; ``workers``: how many tasks may run at once (a cluster may run fewer)."""
 
     def __init__(self, total: int, workers: int, stream: IO[str] | None = None, tty: bool | None = None):
         self.total, self.workers = total, workers
@@ -64,7 +65,8 @@ class SweepProgress:
         elapsed = time.perf_counter() - self.start
         rate = self.done / elapsed if elapsed > 0 else float("nan")
         lines = [
-            f"advirl sweep: {self.done} points in {elapsed:.1f} s ({rate:.1f} points/s, {self.workers} workers)",
+            f"advirl sweep: {self.done} points in {elapsed:.1f} s ({rate:.1f} points/s, "
+            f"{self.workers} task{'s' if self.workers != 1 else ''} at once at most)",
             *(f"  {k:<9} {self.counts[k]:>7}" for k in self._shown()),
         ]
         if self.counts["failed"]:

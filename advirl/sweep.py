@@ -8,19 +8,96 @@ a resumed point is skipped from it, and every point's run names the parent.
 
 The sweep dir, on the launching host only, mirrors the state for the callback and for
 Hydra's own launchers (``hydra/launcher=joblib``), and holds each job's outcome as the
-launcher learnt it: ``finished``, ``failed``, ``skipped``, or ``lost`` (its task died, so
-its outcome never came back). The callback counts these at multirun end.
+launcher learnt it: ``finished``, ``failed``, ``skipped``, or ``lost`` (its task died or
+was cancelled before the point's run was written). The callback counts these at
+multirun end.
+
+**One sweep an experiment at a time.** The parent run names the launching process
+(host, PID and start time) and carries a heartbeat, renewed every :data:`HEARTBEAT_S`
+while the sweep runs (:class:`Heartbeat`). A sweep is *live* while its launcher runs:
+on its own host, while that process exists; seen from another host, while its heartbeat
+is younger than :data:`STALE_S`. Each sweep reads the FINISHED points once, at its start,
+so two live sweeps into one experiment would both run the points they share: the
+callback refuses to start a second one (:func:`live_sweeps`), and closes FAILED a parent
+whose launcher is gone.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
+import socket
+import threading
+import time
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import TracebackType
+
+from advirl.processes import is_running, start_ticks
 
 OUTCOMES = ("finished", "failed", "skipped", "lost")
+#: Seconds between two heartbeats of a running sweep's parent run.
+HEARTBEAT_S = 60.0
+#: A parent run whose heartbeat is older than this, seen from another host, has lost its launcher.
+STALE_S = 300.0
+#: The parent run's tags that name its launching process.
+HOST, PID, STARTED, BEAT = "advirl.launcher.host", "advirl.launcher.pid", "advirl.launcher.started", "advirl.heartbeat"
+
+log = logging.getLogger(__name__)
+
+
+def launcher_tags() -> dict[str, str]:
+    """Tags naming this process as a sweep's launcher, with a first heartbeat."""
+    return {
+        HOST: socket.gethostname(), PID: str(os.getpid()), STARTED: str(start_ticks()), BEAT: f"{time.time():.0f}"
+    }  # fmt: skip
+
+
+def launcher_alive(tags: Mapping[str, str], now: float | None = None) -> bool:
+    """Whether the launcher a parent run's tags name is still running (module docstring)."""
+    if HOST not in tags:  # a parent from before these tags: judged by its heartbeat alone
+        return False
+    if tags[HOST] == socket.gethostname():
+        started = tags.get(STARTED)
+        return is_running(int(tags[PID]), int(started) if started and started != "None" else None)
+    beat = float(tags.get(BEAT, 0) or 0)
+    return (now if now is not None else time.time()) - beat < STALE_S
+
+
+class Heartbeat:
+    """Renews the parent run's heartbeat tag every :data:`HEARTBEAT_S` while the sweep runs."""
+
+    def __init__(self, parent: SweepState | None, every: float = HEARTBEAT_S):
+        self.parent, self.every = parent, every
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> Heartbeat:
+        if self.parent is not None:
+            self._thread = threading.Thread(target=self._beat, name="advirl-heartbeat", daemon=True)
+            self._thread.start()
+        return self
+
+    def _beat(self) -> None:
+        from mlflow.tracking import MlflowClient
+
+        from advirl import tracking
+
+        assert self.parent is not None
+        client, run_id = MlflowClient(self.parent.uri), self.parent.run_id
+        while not self._stop.wait(self.every):
+            try:
+                tracking.retry_locked(lambda: client.set_tag(run_id, BEAT, f"{time.time():.0f}"))
+            except Exception as err:  # a store that hiccups: the next beat tries again
+                log.debug("heartbeat of run %s failed: %s", run_id, err)
+
+    def __exit__(self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
 
 
 @dataclass(frozen=True)
@@ -66,6 +143,16 @@ class SweepDir:
         jobs.mkdir(parents=True, exist_ok=True)
         for record in records:
             (jobs / f"{record.num}.json").write_text(json.dumps(asdict(record)))
+
+    def write_cancelled(self, signum: int) -> None:
+        """Note that a signal cancelled the sweep (the callback then ends its parent FAILED)."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / "cancelled").write_text(str(signum))
+
+    def cancelled(self) -> int | None:
+        """The signal that cancelled the sweep, if one did."""
+        path = self.root / "cancelled"
+        return int(path.read_text()) if path.is_file() else None
 
     def records(self) -> list[JobRecord]:
         jobs = self.root / "jobs"

@@ -21,7 +21,7 @@ Each job stays one point and one MLflow run, with its own number and overrides.
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -95,12 +95,13 @@ class OverrideSplitter:
 def group_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
     points_per_task: int | None = None, seeds_per_task: int = 5, min_tasks: int = 1,
+    skip: Collection[int] = (),
 ) -> list[Task]:  # fmt: skip
     """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
     blocks that differ only in ``seed`` into one task, in the order of their first job;
     fewer blocks a task where that would leave fewer than ``min_tasks`` tasks (idle
     workers). ``points_per_task`` instead caps a task's size, within one block (a cluster
-    may want smaller tasks)."""
+    may want smaller tasks). Jobs numbered in ``skip`` are left out."""
     if points_per_task is not None and points_per_task < 1:
         raise ValueError(f"points_per_task: must be >= 1 or null, got {points_per_task}")
     if seeds_per_task < 1:
@@ -111,6 +112,8 @@ def group_jobs(
 
     blocks: dict[tuple[Signature, tuple[str, ...]], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
+        if initial_job_idx + i in skip:
+            continue
         key = (splitter.signature(overrides), without(overrides, BLOCK_KEY))
         blocks.setdefault(key, []).append(Job(initial_job_idx + i, tuple(overrides)))
     if points_per_task is not None:
@@ -192,6 +195,30 @@ def _lookup(tree: Any, dotted: str) -> Any:
     return tree
 
 
+def finished_jobs(
+    job_overrides: Sequence[Sequence[str]], initial_job_idx: int, composer: Composer, splitter: OverrideSplitter,
+    sweep: SweepState,
+) -> dict[int, str]:  # fmt: skip
+    """``{job number: run id}`` of the jobs whose point is FINISHED in the store already
+    (``sweep.finished``, by config hash), so that a launcher hands out only the rest. A job
+    whose config or world fails to build is left to its task, which records the failure."""
+    from advirl.app import point_hash
+
+    found = {}
+    for i, overrides in enumerate(job_overrides):
+        job = Job(initial_job_idx + i, tuple(overrides))
+        try:
+            cfg, _ = composer.job_config(splitter.signature(overrides), job)
+            if not cfg.tracking.skip_finished:
+                continue
+            run_id = sweep.finished.get(point_hash(cfg))
+        except Exception:  # its task fails it, with the message, as without this check
+            continue
+        if run_id is not None:
+            found[job.num] = run_id
+    return found
+
+
 def _block(task: Task) -> tuple[tuple[int | None, float], ...]:
     """``(seed, δ)`` of each job (``None``: the config's seed), or ``()`` if a job has no
     numeric δ (a bad value then fails its own job)."""
@@ -220,8 +247,12 @@ def run_task(
     Everything a task needs comes in its arguments, and its outcomes go back as its
     return value, so it runs in any process on any host that has the project installed
     (a loky worker, a SLURM array task, a Ray worker). ``launch_dir`` is the launching
-    host's: relative paths (a SQLite store, the cache) resolve against it. A job whose
-    config cannot be derived fails, like any other failure, and the task goes on.
+    host's: relative paths (a SQLite store, the cache) resolve against it. Each point's
+    run is in the store as the point ends, so a task that dies loses only the point it
+    was computing. A job whose config cannot be derived fails, like any other failure,
+    and the task goes on. Cancelled (SIGTERM, SIGINT: :mod:`advirl.cancel`), it returns
+    at once, its jobs not yet done ``lost`` (the one it was in may have written its run:
+    the launcher looks them up in the store).
     """
     from pathlib import Path
 
@@ -231,24 +262,31 @@ def run_task(
     from advirl.tracking import quiet_mlflow
 
     quiet_mlflow()  # a fresh worker on a cluster node has not imported mlflow yet
-    from advirl.app import JobContext, JobOutcome, one_line, run_job, write_pending
+    from advirl.app import JobContext, JobOutcome, one_line, run_job
+    from advirl.cancel import TaskCancelled, cancellable
 
-    if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
-        setup_globals()
-        Singleton.set_state(singleton_state)
-    key = sweep.run_id if sweep is not None else launch_dir
-    composer = _COMPOSERS.get(key)
-    if composer is None:
-        _COMPOSERS.clear()
-        composer = _COMPOSERS[key] = Composer(config_loader, master_config)
-    block = _block(task)
-    results = []
-    for job in task.jobs:
+    results: list[tuple[int, Any]] = []
+    with cancellable():
         try:
-            cfg, choices = composer.job_config(task.signature, job)
-        except Exception as err:  # a bad override value: this job fails, the others go on
-            results.append((job.num, JobOutcome("failed", error=one_line(err))))
-            continue
-        ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
-        results.append((job.num, run_job(cfg, ctx, defer=True)))
-    return write_pending(results)
+            if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
+                setup_globals()
+                Singleton.set_state(singleton_state)
+            key = sweep.run_id if sweep is not None else launch_dir
+            composer = _COMPOSERS.get(key)
+            if composer is None:
+                _COMPOSERS.clear()
+                composer = _COMPOSERS[key] = Composer(config_loader, master_config)
+            block = _block(task)
+            for job in task.jobs:
+                try:
+                    cfg, choices = composer.job_config(task.signature, job)
+                except Exception as err:  # a bad override value: this job fails, the others go on
+                    results.append((job.num, JobOutcome("failed", error=one_line(err))))
+                    continue
+                ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
+                results.append((job.num, run_job(cfg, ctx)))
+        except TaskCancelled as cancelled:
+            done = {num for num, _ in results}
+            lost = JobOutcome("lost", error=f"lost: its task was {cancelled}")
+            results += [(job.num, lost) for job in task.jobs if job.num not in done]
+    return results

@@ -1,7 +1,13 @@
-"""A user-defined world whose transition rows do not sum to one (for the error catalogue)."""
+"""User-defined worlds that go wrong: transition rows that do not sum to one (the error
+catalogue), and a world whose builder kills its process (the fault tests)."""
+
+import os
+import signal
+import time
 
 import numpy as np
 
+from advirl.envs import cliffworld
 from advirl.mdp import TabularMDP
 
 
@@ -9,3 +15,20 @@ def leaky(horizon: int = 3) -> TabularMDP:
     P = np.full((2, 2, 2), 0.5)
     P[1, 0] = [0.5, 0.4]
     return TabularMDP(P, np.array([1.0, 0.0]), horizon, np.eye(2), np.array([0.0, 1.0]))
+
+
+def mortal_cliffworld(
+    seed: int, dies_at: list[int], once: str | None = None, horizon: int = 10, gate: str | None = None
+) -> TabularMDP:
+    """CliffWorld, but the process that builds it for a seed in ``dies_at`` is SIGKILLed, as
+    the OOM killer would: once, if ``once`` names a file (deleted as it dies). With ``gate``,
+    the builder first waits until that file exists (a sweep held mid-way, for a test)."""
+    if gate is not None:
+        deadline = time.monotonic() + 120
+        while not os.path.exists(gate) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    if seed in dies_at and (once is None or os.path.exists(once)):
+        if once is not None:
+            os.remove(once)
+        os.kill(os.getpid(), signal.SIGKILL)
+    return cliffworld(horizon=horizon)

@@ -1,6 +1,11 @@
-"""Reliability: the error catalogue, sweeps that lose nothing, resume, and determinism."""
+"""Reliability: the error catalogue, sweeps that lose nothing, resume, faults, and determinism."""
 
+import contextlib
 import importlib.util
+import os
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -148,8 +153,9 @@ def test_resume_reruns_points_whose_map_changed_in_place(tmp_path):
 
 @pytest.mark.slow
 def test_failed_points_are_retried_on_resume(tmp_path):
-    advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "epsilon=1,0.001")
-    advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "epsilon=1,0.001")
+    for _ in range(2):
+        proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "epsilon=1,0.001", check=False)
+        assert proc.returncode == 3
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
     assert sum(r.info.status == "FINISHED" for r in children) == 2  # not re-run
     assert sum(r.info.status == "FAILED" for r in children) == 4  # failed twice
@@ -178,3 +184,140 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
     found = {name: by_point(name) for name in variants}
     assert len(found["one"]) == 8 and all(v == found["one"] for v in found.values())
     assert not TIMING & set(next(iter(found["one"].values())))
+
+
+# --- faults: a worker killed, the launcher cancelled, a second sweep at once ---
+
+MORTAL = ["hydra.searchpath=[file://TESTCONF]", "env=mortal", "trusted_packages=[tests]"]
+
+
+def _sweep_runs(tmp_path, experiment="advirl"):
+    found = runs(tmp_path, experiment)
+    parents = sorted((r for r in found if r.data.tags.get("advirl.sweep") == "true"), key=lambda r: r.info.start_time)
+    return parents, [r for r in found if "mlflow.parentRunId" in r.data.tags]
+
+
+def _counts(parent):
+    return {k: parent.data.metrics[f"n_{k}"] for k in ("finished", "failed", "skipped", "lost", "jobs")}
+
+
+def _summary(stdout):
+    """The counts the launcher's summary printed."""
+    table = stdout[stdout.rindex("advirl sweep: ") :].splitlines()[1:]
+    return {line.split()[0]: int(line.split()[1]) for line in table if line.split() and line.split()[1].isdigit()}
+
+
+@pytest.mark.slow
+def test_a_killed_worker_loses_only_the_point_it_was_computing_and_a_rerun_runs_just_those(tmp_path):
+    once = tmp_path / "die-once"
+    once.touch()
+    # 8 seeds × 2 δ in 4 tasks of 2 seeds on 2 workers: the task of seeds 2 and 3 finishes
+    # seed 2, then its worker is SIGKILLed building seed 3's world (once).
+    sweep = ["--multirun", *FAST, *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
+             "env.dies_at=[3]", f"env.once={once}", "seed=range(8)", "delta=0,0.5",
+             "hydra.launcher.seeds_per_task=2", "hydra.launcher.n_jobs=2"]  # fmt: skip
+    first = advirl(tmp_path, *sweep, env={"PYTHONPATH": str(REPO)}, check=False)
+    assert first.returncode == 4, first.stderr[-2000:]  # some points lost
+    assert not once.exists() and "Traceback" not in first.stderr
+    (parent,), children = _sweep_runs(tmp_path)
+    assert parent.info.status == "FAILED"
+    assert _counts(parent) == dict(finished=14, failed=0, skipped=0, lost=2, jobs=16)
+    assert _summary(first.stdout) == dict(finished=14, failed=0, skipped=0, lost=2)  # the same numbers
+    assert all(r.info.status == "FINISHED" for r in children) and len(children) == 14
+    assert sorted({int(r.data.params["seed"]) for r in children}) == [0, 1, 2, 4, 5, 6, 7]
+
+    second = advirl(tmp_path, *sweep, env={"PYTHONPATH": str(REPO)})
+    assert "16 points (14 already FINISHED) in 1 tasks" in second.stdout
+    parents, children = _sweep_runs(tmp_path)
+    assert parents[1].info.status == "FINISHED"
+    assert _counts(parents[1]) == dict(finished=2, failed=0, skipped=14, lost=0, jobs=16)
+    assert len(children) == 16 and len({r.data.tags["config_hash"] for r in children}) == 16
+
+
+def _wait_for_runs(tmp_path, n, timeout=120):
+    """Until the store holds ``n`` child runs (read with sqlite3: no MLflow in the way)."""
+    import sqlite3
+
+    deadline = time.monotonic() + timeout
+    store = tmp_path / "mlruns" / "mlflow.db"
+    while time.monotonic() < deadline:
+        with contextlib.suppress(sqlite3.OperationalError):
+            with contextlib.closing(sqlite3.connect(store, timeout=5)) as db:
+                found = db.execute("SELECT count(*) FROM tags WHERE key = 'mlflow.parentRunId'").fetchone()[0]
+            if found >= n:
+                return
+        time.sleep(0.1)
+    raise TimeoutError(f"{n} runs in the store: not after {timeout} s")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_cancelling_the_launcher_stops_its_tasks_and_counts_exactly(tmp_path, signum):
+    sweep = ["--multirun", *FAST, "seed=range(30)", "delta=0,0.5", "hydra.launcher.seeds_per_task=1"]
+    proc = subprocess.Popen([sys.executable, "-m", "advirl", *sweep], cwd=tmp_path, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    _wait_for_runs(tmp_path, 4)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err[-2000:]
+    assert "Traceback" not in err
+    (parent,), children = _sweep_runs(tmp_path)
+    counts = _counts(parent)
+    assert parent.info.status == "FAILED" and parent.data.tags["cancelled"] == signal.Signals(signum).name
+    assert counts["finished"] + counts["lost"] == counts["jobs"] == 60 and counts["lost"] > 0
+    assert _summary(out) == {k: counts[k] for k in ("finished", "failed", "skipped", "lost")}
+    assert sum(r.info.status == "FINISHED" for r in children) == counts["finished"] == len(children)
+    # The same command then runs exactly the points the cancel lost.
+    again = advirl(tmp_path, *sweep)
+    assert f"60 points ({counts['finished']:.0f} already FINISHED)" in again.stdout
+    parents, children = _sweep_runs(tmp_path)
+    assert _counts(parents[1])["finished"] == counts["lost"] and len(children) == 60
+
+
+def _held_sweep(tmp_path, *extra, **popen):
+    """A sweep whose first point waits for ``tmp_path / "gate"``: it runs until the test opens it."""
+    sweep = ["--multirun", *FAST, *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
+             f"env.gate={tmp_path / 'gate'}", "seed=range(4)", "delta=0,0.5", *extra]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return sweep, subprocess.Popen([sys.executable, "-m", "advirl", *sweep], cwd=tmp_path, text=True, env=env,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, **popen)  # fmt: skip
+
+
+def _wait_for_parent(tmp_path, timeout=120):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if list((tmp_path / "multirun").glob("*/*/.advirl/parent.json")):
+            return
+        time.sleep(0.1)
+    raise TimeoutError("the sweep's parent run: not created")
+
+
+@pytest.mark.slow
+def test_a_second_sweep_into_the_experiment_of_a_running_one_is_refused(tmp_path):
+    sweep, first = _held_sweep(tmp_path)
+    try:
+        _wait_for_parent(tmp_path)
+        second = advirl(tmp_path, *sweep, env={"PYTHONPATH": str(REPO)}, check=False)
+        assert second.returncode == 1 and "Traceback" not in second.stderr
+        assert "is running in experiment 'advirl': two sweeps into one experiment" in second.stderr
+        advirl(tmp_path, "--multirun", *FAST, "seed=0", "tracking.experiment=other")  # another experiment: fine
+    finally:
+        (tmp_path / "gate").touch()
+        first.communicate(timeout=300)
+    assert first.returncode == 0
+    parents, children = _sweep_runs(tmp_path)
+    assert [p.info.status for p in parents] == ["FINISHED"] and len(children) == 8
+
+
+@pytest.mark.slow
+def test_a_parent_left_running_by_a_killed_launcher_is_closed_by_the_next_sweep(tmp_path):
+    _, first = _held_sweep(tmp_path, start_new_session=True)
+    _wait_for_parent(tmp_path)
+    os.killpg(first.pid, signal.SIGKILL)  # the launcher and its workers, with no chance to close anything
+    first.communicate(timeout=60)
+    (stale,), _ = _sweep_runs(tmp_path)
+    assert stale.info.status == "RUNNING"
+    advirl(tmp_path, "--multirun", *FAST, "seed=0", "delta=0")
+    parents, _ = _sweep_runs(tmp_path)
+    assert parents[0].info.status == "FAILED" and "its launcher stopped" in parents[0].data.tags["error"]
+    assert parents[1].info.status == "FINISHED"

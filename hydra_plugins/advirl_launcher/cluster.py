@@ -27,6 +27,8 @@ in it.
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
 import functools
+import logging
+import os
 import subprocess
 import time
 from collections.abc import Iterator
@@ -38,12 +40,17 @@ from hydra.core.config_store import ConfigStore
 from hydra.plugins.search_path_plugin import SearchPathPlugin
 from omegaconf import OmegaConf
 
-from hydra_plugins.advirl_launcher.base import Finished, TaskLauncher
+from hydra_plugins.advirl_launcher.base import Cancel, Finished, TaskLauncher
+
+log = logging.getLogger(__name__)
 
 #: Seconds between two looks at the engine's jobs.
 POLL_S = 0.5
 #: Seconds a SLURM job that left the queue has to show its result file (as submitit allows).
 RESULT_WAIT_S = 15
+#: Seconds of ``squeue`` failing (the controller down) after which the jobs without a
+#: result file are taken to have ended.
+SQUEUE_GIVE_UP_S = 600
 
 
 @dataclass
@@ -156,13 +163,17 @@ class SubmititLauncher(TaskLauncher):
         executor.update_parameters(**{k if k in shared else f"{self.executor}_{k}": v for k, v in params.items()})
         return executor
 
-    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) -> Iterator[Finished]:
         from advirl.tasks import run_task
 
         executor = self._executor()
         jobs = executor.map_array(functools.partial(_run_task, run_task, args), tasks)
         pending = dict(zip((job.job_id for job in jobs), zip(jobs, tasks, strict=True), strict=True))
+        cancelled = False
         while pending:
+            if cancel.is_set() and not cancelled:  # each task writes its run, then returns what it has
+                cancelled = True
+                self._cancel([job for job, _ in pending.values()])
             ended = self._ended([job for job, _ in pending.values()])
             for job_id in ended:
                 job, task = pending.pop(job_id)
@@ -172,6 +183,11 @@ class SubmititLauncher(TaskLauncher):
                     yield task, err
             if pending and not ended:
                 time.sleep(POLL_S)
+
+    def _cancel(self, jobs: list[Any]) -> None:
+        """Cancel the jobs (submitit sends them SIGTERM)."""
+        for job in jobs:
+            job.cancel(check=False)
 
     def _ended(self, jobs: list[Any]) -> list[str]:
         """The ids of the jobs that have ended, however they ended."""
@@ -192,18 +208,33 @@ class SlurmLauncher(SubmititLauncher):
     def workers(self) -> int:
         return int(self.params.get("array_parallelism") or 1)
 
+    def __init__(self, **params: Any) -> None:
+        super().__init__(**params)
+        self._squeue_failing_since: Optional[float] = None  # noqa: UP045
+
     def _ended(self, jobs: list[Any]) -> list[str]:
         """A job has ended once it wrote its result or left the queue. submitit asks
         ``sacct``, which fails on clusters without accounting: a cancelled job would then
-        look RUNNING for ever. ``squeue`` is always there."""
+        look RUNNING for ever. ``squeue`` is always there; it names an array that has left
+        the controller's memory (``MinJobAge``) an invalid job id, and while it fails for
+        any other reason (the controller busy or down) only the result files count, for
+        :data:`SQUEUE_GIVE_UP_S` at most."""
         arrays = ",".join(sorted({job.job_id.split("_")[0] for job in jobs}))
         queued = subprocess.run(
             ["squeue", "--noheader", "--array", "--format=%i", "--jobs", arrays], capture_output=True, text=True
         )
-        if queued.returncode != 0:  # the controller is busy or down: look again later
-            return [job.job_id for job in jobs if job.paths.result_pickle.exists()]
-        listed = set(queued.stdout.split())
-        return [job.job_id for job in jobs if job.paths.result_pickle.exists() or job.job_id not in listed]
+        with_result = [job.job_id for job in jobs if job.paths.result_pickle.exists()]
+        if queued.returncode != 0 and "invalid job id" not in queued.stderr.lower():
+            now = time.monotonic()
+            self._squeue_failing_since = self._squeue_failing_since or now
+            if now - self._squeue_failing_since < SQUEUE_GIVE_UP_S:
+                return with_result
+            log.warning("squeue has failed for %.0f s (%s): taking the jobs without a result to have ended",
+                        now - self._squeue_failing_since, queued.stderr.strip()[-200:])  # fmt: skip
+            return [job.job_id for job in jobs]
+        self._squeue_failing_since = None
+        listed = set(queued.stdout.split()) if queued.returncode == 0 else set()
+        return [job.job_id for job in jobs if job.job_id in with_result or job.job_id not in listed]
 
     def _result(self, job: Any) -> Any:
         """The result, once its file shows up (a shared filesystem may lag); submitit's own
@@ -231,10 +262,16 @@ class SubmititLocalLauncher(SubmititLauncher):
     def workers(self) -> int:
         return self.tasks_at_once
 
-    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) -> Iterator[Finished]:
+        from hydra_plugins.advirl_launcher.base import TaskNotRun
+
         # submitit's local executor has no array parallelism: submit in waves.
         for i in range(0, len(tasks), self.tasks_at_once):
-            yield from super().run_tasks(tasks[i : i + self.tasks_at_once], args)
+            if cancel.is_set():
+                for task in tasks[i:]:
+                    yield task, TaskNotRun("its task was cancelled before it started")
+                return
+            yield from super().run_tasks(tasks[i : i + self.tasks_at_once], args, cancel)
 
 
 class RayLauncher(TaskLauncher):
@@ -257,24 +294,45 @@ class RayLauncher(TaskLauncher):
         return max(1, int(ray.cluster_resources().get("CPU", 1) // self.remote.get("num_cpus", 1)))
 
     def _connect(self) -> Any:
-        """The ``ray`` module, connected to the cluster."""
+        """The ``ray`` module, connected to the cluster (saying once what listens where)."""
         ray = _ray()
         if not ray.is_initialized():
             ray.init(**self.init)
+            log.warning(ray_exposure(str(self.init.get("address") or "auto")))
         return ray
 
-    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) -> Iterator[Finished]:
         from advirl.tasks import run_task
 
         ray = self._connect()
         remote = ray.remote(**self.remote)(run_task)
         shared = [ray.put(arg) for arg in args]  # once, not once a task
         refs = {remote.remote(task, *shared): task for task in tasks}
+        cancelled = False
         while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
+            if cancel.is_set() and not cancelled:  # a running task gets SIGINT: it writes its run, then returns
+                cancelled = True
+                for ref in refs:
+                    ray.cancel(ref)
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=POLL_S)
             for ref in ready:
                 task = refs.pop(ref)
                 try:
                     yield task, ray.get(ref)
                 except ray.exceptions.RayError as err:  # the worker died, or the task was cancelled
                     yield task, err
+
+
+def ray_exposure(address: str) -> str:
+    """What of a Ray cluster listens where, and whether it asks for a token (README, "Ray")."""
+    exposure = (
+        f"Ray cluster {address}: its GCS (port 6379 by default), raylets, object managers and workers listen on "
+        "every interface of their nodes (Ray has no setting to bind them to one)"
+    )
+    if os.environ.get("RAY_AUTH_MODE") == "token":
+        return exposure + "; token authentication is on (RAY_AUTH_MODE=token)"
+    return exposure + (
+        "; token authentication is OFF: anyone who reaches those ports can run code on the cluster. Start "
+        "it with RAY_AUTH_MODE=token and the same token on every node and here (RAY_AUTH_TOKEN_PATH, or "
+        "~/.ray/auth_token from `ray get-auth-token --generate`), or firewall its ports"
+    )

@@ -1,27 +1,44 @@
-"""``hydra/launcher=advirl`` (the default): tasks of points on local loky workers, as
-Hydra's joblib launcher runs jobs (:mod:`.base` says what a task is).
+"""``hydra/launcher=advirl`` (the default): tasks of points on local loky worker processes
+(:mod:`.base` says what a task is).
 
-Each worker composes every signature once and derives its jobs from it
-(:class:`advirl.tasks.Composer`).
+Each worker is a loky executor of one process, so a worker that dies (SIGKILL, the OOM
+killer, ``os._exit``) takes down only itself: its task is the one it was running, that
+task's finished points are in the store (:func:`.base.outcomes` counts them), a fresh
+worker takes the slot, and the tasks not yet started run as if nothing had happened.
+(One shared pool cannot tell which task a dead worker held, and loky then stops every
+worker of it.) Each worker composes every signature once and derives its jobs from it
+(:class:`advirl.tasks.Composer`), and keeps the δ-free parts it computed for its next
+tasks. With ``n_jobs=1`` the tasks run in the launching process, as joblib runs one job.
 
-Settings: ``n_jobs`` (worker processes, loky), ``seeds_per_task`` (how many blocks of
-all δ of one δ-free key, differing only in the seed, a task holds: their learner fits
-run in one batch; 5 by default, fewer where a sweep would then have under two tasks a
-worker; 1 for a task per block),
-``points_per_task`` (null; else tasks of at most this many points, within one
-block), ``progress`` (the progress display and summary).
+Settings: ``n_jobs`` (worker processes), ``seeds_per_task`` (how many blocks of all δ of
+one δ-free key, differing only in the seed, a task holds: their learner fits run in one
+batch; 5 by default, fewer where a sweep would then have under two tasks a worker; 1 for
+a task per block), ``points_per_task`` (null; else tasks of at most this many points,
+within one block), ``progress`` (the progress display and summary).
 """
 
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
+import multiprocessing
 import os
+import signal
+import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from hydra_plugins.advirl_launcher.base import Finished, TaskLauncher
+from hydra_plugins.advirl_launcher.base import Cancel, Finished, TaskLauncher, TaskNotRun
+
+#: Seconds the workers have to stop after a cancel (each writes the run it is writing).
+CANCEL_GRACE_S = 10.0
+#: Seconds between two looks at the cancel flag while tasks run.
+POLL_S = 0.5
+#: Thread-pool sizes a worker is started with, as joblib's loky backend sets them.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS", "NUMEXPR_NUM_THREADS")  # fmt: skip
 
 
 @dataclass
@@ -49,26 +66,77 @@ class AdvirlLauncher(TaskLauncher):
         # At least two tasks a worker, so that a small sweep still keeps every worker busy.
         return 2 * self.workers()
 
-    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...]) -> Iterator[Finished]:
-        from joblib import Parallel, delayed
-        from joblib.externals.loky import get_reusable_executor
+    def run_tasks(self, tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) -> Iterator[Finished]:
+        if self.workers() == 1:
+            yield from _in_this_process(tasks, args, cancel)
+        else:
+            yield from _on_workers(tasks, args, cancel, min(self.workers(), len(tasks)))
 
-        from advirl.tasks import run_task
 
-        # Each task dispatched to a worker carries its own copy of the arguments.
-        calls = (delayed(run_task)(task, *args) for task in tasks)
-        try:
-            for results in Parallel(n_jobs=self.n_jobs, backend="loky", return_as="generator_unordered")(calls):
-                yield None, results
-        except Exception as err:  # a worker died: loky cannot say which tasks went with it
-            yield None, err
-        finally:
-            if self.workers() > 1:  # joblib runs one worker's tasks in this process
-                # The workers are idle: killing them (and removing joblib's temporary folder)
-                # takes milliseconds, where loky's graceful shutdown at interpreter exit takes
-                # ~0.5 s, each worker tearing its modules down. ``reuse=True``: the executor
-                # joblib made for this sweep, as it is (a joblib ``MemmappingExecutor``).
-                get_reusable_executor(reuse=True).terminate(kill_workers=True)
+def _in_this_process(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) -> Iterator[Finished]:
+    from advirl import cancel as cancelling
+    from advirl.tasks import run_task
+
+    for task in tasks:
+        if cancel.is_set():
+            yield task, TaskNotRun("its task was cancelled before it started")
+            continue
+        yield task, run_task(task, *args)
+        if cancelling.last_signal() is not None:  # the task took the signal itself
+            cancel.set(cancelling.last_signal())
+
+
+def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_workers: int) -> Iterator[Finished]:
+    from joblib.externals.loky import FIRST_COMPLETED, BrokenProcessPool, ProcessPoolExecutor, cpu_count, wait
+
+    from advirl.tasks import run_task
+
+    env = {var: os.environ.get(var, str(max(cpu_count() // n_workers, 1))) for var in THREAD_VARS}
+    queue = deque(tasks)
+    executors: list[Any] = [None] * n_workers
+    running: dict[Any, tuple[int, Any]] = {}
+
+    def start(slot: int) -> None:
+        if executors[slot] is None:
+            executors[slot] = ProcessPoolExecutor(max_workers=1, env=env)
+        task = queue.popleft()
+        running[executors[slot].submit(run_task, task, *args)] = (slot, task)
+
+    deadline = None
+    try:
+        for slot in range(min(n_workers, len(queue))):
+            start(slot)
+        while running:
+            if cancel.is_set() and deadline is None:
+                deadline = time.monotonic() + CANCEL_GRACE_S
+                for worker in multiprocessing.active_children():  # each writes its run, then returns
+                    os.kill(worker.pid, signal.SIGTERM)
+                while queue:
+                    yield queue.popleft(), TaskNotRun("its task was cancelled before it started")
+            done, _ = wait(list(running), timeout=POLL_S, return_when=FIRST_COMPLETED)
+            for future in done:
+                slot, task = running.pop(future)
+                try:
+                    yield task, future.result()
+                except BrokenProcessPool as err:  # the worker died: a fresh one takes its slot
+                    executors[slot].shutdown(wait=False, kill_workers=True)
+                    executors[slot] = None
+                    yield task, err
+                except Exception as err:
+                    yield task, err
+                if queue:
+                    start(slot)
+            if deadline is not None and time.monotonic() > deadline:
+                for _slot, task in running.values():
+                    yield task, TimeoutError(f"its worker did not stop within {CANCEL_GRACE_S:.0f} s of the cancel")
+                running.clear()
+    finally:
+        # The workers are idle, or beyond help: killing them (and removing loky's temporary
+        # folder) takes milliseconds, where a graceful shutdown at interpreter exit takes
+        # ~0.5 s, each worker tearing its modules down.
+        for executor in executors:
+            if executor is not None:
+                executor.shutdown(wait=False, kill_workers=True)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="advirl", node=AdvirlLauncherConf, provider="advirl")
