@@ -321,3 +321,14 @@ def test_a_parent_left_running_by_a_killed_launcher_is_closed_by_the_next_sweep(
     parents, _ = _sweep_runs(tmp_path)
     assert parents[0].info.status == "FAILED" and "its launcher stopped" in parents[0].data.tags["error"]
     assert parents[1].info.status == "FINISHED"
+
+
+@pytest.mark.slow
+def test_a_launcher_error_closes_the_parent_failed_and_says_one_line(tmp_path):
+    proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "hydra/launcher=ray",
+                  "hydra.launcher.ray.init.address=http://127.0.0.1:8265", check=False)  # fmt: skip
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
+    assert len(lines) == 1 and "is a dashboard URL" in lines[0]
+    (parent,), children = _sweep_runs(tmp_path)
+    assert parent.info.status == "FAILED" and "is a dashboard URL" in parent.data.tags["error"] and not children

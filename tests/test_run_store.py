@@ -198,7 +198,7 @@ def test_a_store_of_another_schema_is_written_through_mlflows_client(tmp_path, c
     # (MLflow's client, opening such a store in a fresh process, refuses or migrates it itself.)
     from advirl import run_store
 
-    uri, client, experiment_id = _store_with_experiment(tmp_path)
+    uri, _, experiment_id = _store_with_experiment(tmp_path)
     assert run_store.schema_revision(uri) in run_store.VERIFIED_SCHEMAS
     with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri))) as db, db:
         db.execute("UPDATE alembic_version SET version_num = 'not-a-release'")
