@@ -143,9 +143,10 @@ def run(cfg: DictConfig) -> float | None:
     return outcome.value
 
 
-def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
-    """Run and track one point of a sweep or a single run (see the module docstring); its
-    run is in the store when this returns. Outcomes go back to the caller, which records them.
+def run_job(cfg: DictConfig, ctx: JobContext, batch: RunBatch | None = None) -> JobOutcome:
+    """Run and track one point of a sweep or a single run (see the module docstring). Its run
+    is in the store when this returns, or, with ``batch`` and a SQLite store, in ``batch``
+    for the task to write (:class:`RunBatch`). Outcomes go back to the caller, which records them.
     """
     parent = ctx.sweep
     run_id: str | None = None
@@ -162,10 +163,13 @@ def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
                 log.debug("skipped: run %s already FINISHED with config hash %s", done, chash)
                 return JobOutcome("skipped", done)
         point, record, failure = point_record(cfg, resolved, stages, uri, parent, chash, ctx)
-        try:
-            write_runs(uri, [record])
-        except Exception as err:
-            raise RunNotWrittenError(f"its run could not be written to {uri}: {one_line(err)}") from err
+        if batch is not None and run_writer(uri).direct:
+            batch.add(ctx.job_num, uri, record)
+        else:
+            try:
+                write_runs(uri, [record])
+            except Exception as err:
+                raise RunNotWrittenError(not_written(uri, err)) from err
         run_id = record.run_id  # the client path assigns it as it writes
         if failure is not None:
             raise failure
@@ -188,6 +192,53 @@ def run_job(cfg: DictConfig, ctx: JobContext) -> JobOutcome:
 
 #: One writer (MLflow client, database engine) per tracking URI and process.
 run_writer = functools.cache(RunWriter)
+
+
+def not_written(uri: str, err: BaseException) -> str:
+    return f"its run could not be written to {uri}: {one_line(err)}"
+
+
+#: Seconds a finished point's run waits in a :class:`RunBatch` at most.
+FLUSH_S = 1.0
+
+
+class RunBatch:
+    """The runs of a task's finished points, waiting to be written to a SQLite store.
+
+    A run costs one transaction of MLflow's tables, ~6 ms alone (an fsync-bound commit
+    that touches some 180 index pages, whatever it holds) against ~1.5 ms in a block of
+    runs (README, "Performance"). The task writes its batch at the end of each block of
+    points (all δ of one seed, whose fits ran together), and as soon as a run in it has
+    waited :data:`FLUSH_S`: a worker that dies loses the point it was computing and at most
+    a second's finished points of its block, and where a point takes longer than that each
+    run is written as its point ends.
+    """
+
+    def __init__(self) -> None:
+        self._pending: list[tuple[int, str, RunRecord]] = []
+        self._oldest = 0.0
+
+    def add(self, num: int, uri: str, record: RunRecord) -> None:
+        if not self._pending:
+            self._oldest = time.monotonic()
+        self._pending.append((num, uri, record))
+
+    def due(self) -> bool:
+        """Whether a run has waited :data:`FLUSH_S`."""
+        return bool(self._pending) and time.monotonic() - self._oldest >= FLUSH_S
+
+    def flush(self) -> dict[int, str]:
+        """Write the runs, one transaction a store; returns the errors of the jobs whose run
+        could not be written."""
+        pending, self._pending = self._pending, []
+        errors: dict[int, str] = {}
+        for uri in dict.fromkeys(uri for _, uri, _ in pending):
+            jobs = [(num, record) for num, at, record in pending if at == uri]
+            try:
+                write_runs(uri, [record for _, record in jobs])
+            except Exception as err:
+                errors |= {num: not_written(uri, err) for num, _ in jobs}
+        return errors
 
 
 def write_runs(uri: str, records: list[RunRecord]) -> None:

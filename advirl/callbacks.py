@@ -34,6 +34,13 @@ EXIT_FAILED, EXIT_LOST = 3, 4
 exit_status = 0
 
 
+def start_workers(config: DictConfig) -> None:
+    """Start advirl's local launcher's workers ahead, when it is the sweep's launcher."""
+    from hydra_plugins.advirl_launcher.launcher import start_workers as start
+
+    start(config)
+
+
 def sweep_exit_status(counts: Counter, cancelled: int | None) -> int:
     if cancelled is not None:
         return 128 + cancelled
@@ -54,6 +61,7 @@ class ParentRun(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        start_workers(config)  # their imports overlap MLflow's and the parent run's creation
         from mlflow.tracking import MlflowClient
 
         launch_dir = Path(config.hydra.runtime.cwd)

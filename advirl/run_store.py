@@ -142,6 +142,8 @@ class RunWriter:
 
     def __init__(self, uri: str):
         self.uri = uri
+        self._db: sqlite3.Connection | None = None
+        self._db_pid = 0
 
     @functools.cached_property
     def direct(self) -> bool:
@@ -155,15 +157,23 @@ class RunWriter:
         return MlflowClient(self.uri)
 
     def _connect(self) -> sqlite3.Connection:
-        # Wait up to a minute for another worker's transaction; retry_locked then retries.
-        return sqlite3.connect(tracking.sqlite_file(self.uri), timeout=60)
+        """This process's connection to the store, opened once: opening one reads MLflow's
+        whole schema (some 80 tables), which took a fifth of a run's write. Its rollback
+        journal is kept between transactions (``PERSIST``, this connection's setting) instead
+        of created and deleted each time; durability is SQLite's default (``synchronous=FULL``)."""
+        if self._db is None or self._db_pid != os.getpid():
+            # Wait up to a minute for another worker's transaction; retry_locked then retries.
+            self._db, self._db_pid = sqlite3.connect(tracking.sqlite_file(self.uri), timeout=60), os.getpid()
+            if self._db.execute("PRAGMA journal_mode").fetchone()[0] == "delete":  # a WAL store stays one
+                self._db.execute("PRAGMA journal_mode=PERSIST")
+        return self._db
 
     @functools.cache  # noqa: B019 (one writer per store and process)
     def _artifact_root(self, experiment_id: str) -> str:
         if not self.direct:
             return self.client.get_experiment(experiment_id).artifact_location
         query = "SELECT artifact_location FROM experiments WHERE experiment_id = ?"
-        with contextlib.closing(self._connect()) as db:
+        with self._connect() as db:
             found = db.execute(query, (int(experiment_id),)).fetchone()
         if found is None:
             raise ValueError(f"experiment {experiment_id}: not in the store at {self.uri}")
@@ -224,7 +234,7 @@ class RunWriter:
         return made
 
     def _insert(self, rows: dict[str, list[dict[str, Any]]]) -> None:
-        with contextlib.closing(self._connect()) as db, db:
+        with self._connect() as db:  # one transaction: committed, or rolled back on any error
             experiments = sorted({row["experiment_id"] for row in rows["runs"]})
             marks = ", ".join("?" * len(experiments))
             stages = dict(

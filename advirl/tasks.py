@@ -139,9 +139,9 @@ class Composer:
     A job's config is the signature's with the job's plain overrides applied by
     ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's composition itself
     ends with. It applies them in place, and it *merges* a dict value into the dict there,
-    as Hydra does into the composed default; so every key the signature's jobs set is
-    first put back as the signature's own composition has it, and each job starts from
-    the config Hydra would apply its overrides to. The returned config is valid until
+    as Hydra does into the composed default; so every container-valued key the signature's
+    jobs set is first put back as the signature's own composition has it, and each job
+    starts from the config Hydra would apply its overrides to. The returned config is valid until
     the next :meth:`job_config` call of the same signature.
     """
 
@@ -162,17 +162,13 @@ class Composer:
             task_cfg = copy.deepcopy(full)
             with read_write(task_cfg), open_dict(task_cfg):
                 del task_cfg["hydra"]
-            # What each plain key holds as composed: a container as a copy of its node
-            # (which keeps a structured node's type), a value unresolved (an interpolation
-            # stays one). A key the composition lacks is left for its override to refuse.
-            raw = OmegaConf.to_container(task_cfg, resolve=False)
+            # The plain keys that hold a container, as composed: a copy of each node (which
+            # keeps a structured node's type). An override replaces any other value whole.
             originals = {}
             for key in signature.plain_keys:
-                found = OmegaConf.select(task_cfg, key, default=_ABSENT, throw_on_resolution_failure=False)
+                found = OmegaConf.select(task_cfg, key, default=None, throw_on_resolution_failure=False)
                 if OmegaConf.is_config(found):
                     originals[key] = copy.deepcopy(found)
-                elif found is not _ABSENT:
-                    originals[key] = _lookup(raw, key)
             self._composed[signature] = (task_cfg, choices, originals)
         return self._composed[signature]
 
@@ -183,16 +179,6 @@ class Composer:
         plain = [_parse(o) for o in job.overrides if self._splitter.is_plain(o)]
         ConfigLoaderImpl._apply_overrides_to_config(plain, task_cfg)
         return task_cfg, choices
-
-
-_ABSENT = object()
-
-
-def _lookup(tree: Any, dotted: str) -> Any:
-    """``tree["a"]["b"]`` for ``"a.b"`` in plain containers."""
-    for part in dotted.split("."):
-        tree = tree[int(part)] if isinstance(tree, list) else tree[part]
-    return tree
 
 
 def finished_jobs(
@@ -219,13 +205,18 @@ def finished_jobs(
     return found
 
 
+def _value(job: Job, key: str) -> Any:
+    """The value a job's overrides give ``key`` (``None``: they give none)."""
+    values = {_parse(o).key_or_group: _parse(o).value() for o in job.overrides}
+    return values.get(key)
+
+
 def _block(task: Task) -> tuple[tuple[int | None, float], ...]:
     """``(seed, δ)`` of each job (``None``: the config's seed), or ``()`` if a job has no
     numeric δ (a bad value then fails its own job)."""
     block = []
     for job in task.jobs:
-        values = {_parse(o).key_or_group: _parse(o).value() for o in job.overrides}
-        delta, seed = values.get(BLOCK_KEY), values.get(SEED_KEY)
+        delta, seed = _value(job, BLOCK_KEY), _value(job, SEED_KEY)
         if isinstance(delta, bool) or not isinstance(delta, (int, float)):
             return ()
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
@@ -247,9 +238,10 @@ def run_task(
     Everything a task needs comes in its arguments, and its outcomes go back as its
     return value, so it runs in any process on any host that has the project installed
     (a loky worker, a SLURM array task, a Ray worker). ``launch_dir`` is the launching
-    host's: relative paths (a SQLite store, the cache) resolve against it. Each point's
-    run is in the store as the point ends, so a task that dies loses only the point it
-    was computing. A job whose config cannot be derived fails, like any other failure,
+    host's: relative paths (a SQLite store, the cache) resolve against it. Its points'
+    runs are written as each block of points ends (a SQLite store: :class:`~advirl.app.RunBatch`),
+    so a task that dies loses the point it was computing and at most a second's finished
+    points of its block. A job whose config cannot be derived fails, like any other failure,
     and the task goes on. Cancelled (SIGTERM, SIGINT: :mod:`advirl.cancel`), it returns
     at once, its jobs not yet done ``lost`` (the one it was in may have written its run:
     the launcher looks them up in the store).
@@ -262,10 +254,16 @@ def run_task(
     from advirl.tracking import quiet_mlflow
 
     quiet_mlflow()  # a fresh worker on a cluster node has not imported mlflow yet
-    from advirl.app import JobContext, JobOutcome, one_line, run_job
+    from advirl.app import JobContext, JobOutcome, RunBatch, one_line, run_job
     from advirl.cancel import TaskCancelled, cancellable
 
     results: list[tuple[int, Any]] = []
+    batch = RunBatch()
+
+    def flush() -> None:  # a run that could not be written fails its job
+        for num, error in batch.flush().items():
+            results[[n for n, _ in results].index(num)] = (num, JobOutcome("failed", error=error))
+
     with cancellable():
         try:
             if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
@@ -277,15 +275,19 @@ def run_task(
                 _COMPOSERS.clear()
                 composer = _COMPOSERS[key] = Composer(config_loader, master_config)
             block = _block(task)
-            for job in task.jobs:
+            seeds = [_value(job, SEED_KEY) for job in task.jobs]
+            for i, job in enumerate(task.jobs):
                 try:
                     cfg, choices = composer.job_config(task.signature, job)
                 except Exception as err:  # a bad override value: this job fails, the others go on
                     results.append((job.num, JobOutcome("failed", error=one_line(err))))
                     continue
                 ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
-                results.append((job.num, run_job(cfg, ctx)))
+                results.append((job.num, run_job(cfg, ctx, batch)))
+                if i + 1 == len(task.jobs) or seeds[i + 1] != seeds[i] or batch.due():
+                    flush()  # a block of points ends, or a run has waited long enough
         except TaskCancelled as cancelled:
+            flush()  # the points it finished (a write is never cut short)
             done = {num for num, _ in results}
             lost = JobOutcome("lost", error=f"lost: its task was {cancelled}")
             results += [(job.num, lost) for job in task.jobs if job.num not in done]

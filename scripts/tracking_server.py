@@ -1,38 +1,74 @@
 """An MLflow tracking server on PostgreSQL, for sweeps with many writers or many hosts.
 
-    python scripts/tracking_server.py start [--root .tracking] [--port 5000] [--pg-port 5433] [--host 127.0.0.1]
+    python scripts/tracking_server.py start [--root .tracking] [--port 5000] [--pg-port 5433]
+                                            [--host 127.0.0.1] [--auth] [--allowed-hosts NAME,...]
     python scripts/tracking_server.py status
     python scripts/tracking_server.py stop
 
 ``start`` initialises a PostgreSQL cluster in ``ROOT/pgdata`` (Debian's ``postgresql``
-package; bound to 127.0.0.1, trust authentication for local users), creates the
-``mlflow`` database, runs ``mlflow db upgrade`` on it, and starts ``mlflow server`` with
-that backend store and proxied artifacts in ``ROOT/artifacts``: workers send their
-artifacts through the server and need no shared storage. It then prints the
-``tracking.uri`` to pass to ``python -m advirl``. It is idempotent: a running server is
-left alone. PostgreSQL refuses to run as root, so under root its commands run as the
-``postgres`` user, who then owns ``ROOT/pgdata`` (ROOT's parents must be readable to it).
+package), creates the ``mlflow`` database, runs ``mlflow db upgrade`` on it, and starts
+``mlflow server`` with that backend store and proxied artifacts in ``ROOT/artifacts``:
+workers send their artifacts through the server and need no shared storage. It then
+prints the ``tracking.uri`` to pass to ``python -m advirl``. A running server is left
+alone. The first start initialises both stores: 15 s on this 2-core machine, later
+starts a few seconds.
 
-The server listens on 127.0.0.1 unless ``--host`` says otherwise: for workers on other
-hosts, ``--host 0.0.0.0`` on a trusted network, or a reverse proxy with authentication
-(the server has none). PostgreSQL always stays on the loopback.
+**Who may connect.** PostgreSQL listens on 127.0.0.1 only and asks every connection, TCP
+or Unix socket, for the password of its one role (``scram-sha-256``; never ``trust``). The
+password is generated at the first start and kept in ``ROOT/secrets/pgpass`` (libpq's
+password-file format, which the server and this script hand to libpq as ``PGPASSFILE``;
+``ROOT/secrets`` is mode 0700, each file in it 0600).
+A cluster made by an older version of this script with ``trust`` is given a password and
+converted at its next start. ``--auth`` runs MLflow's own authentication (``mlflow
+server --app-name basic-auth``, the ``mlflow[auth]`` extra, which the ``cluster`` extra
+installs): every request must then carry a user and password, generated at the first
+``--auth`` start and written to ``ROOT/secrets/credentials`` as the two environment
+variables MLflow's client reads (``set -a; . ROOT/secrets/credentials; set +a``), with
+MLflow's user store (``auth.db``) and the key of its CSRF tokens beside it. Without
+``--auth`` the MLflow server lets anyone who reaches its port read and write runs, so it
+listens on 127.0.0.1 unless ``--host`` says otherwise.
+
+**Other hosts.** ``--host`` is the interface the server binds to. ``0.0.0.0`` binds every
+interface and prints the URI by the machine's name; a name or address binds that one. The
+host names the URI may use are passed to MLflow as its allowed hosts (it answers 403 to a
+request addressed otherwise); ``--allowed-hosts`` adds more (a proxy's name).
+
+**Stopping.** ``server.json`` records the server's PID with its start time and command
+line; ``stop`` signals that process group only if the PID is still that process (a PID
+is reused once its process has gone). A first start that fails leaves no half-made
+``pgdata``: the cluster is initialised in ``pgdata.partial`` and renamed once made. PostgreSQL
+refuses to run as root, so under root its commands run as the ``postgres`` user, who then
+owns ``ROOT/pgdata`` (ROOT and its parents must be enterable by it; ``start`` checks).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import secrets
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from pathlib import Path
 
+from advirl.processes import command_line, is_running, start_ticks
+
 DATABASE = "mlflow"
 USER = "advirl"
+#: MLflow's user under ``--auth``.
+AUTH_USER = "advirl"
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def say(message: str) -> None:
+    print(f"tracking-server: {message}", file=sys.stderr, flush=True)
 
 
 def pg_bin(name: str) -> str:
@@ -57,99 +93,250 @@ def run(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
     return result
 
 
+def write_private(path: Path, text: str) -> None:
+    """Write ``text`` to ``path``, readable by its owner only (0600) from the first byte."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(path, 0o600)
+
+
 class Server:
-    def __init__(self, root: Path, port: int, pg_port: int, host: str = "127.0.0.1"):
+    def __init__(self, root: Path, port: int, pg_port: int, host: str = "127.0.0.1", auth: bool = False,
+                 allowed_hosts: tuple[str, ...] = ()):  # fmt: skip
         self.root = root.resolve()
         self.pgdata, self.artifacts = self.root / "pgdata", self.root / "artifacts"
-        self.state = self.root / "server.json"
-        self.port, self.pg_port, self.host = port, pg_port, host
+        # Passwords, keys and MLflow's user store, in a folder only its owner can enter.
+        self.secrets = self.root / "secrets"
+        self.state, self.pgpass = self.root / "server.json", self.secrets / "pgpass"
+        self.credentials, self.auth_ini = self.secrets / "credentials", self.secrets / "auth.ini"  # --auth
+        self.port, self.pg_port, self.host, self.auth = port, pg_port, host, auth
+        self.extra_hosts = allowed_hosts
+
+    # --- names ---
+
+    @property
+    def public_name(self) -> str:
+        """The host name the URI uses: the machine's for a wildcard binding, else the bound one."""
+        if self.host in ("0.0.0.0", "::", ""):
+            return socket.getfqdn()
+        return "127.0.0.1" if self.host in LOCAL_HOSTS else self.host
 
     @property
     def uri(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        return f"http://{self.public_name}:{self.port}"
+
+    def allowed_hosts(self) -> list[str]:
+        """The Host headers MLflow accepts: the URI's, the machine's names and addresses for a
+        wildcard binding, the loopback, and ``--allowed-hosts``; each bare and with the port."""
+        names = {*LOCAL_HOSTS, self.public_name, *self.extra_hosts}
+        if self.host in ("0.0.0.0", "::", ""):
+            names |= {socket.gethostname(), socket.getfqdn()}
+            with contextlib.suppress(OSError):
+                names |= {info[4][0] for info in socket.getaddrinfo(socket.gethostname(), None)}
+        bracketed = {f"[{n}]" if ":" in n else n for n in names}
+        return sorted(bracketed | {f"{n}:{self.port}" for n in bracketed})
 
     @property
     def backend(self) -> str:
-        # psycopg2 by name: SQLAlchemy 2.1 reads a bare postgresql:// as psycopg 3.
+        # psycopg2 by name: SQLAlchemy 2.1 reads a bare postgresql:// as psycopg 3. No password
+        # in the URI (it would show in `ps`): libpq reads it from PGPASSFILE.
         return f"postgresql+psycopg2://{USER}@127.0.0.1:{self.pg_port}/{DATABASE}"
+
+    def env(self) -> dict[str, str]:
+        """The environment of every libpq client this script starts (psql, mlflow)."""
+        env = os.environ | {"PGPASSFILE": str(self.pgpass)}
+        if self.auth:
+            env["MLFLOW_AUTH_CONFIG_PATH"] = str(self.auth_ini)
+            env["MLFLOW_FLASK_SERVER_SECRET_KEY"] = self._flask_secret()
+        return env
+
+    def _flask_secret(self) -> str:
+        """The key of the auth app's CSRF tokens, made once (it must outlive a restart)."""
+        path = self.secrets / "flask_secret"
+        if not path.is_file():
+            write_private(path, secrets.token_hex(32))
+        return path.read_text().strip()
+
+    # --- PostgreSQL ---
 
     def postgres_running(self) -> bool:
         status = subprocess.run(as_pg_user([pg_bin("pg_ctl"), "status", "-D", str(self.pgdata)]), capture_output=True)
         return status.returncode == 0
 
-    def server_pid(self) -> int | None:
-        if not self.state.is_file():
-            return None
-        pid = json.loads(self.state.read_text())["pid"]
-        if pid is None:
-            return None
+    def _check_enterable(self) -> None:
+        """Under root, the postgres user must be able to enter ROOT (and so its parents)."""
+        if os.geteuid() != 0:
+            return
+        probe = subprocess.run(["runuser", "-u", "postgres", "--", "test", "-x", str(self.root)])
+        if probe.returncode != 0:
+            blocked = next((p for p in reversed(self.root.parents) if not (p.stat().st_mode & 0o001)), self.root)
+            sys.exit(
+                f"tracking-server: the postgres user cannot enter {self.root} ({blocked} is mode "
+                f"{oct(blocked.stat().st_mode & 0o777)}); choose a --root it can reach, or chmod o+x {blocked}"
+            )
+
+    def _initdb(self) -> None:
+        """A new cluster with a generated password, made in ``pgdata.partial`` and renamed."""
+        partial = self.root / "pgdata.partial"
+        shutil.rmtree(partial, ignore_errors=True)  # a start that failed before
+        if self.pgdata.is_dir() and not (self.pgdata / "PG_VERSION").exists():
+            say(f"removing {self.pgdata}, left empty by a start that failed")
+            shutil.rmtree(self.pgdata)
+        password = secrets.token_urlsafe(24)
+        partial.mkdir()
+        scratch = Path(tempfile.mkdtemp(prefix="advirl-pw-"))
         try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+            pwfile = scratch / "pw"
+            write_private(pwfile, password + "\n")
+            if os.geteuid() == 0:
+                scratch.chmod(0o711)
+                for path in (partial, pwfile):
+                    shutil.chown(path, "postgres", "postgres")
+            run(as_pg_user([pg_bin("initdb"), "-D", str(partial), "-U", USER, "-E", "UTF8", f"--pwfile={pwfile}",
+                            "--auth-local=scram-sha-256", "--auth-host=scram-sha-256"]))  # fmt: skip
+        except BaseException:
+            shutil.rmtree(partial, ignore_errors=True)
+            raise
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        self._write_pgpass(password)
+        partial.rename(self.pgdata)
+
+    def _write_pgpass(self, password: str) -> None:
+        write_private(self.pgpass, f"127.0.0.1:*:*:{USER}:{password}\nlocalhost:*:*:{USER}:{password}\n")
+
+    def _hba(self) -> Path:
+        return self.pgdata / "pg_hba.conf"
+
+    def _secure_legacy_cluster(self) -> None:
+        """A cluster an older version made with ``trust``: give the role a password, then ask for it."""
+        lines = self._hba().read_text().splitlines()
+        if not any(line.split()[-1:] == ["trust"] for line in lines if line.strip() and not line.startswith("#")):
+            return
+        say(f"{self.pgdata} trusts every local connection: setting a password and asking for it from now on")
+        password = secrets.token_urlsafe(24)
+        run(self._psql("postgres", f"ALTER ROLE {USER} WITH PASSWORD '{password}'"), env=os.environ.copy())
+        self._write_pgpass(password)
+        secured = [" ".join([*line.split()[:-1], "scram-sha-256"]) if line.split()[-1:] == ["trust"] else line
+                   for line in lines]  # fmt: skip
+        self._hba().write_text("\n".join(secured) + "\n")  # the file keeps its owner (postgres under root)
+        run(as_pg_user([pg_bin("pg_ctl"), "reload", "-D", str(self.pgdata)]))
+
+    def _psql(self, database: str, sql: str) -> list[str]:
+        return [pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", database, "-w",
+                "-tAc", sql]  # fmt: skip
+
+    # --- the MLflow server ---
+
+    def _saved(self) -> dict:
+        return json.loads(self.state.read_text()) if self.state.is_file() else {}
+
+    def server_pid(self) -> int | None:
+        """The recorded server's PID, if that process is still the server this script started."""
+        saved = self._saved()
+        pid, started = saved.get("pid"), saved.get("started")
+        if pid is None or not is_running(pid, started):
+            return None
+        cmd = command_line(pid)
+        if cmd is not None and not ("server" in cmd and any(Path(part).name == "mlflow" for part in cmd)):
             return None
         return pid
 
     def healthy(self) -> bool:
         try:
-            with urllib.request.urlopen(f"{self.uri}/health", timeout=2) as response:
+            with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health", timeout=2) as response:
                 return response.status == 200
         except OSError:
             return False
 
+    def _auth_config(self) -> None:
+        """MLflow's basic-auth settings and the admin user's credentials, made once."""
+        if not self.credentials.is_file():
+            write_private(self.credentials, f"MLFLOW_TRACKING_USERNAME={AUTH_USER}\n"
+                                            f"MLFLOW_TRACKING_PASSWORD={secrets.token_urlsafe(24)}\n")  # fmt: skip
+        password = dict(line.split("=", 1) for line in self.credentials.read_text().split())["MLFLOW_TRACKING_PASSWORD"]
+        write_private(self.auth_ini, "\n".join([
+            "[mlflow]", "default_permission = NO_PERMISSIONS", f"database_uri = sqlite:///{self.secrets / 'auth.db'}",
+            f"admin_username = {AUTH_USER}", f"admin_password = {password}",
+            "authorization_function = mlflow.server.auth:authenticate_request_basic_auth",
+            "auth_cache_ttl_seconds = 60",  # a password hash checked once a minute, not on every request
+        ]) + "\n")  # fmt: skip
+
     def start(self) -> None:
+        first = not (self.pgdata / "PG_VERSION").exists()
+        if first:
+            say(f"first start in {self.root}: initialising PostgreSQL and MLflow's schema (15-30 s)")
         self.root.mkdir(parents=True, exist_ok=True)
         self.artifacts.mkdir(exist_ok=True)
-        if not self.pgdata.is_dir():
-            self.pgdata.mkdir()
-            if os.geteuid() == 0:
-                shutil.chown(self.pgdata, "postgres", "postgres")
-            run(as_pg_user([pg_bin("initdb"), "-D", str(self.pgdata), "-U", USER, "--auth=trust", "-E", "UTF8"]))
+        self.secrets.mkdir(mode=0o700, exist_ok=True)
+        self.secrets.chmod(0o700)
+        self._check_enterable()
+        if first:
+            self._initdb()
         if not self.postgres_running():
             options = f"-c listen_addresses=127.0.0.1 -p {self.pg_port} -k {self.pgdata}"
             log = self.pgdata / "postgres.log"
             run(as_pg_user([pg_bin("pg_ctl"), "start", "-w", "-D", str(self.pgdata), "-l", str(log), "-o", options]))
-        exists = run([pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", "postgres",
-                      "-tAc", f"SELECT 1 FROM pg_database WHERE datname = '{DATABASE}'"])  # fmt: skip
+        self._secure_legacy_cluster()
+        exists = run(self._psql("postgres", f"SELECT 1 FROM pg_database WHERE datname = '{DATABASE}'"), env=self.env())
         if exists.stdout.strip() != "1":
-            run([pg_bin("createdb"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, DATABASE])
+            run([pg_bin("createdb"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-w", DATABASE],
+                env=self.env())  # fmt: skip
         mlflow = str(Path(sys.executable).with_name("mlflow"))
         if self.server_pid() is None:
-            run([mlflow, "db", "upgrade", self.backend])
+            if self.auth:
+                self._auth_config()
+            run([mlflow, "db", "upgrade", self.backend], env=self.env())
+            command = [mlflow, "server", "--backend-store-uri", self.backend,
+                       "--artifacts-destination", self.artifacts.as_uri(), "--host", self.host,
+                       "--port", str(self.port), "--allowed-hosts", ",".join(self.allowed_hosts()),
+                       *(["--app-name", "basic-auth"] if self.auth else [])]  # fmt: skip
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
-            server = subprocess.Popen(
-                [mlflow, "server", "--backend-store-uri", self.backend,
-                 "--artifacts-destination", self.artifacts.as_uri(), "--host", self.host, "--port", str(self.port)],
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-            )  # fmt: skip
-            self.state.write_text(json.dumps({"pid": server.pid, "port": self.port, "pg_port": self.pg_port}))
+            server = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                      env=self.env())  # fmt: skip
+            self.state.write_text(json.dumps({
+                "pid": server.pid, "started": start_ticks(server.pid), "port": self.port, "pg_port": self.pg_port,
+                "host": self.host, "auth": self.auth,
+            }))  # fmt: skip
             deadline = time.monotonic() + 60
             while not self.healthy():
                 if server.poll() is not None or time.monotonic() > deadline:
                     sys.exit(f"tracking-server: mlflow server did not start; see {self.root / 'mlflow-server.log'}")
                 time.sleep(0.3)
+        if self.host not in LOCAL_HOSTS and not self.auth:
+            say(f"the server listens on {self.host} without --auth: anyone who reaches port {self.port} "
+                "can read and write every run")  # fmt: skip
+        if self.auth:
+            say(f"every request needs the credentials in {self.credentials}: set -a; . {self.credentials}; set +a")
         print(f"tracking.uri={self.uri}")
 
     def stop(self) -> None:
+        saved = self._saved()
         pid = self.server_pid()
         if pid is not None:
             os.killpg(pid, signal.SIGTERM)  # the server and its workers
             deadline = time.monotonic() + 20
             while self.server_pid() is not None and time.monotonic() < deadline:
                 time.sleep(0.2)
+        elif saved.get("pid") is not None and is_running(saved["pid"], None):
+            say(f"{self.state} names pid {saved['pid']}, which is not the server this script started "
+                "(that one has exited, and its PID now belongs to another process): not signalling it")  # fmt: skip
         if not self.root.is_dir():
             print("tracking server: nothing here to stop")
             return
         # The ports stay, so that status and the next start use the same ones.
         self.state.write_text(json.dumps({"pid": None, "port": self.port, "pg_port": self.pg_port}))
-        if self.pgdata.is_dir() and self.postgres_running():
+        if (self.pgdata / "PG_VERSION").exists() and self.postgres_running():
             run(as_pg_user([pg_bin("pg_ctl"), "stop", "-w", "-m", "fast", "-D", str(self.pgdata)]))
         print("tracking server stopped")
 
     def status(self) -> int:
-        postgres = self.pgdata.is_dir() and self.postgres_running()
+        postgres = (self.pgdata / "PG_VERSION").exists() and self.postgres_running()
         server = self.server_pid() is not None and self.healthy()
+        auth = "with --auth" if self._saved().get("auth") else "without authentication"
         print(f"postgres: {'running' if postgres else 'stopped'} (127.0.0.1:{self.pg_port}, {self.pgdata})")
-        print(f"mlflow server: {'running' if server else 'stopped'} ({self.uri})")
+        print(f"mlflow server: {'running' if server else 'stopped'} ({self.uri}, {auth})")
         if server:
             print(f"tracking.uri={self.uri}")
         return 0 if postgres and server else 1
@@ -161,12 +348,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", type=Path, default=Path(".tracking"), help="data directory (default .tracking)")
     parser.add_argument("--port", type=int, default=None, help="mlflow server port (default 5000)")
     parser.add_argument("--pg-port", type=int, default=None, help="PostgreSQL port (default 5433)")
-    parser.add_argument("--host", default="127.0.0.1", help="the server's interface (default 127.0.0.1)")
+    parser.add_argument("--host", default=None, help="the server's interface (default 127.0.0.1; 0.0.0.0: all)")
+    parser.add_argument("--auth", action="store_true", help="MLflow's basic authentication (mlflow[auth])")
+    parser.add_argument("--allowed-hosts", default="", help="more host names the server answers to, comma-separated")
     args = parser.parse_args(argv)
     saved = json.loads((args.root / "server.json").read_text()) if (args.root / "server.json").is_file() else {}
     server = Server(
-        args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433), args.host
-    )
+        args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433),
+        args.host or saved.get("host") or "127.0.0.1", args.auth or bool(saved.get("auth")),
+        tuple(h for h in args.allowed_hosts.split(",") if h),
+    )  # fmt: skip
     if args.command == "start":
         server.start()
     elif args.command == "stop":

@@ -18,12 +18,14 @@ def leaky(horizon: int = 3) -> TabularMDP:
 
 
 def mortal_cliffworld(
-    seed: int, dies_at: list[int], once: str | None = None, horizon: int = 10, gate: str | None = None
-) -> TabularMDP:
+    seed: int, dies_at: list[int], once: str | None = None, horizon: int = 10, gate: str | None = None,
+    gate_at: list[int] | None = None,
+) -> TabularMDP:  # fmt: skip
     """CliffWorld, but the process that builds it for a seed in ``dies_at`` is SIGKILLed, as
     the OOM killer would: once, if ``once`` names a file (deleted as it dies). With ``gate``,
-    the builder first waits until that file exists (a sweep held mid-way, for a test)."""
-    if gate is not None:
+    the builder first waits until that file exists, for the seeds in ``gate_at`` (all if
+    ``None``): a sweep held mid-way, for a test."""
+    if gate is not None and (gate_at is None or seed in gate_at):
         deadline = time.monotonic() + 120
         while not os.path.exists(gate) and time.monotonic() < deadline:
             time.sleep(0.05)

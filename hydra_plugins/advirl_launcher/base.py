@@ -198,11 +198,12 @@ def outcomes(task: Any, results: Union[list, BaseException], parent: Any) -> tup
     elif isinstance(results, BaseException):
         message = f"lost: its task died ({one_line(results)})"
         found = {job.num: JobRecord(job.num, "lost", error=message) for job in task.jobs}
-        log.warning("a task of %d points died: %s", len(task.jobs), one_line(results))
     else:
         found = {num: outcome.record(num) for num, outcome in results}
         values = {num: outcome.value for num, outcome in results if outcome.value is not None}
     lost = [num for num, record in found.items() if record.outcome == "lost"]
+    if lost:
+        log.warning("%d of a task's %d points not accounted for: %s", len(lost), len(found), found[lost[0]].error)
     if lost and parent is not None:
         written = job_runs(parent.uri, parent, lost)
         for num, (run_id, status) in written.items():

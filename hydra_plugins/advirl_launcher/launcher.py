@@ -19,6 +19,7 @@ within one block), ``progress`` (the progress display and summary).
 
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -82,23 +83,67 @@ def _in_this_process(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel) ->
             yield task, TaskNotRun("its task was cancelled before it started")
             continue
         yield task, run_task(task, *args)
-        if cancelling.last_signal() is not None:  # the task took the signal itself
-            cancel.set(cancelling.last_signal())
+        if (signum := cancelling.last_signal()) is not None:  # the task took the signal itself
+            cancel.set(signum)
+
+
+#: Modules every task imports: a worker started ahead imports them while the launcher sets up.
+TASK_MODULES = ("advirl.tasks", "advirl.app", "advirl.experiment", "advirl.attackers", "advirl.learners")
+#: Workers started ahead of the sweep by :func:`start_workers`, for the launcher to take.
+_STARTED: list[Any] = []
+
+
+def _executor(n_workers: int) -> Any:
+    """A loky executor of one worker process, with the thread-pool sizes joblib gives its workers."""
+    from joblib.externals.loky import ProcessPoolExecutor, cpu_count
+
+    env = {var: os.environ.get(var, str(max(cpu_count() // n_workers, 1))) for var in THREAD_VARS}
+    return ProcessPoolExecutor(max_workers=1, env=env)
+
+
+def _import_task_modules() -> None:
+    import importlib
+
+    from advirl.tracking import quiet_mlflow
+
+    quiet_mlflow()
+    for module in TASK_MODULES:
+        importlib.import_module(module)
+
+
+def start_workers(config: Any) -> None:
+    """Start the workers of a sweep that ``hydra/launcher=advirl`` will run, and have them
+    import what a task needs (~2 s), while the launching process creates the parent run.
+    Called by the multirun-start callback; the launcher takes them (else they exit with it)."""
+    from omegaconf import OmegaConf
+
+    launcher = OmegaConf.select(config, "hydra.launcher", default=None)
+    if launcher is None or launcher.get("_target_") != AdvirlLauncherConf._target_ or _STARTED:
+        return
+    n_jobs = launcher.get("n_jobs", 2)
+    workers = n_jobs if isinstance(n_jobs, int) and n_jobs > 0 else os.cpu_count() or 1
+    if workers > 1:
+        _STARTED.extend(_executor(workers) for _ in range(workers))
+        for executor in _STARTED:
+            executor.submit(_import_task_modules)
 
 
 def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_workers: int) -> Iterator[Finished]:
-    from joblib.externals.loky import FIRST_COMPLETED, BrokenProcessPool, ProcessPoolExecutor, cpu_count, wait
+    from joblib.externals.loky import FIRST_COMPLETED, BrokenProcessPool, wait
 
     from advirl.tasks import run_task
 
-    env = {var: os.environ.get(var, str(max(cpu_count() // n_workers, 1))) for var in THREAD_VARS}
     queue = deque(tasks)
     executors: list[Any] = [None] * n_workers
+    for slot in range(min(n_workers, len(_STARTED))):
+        executors[slot] = _STARTED.pop()
+    while _STARTED:  # more started than this sweep has tasks for
+        _STARTED.pop().shutdown(wait=False, kill_workers=True)
     running: dict[Any, tuple[int, Any]] = {}
 
     def start(slot: int) -> None:
         if executors[slot] is None:
-            executors[slot] = ProcessPoolExecutor(max_workers=1, env=env)
+            executors[slot] = _executor(n_workers)
         task = queue.popleft()
         running[executors[slot].submit(run_task, task, *args)] = (slot, task)
 
@@ -109,8 +154,10 @@ def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_worke
         while running:
             if cancel.is_set() and deadline is None:
                 deadline = time.monotonic() + CANCEL_GRACE_S
-                for worker in multiprocessing.active_children():  # each writes its run, then returns
-                    os.kill(worker.pid, signal.SIGTERM)
+                for worker in multiprocessing.active_children():  # each writes its runs, then returns
+                    if worker.pid is not None:
+                        with contextlib.suppress(ProcessLookupError):
+                            os.kill(worker.pid, signal.SIGTERM)
                 while queue:
                     yield queue.popleft(), TaskNotRun("its task was cancelled before it started")
             done, _ = wait(list(running), timeout=POLL_S, return_when=FIRST_COMPLETED)

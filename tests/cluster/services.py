@@ -1,9 +1,9 @@
 """Real components for the `cluster` tests, each started on the loopback and stopped after.
 
-* the MLflow tracking server on PostgreSQL, through ``scripts/tracking_server.py`` (what
-  a user runs);
+* the MLflow tracking server on PostgreSQL with MLflow's authentication, through
+  ``scripts/tracking_server.py start --auth`` (what a user runs);
 * a single-node SLURM cluster: munged, slurmctld and slurmd from ``slurm.conf`` here;
-* a Ray head node with 2 CPUs.
+* a Ray head node with 2 CPUs and token authentication.
 
 Each is a context manager. Where a component is not installed the test is skipped, or,
 with ``ADVIRL_REQUIRE_CLUSTER=1`` (``.ci/run``), fails.
@@ -12,6 +12,7 @@ with ``ADVIRL_REQUIRE_CLUSTER=1`` (``.ci/run``), fails.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import shutil
 import signal
@@ -20,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -67,20 +69,43 @@ def world_readable_dir(prefix: str) -> Path:
     return path
 
 
+@dataclasses.dataclass(frozen=True)
+class TrackingServer:
+    """A running ``scripts/tracking_server.py --auth`` server: its URI, data directory and
+    PostgreSQL port, its first start's output, and the environment that holds its credentials."""
+
+    uri: str
+    root: Path
+    pg_port: int
+    started: str
+    env: dict[str, str]
+
+    def script(self, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+        return subprocess.run([*SERVER_SCRIPT, *args, "--root", str(self.root)], capture_output=True, text=True,
+                              timeout=timeout)  # fmt: skip
+
+
+SERVER_SCRIPT = [sys.executable, str(ROOT / "scripts" / "tracking_server.py")]
+
+
 @contextlib.contextmanager
-def tracking_server() -> Iterator[str]:
-    """``scripts/tracking_server.py start``; yields the tracking URI."""
-    require("psql", "runuser", modules=("psycopg2",))
+def tracking_server() -> Iterator[TrackingServer]:
+    """``scripts/tracking_server.py start --auth`` in a directory where an earlier start
+    failed (an empty ``pgdata`` left behind, as older versions of the script did)."""
+    require("psql", "runuser", modules=("psycopg2", "flask_wtf"))
     root = world_readable_dir("advirl-tracking-")
-    script = [sys.executable, str(ROOT / "scripts" / "tracking_server.py")]
-    ports = ["--root", str(root), "--port", str(free_port()), "--pg-port", str(free_port())]
+    (root / "pgdata").mkdir()
+    pg_port = free_port()
+    ports = ["--root", str(root), "--port", str(free_port()), "--pg-port", str(pg_port)]
     try:
-        started = subprocess.run([*script, "start", *ports], capture_output=True, text=True, timeout=180)
+        started = subprocess.run([*SERVER_SCRIPT, "start", "--auth", *ports], capture_output=True, text=True,
+                                 timeout=300)  # fmt: skip
         assert started.returncode == 0, started.stdout + started.stderr
         uri = started.stdout.strip().splitlines()[-1].removeprefix("tracking.uri=")
-        yield uri
+        credentials = dict(line.split("=", 1) for line in (root / "secrets" / "credentials").read_text().split())
+        yield TrackingServer(uri, root, pg_port, started.stderr, os.environ | credentials)
     finally:
-        subprocess.run([*script, "stop", "--root", str(root)], capture_output=True, timeout=60)
+        subprocess.run([*SERVER_SCRIPT, "stop", "--root", str(root)], capture_output=True, timeout=60)
         shutil.rmtree(root, ignore_errors=True)
 
 
@@ -130,17 +155,22 @@ def slurm_cluster() -> Iterator[dict[str, str]]:
 
 
 @contextlib.contextmanager
-def ray_head() -> Iterator[str]:
-    """``ray start --head`` with 2 CPUs; yields its address."""
+def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
+    """``ray start --head`` with 2 CPUs and token authentication; yields its address and the
+    environment a driver needs to connect (the token)."""
     require(str(BIN / "ray"), modules=("ray",))
     port = free_port()
     temp = tempfile.mkdtemp(prefix="advirl-ray-")
+    token = Path(temp) / "auth_token"
+    token.write_text(uuid.uuid4().hex + uuid.uuid4().hex)
+    token.chmod(0o600)
+    env = os.environ | {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
     cmd = [str(BIN / "ray"), "start", "--head", "--num-cpus", "2", "--node-ip-address", "127.0.0.1",
            "--port", str(port), "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", temp]  # fmt: skip
     try:
-        started = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        started = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
         assert started.returncode == 0, started.stdout + started.stderr
-        yield f"127.0.0.1:{port}"
+        yield f"127.0.0.1:{port}", env
     finally:
-        subprocess.run([str(BIN / "ray"), "stop", "--force"], capture_output=True, timeout=60)
+        subprocess.run([str(BIN / "ray"), "stop", "--force"], capture_output=True, timeout=60, env=env)
         shutil.rmtree(temp, ignore_errors=True)

@@ -5,3 +5,4 @@ dies_at: []
 once: null
 horizon: 10
 gate: null  # a file the builder waits for
+gate_at: null  # for these seeds (null: all)
