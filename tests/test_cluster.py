@@ -193,6 +193,23 @@ def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_po
     assert "8 points (8 already FINISHED) in 0 tasks" in again.stdout
 
 
+def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path):
+    gate = tmp_path / "gate"  # never opened: each task waits at its first point
+    conf = services.ROOT / "tests" / "conf"
+    args = (tmp_path, server, "slurm-sigterm", "delta=0,0.5", "seed=range(4)", "hydra/launcher=slurm",
+            "hydra.launcher.seeds_per_task=1", f"hydra.searchpath=[file://{conf}]", "env=mortal",
+            "trusted_packages=[tests]", f"env.gate={gate}")  # fmt: skip
+    first = sweep(*args, env=slurm | {"PYTHONPATH": str(services.ROOT)}, background=True)
+    services.wait_for(lambda: _running_jobs(slurm), "a running SLURM task", timeout=180)
+    first.send_signal(signal.SIGTERM)
+    out, _ = first.communicate(timeout=120)
+    assert first.returncode == 128 + signal.SIGTERM, out[-3000:]
+    assert not _queued_jobs(slurm), "the launcher left tasks in the queue"
+    _, (parent,), children = parents_and_children(server, "slurm-sigterm")
+    assert parent.info.status == "FAILED" and parent.data.tags["cancelled"] == "SIGTERM"
+    assert parent.data.metrics["n_lost"] == 8 and not children
+
+
 def test_a_killed_ray_worker_loses_its_task_and_a_rerun_runs_it(server, ray_cluster, tmp_path):
     address, env = ray_cluster
     args = (tmp_path, server, "ray-fault", *SMALL, "hydra/launcher=ray", "hydra.launcher.seeds_per_task=1",

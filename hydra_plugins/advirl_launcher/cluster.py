@@ -170,18 +170,25 @@ class SubmititLauncher(TaskLauncher):
         jobs = executor.map_array(functools.partial(_run_task, run_task, args), tasks)
         pending = dict(zip((job.job_id for job in jobs), zip(jobs, tasks, strict=True), strict=True))
         cancelled = False
+        without_result: dict[str, float] = {}  # an ended job's id → when it was first seen so
         while pending:
-            if cancel.is_set() and not cancelled:  # each task writes its run, then returns what it has
+            if cancel.is_set() and not cancelled:  # each task writes its runs, then returns what it has
                 cancelled = True
                 self._cancel([job for job, _ in pending.values()])
-            ended = self._ended([job for job, _ in pending.values()])
-            for job_id in ended:
-                job, task = pending.pop(job_id)
+            collected = False
+            for job_id in self._ended([job for job, _ in pending.values()]):
+                job, task = pending[job_id]
+                if not self._has_result(job):  # a shared filesystem may show the file late
+                    first = without_result.setdefault(job_id, time.monotonic())
+                    if time.monotonic() - first < RESULT_WAIT_S:
+                        continue
+                del pending[job_id]
+                collected = True
                 try:
                     yield task, self._result(job)
                 except Exception as err:  # cancelled, killed, timed out, out of memory
                     yield task, err
-            if pending and not ended:
+            if pending and not collected:
                 time.sleep(POLL_S)
 
     def _cancel(self, jobs: list[Any]) -> None:
@@ -192,6 +199,10 @@ class SubmititLauncher(TaskLauncher):
     def _ended(self, jobs: list[Any]) -> list[str]:
         """The ids of the jobs that have ended, however they ended."""
         return [job.job_id for job in jobs if job.done()]
+
+    def _has_result(self, job: Any) -> bool:
+        """Whether an ended job's result can be read now."""
+        return True
 
     def _result(self, job: Any) -> Any:
         """An ended job's result; raises if it has none."""
@@ -236,18 +247,19 @@ class SlurmLauncher(SubmititLauncher):
         listed = set(queued.stdout.split()) if queued.returncode == 0 else set()
         return [job.job_id for job in jobs if job.job_id in with_result or job.job_id not in listed]
 
+    def _has_result(self, job: Any) -> bool:
+        return job.paths.result_pickle.exists()
+
     def _result(self, job: Any) -> Any:
-        """The result, once its file shows up (a shared filesystem may lag); submitit's own
-        ``job.result()`` would wait for ``sacct`` to call a result-less job ended."""
-        deadline = time.monotonic() + RESULT_WAIT_S
-        while not job.paths.result_pickle.exists():
-            if time.monotonic() > deadline:
-                log = (job.stderr() or "").strip().splitlines()[-3:]
-                raise RuntimeError(
-                    f"SLURM job {job.job_id} left the queue without a result (cancelled, killed, timed out or "
-                    f"out of memory){': ' + ' / '.join(log) if log else ''}"
-                )
-            time.sleep(POLL_S)
+        """The result; submitit's own ``job.result()`` would wait for ``sacct`` to call a
+        result-less job ended. A job that left the queue without one (run_tasks waits
+        :data:`RESULT_WAIT_S` for the file) raises, with the end of its log."""
+        if not job.paths.result_pickle.exists():
+            log = (job.stderr() or "").strip().splitlines()[-3:]
+            raise RuntimeError(
+                f"SLURM job {job.job_id} left the queue without a result (cancelled, killed, timed out or "
+                f"out of memory){': ' + ' / '.join(log) if log else ''}"
+            )
         return job.result()
 
 
