@@ -34,6 +34,14 @@ EXIT_FAILED, EXIT_LOST = 3, 4
 exit_status = 0
 
 
+def finished_runs(client: MlflowClient, uri: str, experiment: str) -> dict[str, str]:
+    """``{config hash: run id}`` of the experiment's FINISHED runs: straight from a SQLite store, else the client's."""
+    from advirl.run_store import finished_hashes
+
+    found = finished_hashes(uri, experiment)
+    return found if found is not None else tracking.finished_runs(client, experiment)
+
+
 def start_workers(config: DictConfig) -> None:
     """Start advirl's local launcher's workers ahead, when it is the sweep's launcher."""
     from hydra_plugins.advirl_launcher.launcher import start_workers as start
@@ -78,7 +86,7 @@ class ParentRun(Callback):
         run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags=tags)
         # Two sweeps started at the same moment both pass the check above: the later one yields.
         refuse_if_running(client, experiment, name, started_after=run)
-        finished = tracking.finished_runs(client, experiment) if config.tracking.skip_finished else {}
+        finished = finished_runs(client, uri, experiment) if config.tracking.skip_finished else {}
         SweepDir(sweep_dir).write_parent(SweepState(run.info.run_id, experiment, uri, finished))
         log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, name)
 

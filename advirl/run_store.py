@@ -360,3 +360,17 @@ def job_runs(uri: str, parent: SweepState, nums: Collection[int]) -> dict[int, t
         runs = tracking.search_all(MlflowClient(uri), parent.experiment_id, filter_string)
         rows = [(r.data.tags.get("hydra_job_num"), r.info.run_id, r.info.status) for r in runs]
     return {int(num): (run_id, status) for num, run_id, status in rows if num in wanted}
+
+
+def finished_hashes(uri: str, experiment_id: str) -> dict[str, str] | None:
+    """``{config hash: run id}`` of the experiment's active FINISHED runs, read with one plain
+    query from a verified SQLite store (the client's search takes ~3 ms a run); ``None``
+    for any other store."""
+    if not verified(uri):
+        return None
+    query = (
+        "SELECT t.value, r.run_uuid FROM runs r JOIN tags t ON t.run_uuid = r.run_uuid AND t.key = 'config_hash' "
+        "WHERE r.experiment_id = ? AND r.status = 'FINISHED' AND r.lifecycle_stage = 'active'"
+    )
+    with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri), timeout=60)) as db:
+        return dict(db.execute(query, (int(experiment_id),)).fetchall())

@@ -254,3 +254,14 @@ def test_seeding_never_replaces_a_store(tmp_path):
     tracking._seed(tmp_path / "m.db")
     assert MlflowClient(uri).get_experiment(experiment).name == "kept"
     assert [p.name for p in tmp_path.iterdir()] == ["m.db"]  # no scratch copy left behind
+
+
+def test_finished_hashes_are_those_the_client_finds(tmp_path):
+    from advirl.run_store import finished_hashes
+
+    uri, client, experiment_id = _store_with_experiment(tmp_path)
+    RunWriter(uri).write(_records(experiment_id, tmp_path))  # point-0 FAILED, the others FINISHED
+    client.delete_run(client.search_runs([experiment_id], "tags.config_hash = 'h2'")[0].info.run_id)
+    assert finished_hashes(uri, experiment_id) == tracking.finished_runs(client, experiment_id)
+    assert set(finished_hashes(uri, experiment_id)) == {"h1"}
+    assert finished_hashes("http://127.0.0.1:1", experiment_id) is None
