@@ -32,6 +32,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -198,7 +199,8 @@ def not_written(uri: str, err: BaseException) -> str:
     return f"its run could not be written to {uri}: {one_line(err)}"
 
 
-#: Seconds a finished point's run waits in a :class:`RunBatch` at most.
+#: A task writes its pending runs after any point that ends this many seconds after the
+#: oldest of them, or that itself took this long.
 FLUSH_S = 1.0
 
 
@@ -208,10 +210,11 @@ class RunBatch:
     A run costs one transaction of MLflow's tables, ~6 ms alone (an fsync-bound commit
     that touches some 180 index pages, whatever it holds) against ~1.5 ms in a block of
     runs (README, "Performance"). The task writes its batch at the end of each block of
-    points (all δ of one seed, whose fits ran together), and as soon as a run in it has
-    waited :data:`FLUSH_S`: a worker that dies loses the point it was computing and at most
-    a second's finished points of its block, and where a point takes longer than that each
-    run is written as its point ends.
+    points (all δ of one seed, whose fits ran together), and after any point that ends
+    :data:`FLUSH_S` or more after the oldest run in the batch, or that itself took that long
+    (:meth:`due`). So a worker that dies loses the point it was computing and, of its block,
+    at most the points that finished in the second before that point began; where points
+    take a second or more, each run is written as its point ends.
     """
 
     def __init__(self) -> None:
@@ -223,22 +226,24 @@ class RunBatch:
             self._oldest = time.monotonic()
         self._pending.append((num, uri, record))
 
-    def due(self) -> bool:
-        """Whether a run has waited :data:`FLUSH_S`."""
-        return bool(self._pending) and time.monotonic() - self._oldest >= FLUSH_S
+    def due(self, point_seconds: float) -> bool:
+        """Whether to write now, after a point that took ``point_seconds``."""
+        if not self._pending:
+            return False
+        return point_seconds >= FLUSH_S or time.monotonic() - self._oldest >= FLUSH_S
 
-    def flush(self) -> dict[int, str]:
-        """Write the runs, one transaction a store; returns the errors of the jobs whose run
-        could not be written."""
-        pending, self._pending = self._pending, []
-        errors: dict[int, str] = {}
-        for uri in dict.fromkeys(uri for _, uri, _ in pending):
-            jobs = [(num, record) for num, at, record in pending if at == uri]
-            try:
-                write_runs(uri, [record for _, record in jobs])
-            except Exception as err:
-                errors |= {num: not_written(uri, err) for num, _ in jobs}
-        return errors
+    def flush(self, failed: Callable[[int, str], None]) -> None:
+        """Write the runs, one transaction a store, as one critical section (a cancel waits
+        for it); ``failed(job number, error)`` for each job whose run could not be written."""
+        with critical_section():
+            for uri in dict.fromkeys(uri for _, uri, _ in self._pending):
+                jobs = [(num, record) for num, at, record in self._pending if at == uri]
+                try:
+                    write_runs(uri, [record for _, record in jobs])
+                except Exception as err:
+                    for num, _ in jobs:
+                        failed(num, not_written(uri, err))
+            self._pending = []
 
 
 def write_runs(uri: str, records: list[RunRecord]) -> None:

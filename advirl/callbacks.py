@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 from advirl import tracking
 from advirl.provenance import code_version
-from advirl.sweep import HOST, OUTCOMES, PID, SweepDir, SweepState, launcher_alive, launcher_tags
+from advirl.sweep import HOST, OUTCOMES, PID, Heartbeat, SweepDir, SweepState, launcher_alive, launcher_tags
 
 if TYPE_CHECKING:
     from mlflow.tracking import MlflowClient
@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 #: outside the points (a config error, a launcher that cannot start), as Hydra exits.
 EXIT_FAILED, EXIT_LOST = 3, 4
 exit_status = 0
+#: The running sweeps' heartbeats, by parent run id.
+_HEARTBEATS: dict[str, Heartbeat] = {}
 
 
 def finished_runs(client: MlflowClient, uri: str, experiment: str) -> dict[str, str]:
@@ -87,7 +89,11 @@ class ParentRun(Callback):
         # Two sweeps started at the same moment both pass the check above: the later one yields.
         refuse_if_running(client, experiment, name, started_after=run)
         finished = finished_runs(client, uri, experiment) if config.tracking.skip_finished else {}
-        SweepDir(sweep_dir).write_parent(SweepState(run.info.run_id, experiment, uri, finished))
+        state = SweepState(run.info.run_id, experiment, uri, finished)
+        SweepDir(sweep_dir).write_parent(state)
+        # Until the sweep ends, its report included. Kept out of the callback, which Hydra's
+        # joblib launcher pickles for its workers.
+        _HEARTBEATS[state.run_id] = Heartbeat(state).start()
         log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, name)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
@@ -99,6 +105,8 @@ class ParentRun(Callback):
             return
         from mlflow.tracking import MlflowClient
 
+        if (heartbeat := _HEARTBEATS.pop(parent.run_id, None)) is not None:
+            heartbeat.stop()  # the status below says whether the sweep is done
         counts = sweep.outcomes()
         cancelled = sweep.cancelled()
         client = MlflowClient(parent.uri)

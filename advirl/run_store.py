@@ -194,9 +194,13 @@ class RunWriter:
         through the client (which assigns the run ids)."""
         if not records:
             return
-        if not self.direct:
-            for record in records:
-                self._write_through_client(record)
+        # A run whose artifacts go to a remote root (an experiment made elsewhere) takes the
+        # client's path, which uploads them once its run exists.
+        remote = [r for r in records if not self.direct or local_folder(self._artifact_root(r.experiment_id)) is None]
+        for record in remote:
+            self._write_through_client(record)
+        records = [r for r in records if r not in remote]
+        if not records:
             return
         copied: list[Path] = []
         try:
@@ -211,13 +215,11 @@ class RunWriter:
             raise
 
     def _copy_artifacts(self, record: RunRecord) -> list[Path]:
-        """Copy a record's artifacts; returns the run's local folder made for them, if any."""
+        """Copy a record's artifacts into its local artifact folder; returns the run's folder
+        if this made it."""
         assert record.artifacts is not None
-        artifact_uri = self.artifact_uri(record)
-        folder = local_folder(artifact_uri)
-        if folder is None:
-            tracking.upload_artifacts(artifact_uri, record.artifacts, self.uri)
-            return []
+        folder = local_folder(self.artifact_uri(record))
+        assert folder is not None  # write() sends remote roots through the client
         made = [] if folder.parent.exists() else [folder.parent]  # <root>/<run id>
         try:
             # As MLflow's local artifact repository copies: folders made afresh (with the

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import socket
 import threading
 import time
@@ -34,7 +35,6 @@ from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from types import TracebackType
 
 from advirl.processes import is_running, start_ticks
 
@@ -58,7 +58,7 @@ def launcher_tags() -> dict[str, str]:
 
 def launcher_alive(tags: Mapping[str, str], now: float | None = None) -> bool:
     """Whether the launcher a parent run's tags name is still running (module docstring)."""
-    if HOST not in tags:  # a parent from before these tags: judged by its heartbeat alone
+    if HOST not in tags:  # a parent from before these tags (advirl < 0.2 wrote none): gone
         return False
     if tags[HOST] == socket.gethostname():
         started = tags.get(STARTED)
@@ -68,36 +68,33 @@ def launcher_alive(tags: Mapping[str, str], now: float | None = None) -> bool:
 
 
 class Heartbeat:
-    """Renews the parent run's heartbeat tag every :data:`HEARTBEAT_S` while the sweep runs."""
+    """Renews the parent run's heartbeat tag every :data:`HEARTBEAT_S`, from a daemon thread,
+    from :meth:`start` (the sweep's start) to :meth:`stop` (its end, after its report)."""
 
-    def __init__(self, parent: SweepState | None, every: float = HEARTBEAT_S):
+    def __init__(self, parent: SweepState, every: float = HEARTBEAT_S):
         self.parent, self.every = parent, every
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._thread = threading.Thread(target=self._beat, name="advirl-heartbeat", daemon=True)
 
-    def __enter__(self) -> Heartbeat:
-        if self.parent is not None:
-            self._thread = threading.Thread(target=self._beat, name="advirl-heartbeat", daemon=True)
-            self._thread.start()
+    def start(self) -> Heartbeat:
+        self._thread.start()
         return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
     def _beat(self) -> None:
         from mlflow.tracking import MlflowClient
 
         from advirl import tracking
 
-        assert self.parent is not None
         client, run_id = MlflowClient(self.parent.uri), self.parent.run_id
         while not self._stop.wait(self.every):
             try:
                 tracking.retry_locked(lambda: client.set_tag(run_id, BEAT, f"{time.time():.0f}"))
             except Exception as err:  # a store that hiccups: the next beat tries again
                 log.debug("heartbeat of run %s failed: %s", run_id, err)
-
-    def __exit__(self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
 
 
 @dataclass(frozen=True)
@@ -129,6 +126,10 @@ class SweepDir:
         self.root = Path(sweep_dir) / ".advirl"
 
     def write_parent(self, state: SweepState) -> None:
+        """Start the mirror of a new sweep (a sweep dir used again loses the last one's records)."""
+        if self.root.is_dir():
+            shutil.rmtree(self.root / "jobs", ignore_errors=True)
+            (self.root / "cancelled").unlink(missing_ok=True)
         self.root.mkdir(parents=True, exist_ok=True)
         (self.root / "parent.json").write_text(json.dumps(asdict(state) | {"finished": dict(state.finished)}))
 

@@ -139,9 +139,9 @@ class Composer:
     A job's config is the signature's with the job's plain overrides applied by
     ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's composition itself
     ends with. It applies them in place, and it *merges* a dict value into the dict there,
-    as Hydra does into the composed default; so every container-valued key the signature's
-    jobs set is first put back as the signature's own composition has it, and each job
-    starts from the config Hydra would apply its overrides to. The returned config is valid until
+    as Hydra does into the composed default; so every key the signature's jobs set is first
+    put back as the signature's own composition has it, and each job starts from the
+    config Hydra would apply its overrides to. The returned config is valid until
     the next :meth:`job_config` call of the same signature.
     """
 
@@ -162,13 +162,19 @@ class Composer:
             task_cfg = copy.deepcopy(full)
             with read_write(task_cfg), open_dict(task_cfg):
                 del task_cfg["hydra"]
-            # The plain keys that hold a container, as composed: a copy of each node (which
-            # keeps a structured node's type). An override replaces any other value whole.
-            originals = {}
+            # What each plain key holds as composed: a container as a copy of its node (which
+            # keeps a structured node's type), any other value as written (an interpolation
+            # stays one). A key the composition lacks is left for its override to refuse.
+            raw = OmegaConf.to_container(task_cfg, resolve=False)
+            originals: dict[str, Any] = {}
             for key in signature.plain_keys:
-                found = OmegaConf.select(task_cfg, key, default=None, throw_on_resolution_failure=False)
-                if OmegaConf.is_config(found):
-                    originals[key] = copy.deepcopy(found)
+                try:
+                    value = _lookup(raw, key)
+                except (KeyError, IndexError, TypeError, ValueError):
+                    continue
+                originals[key] = (
+                    copy.deepcopy(OmegaConf.select(task_cfg, key)) if isinstance(value, (dict, list)) else value
+                )
             self._composed[signature] = (task_cfg, choices, originals)
         return self._composed[signature]
 
@@ -179,6 +185,13 @@ class Composer:
         plain = [_parse(o) for o in job.overrides if self._splitter.is_plain(o)]
         ConfigLoaderImpl._apply_overrides_to_config(plain, task_cfg)
         return task_cfg, choices
+
+
+def _lookup(tree: Any, dotted: str) -> Any:
+    """``tree["a"]["b"]`` for ``"a.b"`` in plain containers."""
+    for part in dotted.split("."):
+        tree = tree[int(part)] if isinstance(tree, list) else tree[part]
+    return tree
 
 
 def finished_jobs(
@@ -240,12 +253,14 @@ def run_task(
     (a loky worker, a SLURM array task, a Ray worker). ``launch_dir`` is the launching
     host's: relative paths (a SQLite store, the cache) resolve against it. Its points'
     runs are written as each block of points ends (a SQLite store: :class:`~advirl.app.RunBatch`),
-    so a task that dies loses the point it was computing and at most a second's finished
-    points of its block. A job whose config cannot be derived fails, like any other failure,
-    and the task goes on. Cancelled (SIGTERM, SIGINT: :mod:`advirl.cancel`), it returns
-    at once, its jobs not yet done ``lost`` (the one it was in may have written its run:
-    the launcher looks them up in the store).
+    so a task that dies loses the point it was computing and at most the points of its
+    block that finished in the second before that point began. A job whose config cannot
+    be derived fails, like any other failure, and the task goes on. Cancelled (SIGTERM,
+    SIGINT: :mod:`advirl.cancel`), it writes the runs it has and returns, its jobs not yet
+    done ``lost`` (the one it was in may have written its run: the launcher looks them up
+    in the store).
     """
+    import time
     from pathlib import Path
 
     from hydra.core.singleton import Singleton
@@ -260,9 +275,10 @@ def run_task(
     results: list[tuple[int, Any]] = []
     batch = RunBatch()
 
-    def flush() -> None:  # a run that could not be written fails its job
-        for num, error in batch.flush().items():
-            results[[n for n, _ in results].index(num)] = (num, JobOutcome("failed", error=error))
+    def failed(num: int, error: str) -> None:  # a run that could not be written fails its job
+        for i, (done, _) in enumerate(results):
+            if done == num:
+                results[i] = (num, JobOutcome("failed", error=error))
 
     with cancellable():
         try:
@@ -283,11 +299,12 @@ def run_task(
                     results.append((job.num, JobOutcome("failed", error=one_line(err))))
                     continue
                 ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
+                started = time.monotonic()
                 results.append((job.num, run_job(cfg, ctx, batch)))
-                if i + 1 == len(task.jobs) or seeds[i + 1] != seeds[i] or batch.due():
-                    flush()  # a block of points ends, or a run has waited long enough
+                if i + 1 == len(task.jobs) or seeds[i + 1] != seeds[i] or batch.due(time.monotonic() - started):
+                    batch.flush(failed)  # a block of points ends, or the batch has waited long enough
         except TaskCancelled as cancelled:
-            flush()  # the points it finished (a write is never cut short)
+            batch.flush(failed)  # the points it finished (later signals are ignored)
             done = {num for num, _ in results}
             lost = JobOutcome("lost", error=f"lost: its task was {cancelled}")
             results += [(job.num, lost) for job in task.jobs if job.num not in done]

@@ -94,11 +94,11 @@ def run(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
 
 
 def write_private(path: Path, text: str) -> None:
-    """Write ``text`` to ``path``, readable by its owner only (0600) from the first byte."""
+    """Write ``text`` to ``path``, readable by its owner only (0600) before its first byte."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # a file that was there keeps its mode through O_TRUNC
     with os.fdopen(fd, "w") as f:
         f.write(text)
-    os.chmod(path, 0o600)
 
 
 class Server:
@@ -216,7 +216,13 @@ class Server:
             return
         say(f"{self.pgdata} trusts every local connection: setting a password and asking for it from now on")
         password = secrets.token_urlsafe(24)
-        run(self._psql("postgres", f"ALTER ROLE {USER} WITH PASSWORD '{password}'"), env=os.environ.copy())
+        # On standard input, not the command line (which other users see in /proc).
+        sql = f"SET password_encryption = 'scram-sha-256';\nALTER ROLE {USER} WITH PASSWORD '{password}';\n"
+        psql = [pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", "postgres", "-w",
+                "-v", "ON_ERROR_STOP=1", "-f", "-"]  # fmt: skip
+        altered = subprocess.run(psql, input=sql, capture_output=True, text=True)
+        if altered.returncode != 0:
+            sys.exit(f"tracking-server: could not set the password of role {USER}: {altered.stderr.strip()}")
         self._write_pgpass(password)
         secured = [" ".join([*line.split()[:-1], "scram-sha-256"]) if line.split()[-1:] == ["trust"] else line
                    for line in lines]  # fmt: skip
@@ -244,8 +250,11 @@ class Server:
         return pid
 
     def healthy(self) -> bool:
+        """Whether the server answers where it listens (the loopback, for a wildcard binding)."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::", "", *LOCAL_HOSTS) else self.host
+        host = f"[{host}]" if ":" in host else host
         try:
-            with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health", timeout=2) as response:
+            with urllib.request.urlopen(f"http://{host}:{self.port}/health", timeout=2) as response:
                 return response.status == 200
         except OSError:
             return False
@@ -295,15 +304,21 @@ class Server:
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
             server = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                                       env=self.env())  # fmt: skip
-            self.state.write_text(json.dumps({
-                "pid": server.pid, "started": start_ticks(server.pid), "port": self.port, "pg_port": self.pg_port,
-                "host": self.host, "auth": self.auth,
-            }))  # fmt: skip
+            self.state.write_text(json.dumps(self._settings(pid=server.pid, started=start_ticks(server.pid))))
             deadline = time.monotonic() + 60
             while not self.healthy():
                 if server.poll() is not None or time.monotonic() > deadline:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(server.pid, signal.SIGKILL)  # never a server left running unrecorded
+                    self.state.write_text(json.dumps(self._settings(pid=None)))
                     sys.exit(f"tracking-server: mlflow server did not start; see {self.root / 'mlflow-server.log'}")
                 time.sleep(0.3)
+        else:
+            running = self._saved()
+            if (running.get("host"), bool(running.get("auth"))) != (self.host, self.auth):
+                say(f"a server is running in {self.root} with --host {running.get('host')} and "
+                    f"{'--auth' if running.get('auth') else 'no --auth'}; stop it to start it otherwise")  # fmt: skip
+                self.host, self.auth = running.get("host") or "127.0.0.1", bool(running.get("auth"))
         if self.host not in LOCAL_HOSTS and not self.auth:
             say(f"the server listens on {self.host} without --auth: anyone who reaches port {self.port} "
                 "can read and write every run")  # fmt: skip
@@ -311,22 +326,29 @@ class Server:
             say(f"every request needs the credentials in {self.credentials}: set -a; . {self.credentials}; set +a")
         print(f"tracking.uri={self.uri}")
 
+    def _settings(self, **state: object) -> dict:
+        """What ``server.json`` keeps: the ports and flags the next start uses, and the server's process."""
+        return {"port": self.port, "pg_port": self.pg_port, "host": self.host, "auth": self.auth} | state
+
     def stop(self) -> None:
         saved = self._saved()
         pid = self.server_pid()
         if pid is not None:
-            os.killpg(pid, signal.SIGTERM)  # the server and its workers
-            deadline = time.monotonic() + 20
-            while self.server_pid() is not None and time.monotonic() < deadline:
-                time.sleep(0.2)
+            for sig, wait in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 5.0)):  # the server and its workers
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(pid, sig)
+                deadline = time.monotonic() + wait
+                while self.server_pid() is not None and time.monotonic() < deadline:
+                    time.sleep(0.2)
+                if self.server_pid() is None:
+                    break
         elif saved.get("pid") is not None and is_running(saved["pid"], None):
             say(f"{self.state} names pid {saved['pid']}, which is not the server this script started "
                 "(that one has exited, and its PID now belongs to another process): not signalling it")  # fmt: skip
         if not self.root.is_dir():
             print("tracking server: nothing here to stop")
             return
-        # The ports stay, so that status and the next start use the same ones.
-        self.state.write_text(json.dumps({"pid": None, "port": self.port, "pg_port": self.pg_port}))
+        self.state.write_text(json.dumps(self._settings(pid=None)))
         if (self.pgdata / "PG_VERSION").exists() and self.postgres_running():
             run(as_pg_user([pg_bin("pg_ctl"), "stop", "-w", "-m", "fast", "-D", str(self.pgdata)]))
         print("tracking server stopped")
@@ -352,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--auth", action="store_true", help="MLflow's basic authentication (mlflow[auth])")
     parser.add_argument("--allowed-hosts", default="", help="more host names the server answers to, comma-separated")
     args = parser.parse_args(argv)
-    saved = json.loads((args.root / "server.json").read_text()) if (args.root / "server.json").is_file() else {}
+    saved = Server(args.root, 0, 0)._saved()  # the ports and flags of the last start, for those not given
     server = Server(
         args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433),
         args.host or saved.get("host") or "127.0.0.1", args.auth or bool(saved.get("auth")),

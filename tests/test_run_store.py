@@ -156,12 +156,14 @@ def test_a_point_whose_run_cannot_be_written_fails_naming_the_store(tmp_path):
     store = tracking.resolve_uri(bad, tmp_path, create=True)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=["n_demos=30", "evaluator.n_eval=5", "figures=false", f"tracking.uri={bad}"])
-    # A parent in an experiment the store does not hold: the insert refuses it, and the point fails.
+    # A parent in an experiment the store does not hold: the writer finds no artifact root
+    # for it, writes nothing, and the point fails naming the store.
     ctx = JobContext(True, tmp_path, SweepState("parent-id", "42", store), 0, {"attacker": "qclp"})
     outcome = run_job(cfg, ctx)
     assert outcome.outcome == "failed" and outcome.run_id is None
-    assert outcome.error.startswith(f"its run could not be written to {store}: experiment 42")
-    assert not (tmp_path / "mlruns").exists() or not list((tmp_path / "mlruns").rglob("config.yaml"))
+    assert outcome.error == f"its run could not be written to {store}: experiment 42: not in the store at {store}"
+    with contextlib.closing(sqlite3.connect(tracking.sqlite_file(store))) as db:
+        assert db.execute("SELECT count(*) FROM runs").fetchone() == (0,)
 
 
 def _store_with_experiment(tmp_path, name="x"):

@@ -2,6 +2,7 @@
 
 import io
 import itertools
+from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
@@ -118,6 +119,8 @@ KINDS = [
     ["epsilon=2", "delta=0.4", "n_demos=9"],
     ["expert={alpha:0.5}", "seed=7"],  # a dict on a structured node
     ["expert={alpha:2}", "seed=8"],
+    ["hydra.searchpath=[file://TESTCONF]", "env=mortal", "env.once={a:1}", "delta=0.1"],  # dicts on a null
+    ["hydra.searchpath=[file://TESTCONF]", "env=mortal", "env.once={b:2}", "delta=0.2"],
 ]
 
 
@@ -125,7 +128,8 @@ KINDS = [
 def kinds(tmp_path):
     layout = tmp_path / "map.txt"
     layout.write_text(MAP)
-    return [[o.replace("MAP", str(layout)) for o in job] for job in KINDS]
+    conf = Path(__file__).resolve().parent / "conf"
+    return [[o.replace("MAP", str(layout)).replace("TESTCONF", str(conf)) for o in job] for job in KINDS]
 
 
 @pytest.mark.parametrize("order", ["forward", "reversed"])

@@ -126,7 +126,7 @@ class TaskLauncher(Launcher):
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from advirl.progress import SweepProgress
-        from advirl.sweep import Heartbeat, JobRecord, SweepDir
+        from advirl.sweep import JobRecord, SweepDir
         from advirl.tasks import Composer, OverrideSplitter, finished_jobs, group_jobs
 
         setup_globals()
@@ -138,27 +138,26 @@ class TaskLauncher(Launcher):
         mirror = SweepDir(sweep_dir)
         parent = mirror.parent()
         splitter = OverrideSplitter(loader)
-        done: dict[int, str] = {}
-        if parent is not None and parent.finished:  # a resume: hand out only what is left
-            done = finished_jobs(job_overrides, initial_job_idx, Composer(loader, self.config), splitter, parent)
-        tasks = group_jobs(
-            job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task, self.min_tasks(),
-            skip=done,
-        )  # fmt: skip
-        log.info("%s: %d points (%d already FINISHED) in %d tasks, sweep dir %s",
-                 type(self).__name__, len(job_overrides), len(done), len(tasks), sweep_dir)  # fmt: skip
-        if self.many_hosts and str(self.config.tracking.uri).startswith("sqlite:"):
-            log.warning("tracking.uri=%s: a SQLite store is for one host (and not safe on a network "
-                        "filesystem); with tasks on several nodes, start a tracking server "
-                        "(python scripts/tracking_server.py start) and pass its tracking.uri",
-                        self.config.tracking.uri)  # fmt: skip
-        args = (self.config, loader, str(launch_dir), parent, Singleton.get_state())
-        progress = SweepProgress(len(job_overrides), min(self.workers(), len(tasks))) if self.progress else None
-        records = [JobRecord(num, "skipped", run_id) for num, run_id in done.items()]
         values: dict[int, Any] = {}
         cancel = Cancel()
-        with cancel.on_signals(), Heartbeat(parent):
-            self._record(mirror, progress, records)
+        with cancel.on_signals():
+            done: dict[int, str] = {}
+            if parent is not None and parent.finished:  # a resume: hand out only what is left
+                done = finished_jobs(job_overrides, initial_job_idx, Composer(loader, self.config), splitter, parent)
+            tasks = group_jobs(
+                job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task, self.min_tasks(),
+                skip=done,
+            )  # fmt: skip
+            log.info("%s: %d points (%d already FINISHED) in %d tasks, sweep dir %s",
+                     type(self).__name__, len(job_overrides), len(done), len(tasks), sweep_dir)  # fmt: skip
+            if self.many_hosts and str(self.config.tracking.uri).startswith("sqlite:"):
+                log.warning("tracking.uri=%s: a SQLite store is for one host (and not safe on a network "
+                            "filesystem); with tasks on several nodes, start a tracking server "
+                            "(python scripts/tracking_server.py start) and pass its tracking.uri",
+                            self.config.tracking.uri)  # fmt: skip
+            args = (self.config, loader, str(launch_dir), parent, Singleton.get_state())
+            progress = SweepProgress(len(job_overrides), min(self.workers(), len(tasks))) if self.progress else None
+            self._record(mirror, progress, [JobRecord(num, "skipped", run_id) for num, run_id in done.items()])
             for task, results in self.run_tasks(tasks, args, cancel) if tasks else ():
                 found, task_values = outcomes(task, results, parent)
                 values |= task_values

@@ -150,8 +150,9 @@ def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_worke
     deadline = None
     try:
         for slot in range(min(n_workers, len(queue))):
-            start(slot)
-        while running:
+            if not cancel.is_set():
+                start(slot)
+        while running or queue:
             if cancel.is_set() and deadline is None:
                 deadline = time.monotonic() + CANCEL_GRACE_S
                 for worker in multiprocessing.active_children():  # each writes its runs, then returns
@@ -160,6 +161,8 @@ def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_worke
                             os.kill(worker.pid, signal.SIGTERM)
                 while queue:
                     yield queue.popleft(), TaskNotRun("its task was cancelled before it started")
+            if not running:
+                continue
             done, _ = wait(list(running), timeout=POLL_S, return_when=FIRST_COMPLETED)
             for future in done:
                 slot, task = running.pop(future)
@@ -171,12 +174,16 @@ def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_worke
                     yield task, err
                 except Exception as err:
                     yield task, err
-                if queue:
+                if queue and not cancel.is_set():
                     start(slot)
             if deadline is not None and time.monotonic() > deadline:
-                for _slot, task in running.values():
-                    yield task, TimeoutError(f"its worker did not stop within {CANCEL_GRACE_S:.0f} s of the cancel")
+                late = list(running.values())
                 running.clear()
+                for slot, _ in late:  # killed before their points are looked up in the store
+                    executors[slot].shutdown(wait=False, kill_workers=True)
+                    executors[slot] = None
+                for _, task in late:
+                    yield task, TimeoutError(f"its worker did not stop within {CANCEL_GRACE_S:.0f} s of the cancel")
     finally:
         # The workers are idle, or beyond help: killing them (and removing loky's temporary
         # folder) takes milliseconds, where a graceful shutdown at interpreter exit takes

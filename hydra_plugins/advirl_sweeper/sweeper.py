@@ -13,13 +13,14 @@ Hydra calls the multirun-end callback only when the sweep returns, so an error o
 launcher (a setting it refuses, a cluster that will not take the jobs) would leave the
 sweep's parent run RUNNING, and Hydra would print a traceback. This sweeper closes the
 parent FAILED with the error's message and prints that message alone, exit status 1
-(``HYDRA_FULL_ERROR=1``: the traceback too).
+(``HYDRA_FULL_ERROR=1``: the traceback too); a second Ctrl-C, which stops a sweep at once,
+closes it FAILED too (exit status 130).
 """
 
 import os
 import sys
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,10 +46,15 @@ class FirstJobValidatingSweeper(BasicSweeper):
 def _closing_the_parent_on_error(config: DictConfig) -> Iterator[None]:
     try:
         yield
-    except Exception as err:
+    except (Exception, KeyboardInterrupt) as err:  # KeyboardInterrupt: a second Ctrl-C, stopping at once
         from advirl.app import one_line
         from advirl.callbacks import ParentRun
 
+        if isinstance(err, KeyboardInterrupt):
+            with suppress(Exception):
+                ParentRun.fail(config, "cancelled: stopped at once by a second signal")
+            print("advirl: stopped at once; the sweep's parent run is closed FAILED", file=sys.stderr)
+            raise SystemExit(130) from None
         message = one_line(err)
         try:
             ParentRun.fail(config, f"the launcher failed: {message}")
