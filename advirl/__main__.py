@@ -3,10 +3,10 @@ import multiprocessing
 import os
 import sys
 
-from advirl.help_speedup import apply_if_asked
+from advirl.adapters.hydra import memoise_help
 from advirl.tracking import quiet_mlflow
 
-apply_if_asked(sys.argv[1:])
+memoise_help(sys.argv[1:])
 quiet_mlflow()
 
 from advirl.app import main  # noqa: E402

@@ -69,8 +69,10 @@ log = logging.getLogger(__name__)
 
 #: Errors whose message is the whole story for the user: printed as one line.
 USER_ERRORS = (AdvirlError, ValueError, InstantiationException)
-#: The config tree at the top of the repository (the project is installed editable).
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+#: The config tree, inside the package: in a checkout ``advirl/conf`` links to the top-level
+#: conf/, and the wheel carries its files there (pyproject.toml), so ``python -m advirl``
+#: finds them from any folder.
+CONF_DIR = str(Path(__file__).resolve().parent / "conf")
 #: Config groups whose members are stages of a point, in the order they are built.
 STAGES = ("env", "learner", "evaluator", "defence", "attacker")
 #: What ``figures`` accepts; ``true`` is read as ``full``.

@@ -13,6 +13,7 @@ Pure standard library: importing this module costs nothing.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import subprocess
 from collections.abc import Iterable
 from functools import lru_cache
@@ -20,8 +21,8 @@ from importlib import metadata
 from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-#: Source trees whose content determines results.
-SOURCE_DIRS = (PACKAGE_DIR, PACKAGE_DIR.parent / "hydra_plugins")
+#: advirl's Hydra plugins, whose source determines results too.
+PLUGINS = ("hydra_plugins.advirl_launcher", "hydra_plugins.advirl_sweeper")
 SOURCE_SUFFIXES = (".py", ".txt")
 #: Libraries whose versions can change a point's numbers.
 NUMERICAL_LIBRARIES = ("numpy", "scipy", "cvxpy", "clarabel", "mkl")  # mkl: Clarabel's Pardiso (attackers/kkt.py)
@@ -49,10 +50,18 @@ def source_fingerprint(roots: Iterable[Path]) -> str:
     return h.hexdigest()
 
 
+def source_dirs() -> tuple[Path, ...]:
+    """The source trees whose content determines results: the package and its two Hydra
+    plugins (not the whole ``hydra_plugins`` folder, which other packages' plugins share
+    once installed), found without importing them."""
+    plugins = (importlib.util.find_spec(name) for name in PLUGINS)
+    return (PACKAGE_DIR, *(Path(p) for spec in plugins if spec for p in spec.submodule_search_locations or ()))
+
+
 @lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """16 hex digits naming this process's code: advirl's source and the numerical libraries' versions."""
-    h = hashlib.sha256(source_fingerprint(SOURCE_DIRS).encode())
+    h = hashlib.sha256(source_fingerprint(source_dirs()).encode())
     for name in ("advirl", *NUMERICAL_LIBRARIES):
         h.update(f"{name}={_version(name)}\0".encode())
     return h.hexdigest()[:16]

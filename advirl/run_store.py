@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from advirl import tracking
+from advirl.adapters.mlflow import upload_artifacts
 from advirl.sweep import SweepState
 
 if TYPE_CHECKING:
@@ -184,9 +185,9 @@ class RunWriter:
         root = self._artifact_root(record.experiment_id)
         if local_folder(root) is not None:
             return f"{root.rstrip('/')}/{record.run_id}/artifacts"
-        from mlflow.utils.uri import append_to_uri_path
+        from advirl.adapters.mlflow import join_uri
 
-        return append_to_uri_path(root, record.run_id, "artifacts")
+        return join_uri(root, record.run_id, "artifacts")
 
     def write(self, records: list[RunRecord]) -> None:
         """Write every record: on a verified SQLite store, artifacts first, then all runs
@@ -292,7 +293,7 @@ class RunWriter:
         record.run_id = run.info.run_id
         tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics)
         if record.artifacts is not None:
-            tracking.upload_artifacts(run.info.artifact_uri, record.artifacts, self.uri)
+            upload_artifacts(client, record.run_id, run.info.artifact_uri, record.artifacts, self.uri)
         tracking.retry_locked(
             lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
         )

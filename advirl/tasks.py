@@ -26,11 +26,11 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
-from hydra._internal.config_loader_impl import ConfigLoaderImpl
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override, OverrideType
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from advirl.adapters.hydra import CAN_DERIVE, apply_overrides
 from advirl.sweep import SweepState
 
 #: The plain key whose values share a block: everything else in a block's jobs is equal.
@@ -136,18 +136,20 @@ def group_jobs(
 class Composer:
     """Composes each signature once (in this process) and derives its jobs' configs from it.
 
-    A job's config is the signature's with the job's plain overrides applied by
-    ``ConfigLoaderImpl._apply_overrides_to_config``, the function Hydra's composition itself
-    ends with. It applies them in place, and it *merges* a dict value into the dict there,
-    as Hydra does into the composed default; so every key the signature's jobs set is first
-    put back as the signature's own composition has it, and each job starts from the
-    config Hydra would apply its overrides to. The returned config is valid until
-    the next :meth:`job_config` call of the same signature.
+    A job's config is the signature's with the job's plain overrides applied by the
+    function Hydra's composition itself ends with (:func:`advirl.adapters.hydra.apply_overrides`;
+    where Hydra has moved it, every job is composed in full). It applies them in place, and
+    it *merges* a dict value into the dict there, as Hydra does into the composed default;
+    so every key the signature's jobs set is first put back as the signature's own
+    composition has it, and each job starts from the config Hydra would apply its overrides
+    to. The returned config is valid until the next :meth:`job_config` call of the same
+    signature.
     """
 
-    def __init__(self, config_loader: Any, master_config: DictConfig):
+    def __init__(self, config_loader: Any, master_config: DictConfig, derive: bool = CAN_DERIVE):
         self._loader = config_loader
         self._master = master_config
+        self._derive = derive  # False: every job composed in full (Hydra's private function moved)
         self._splitter = OverrideSplitter(config_loader)
         self._composed: dict[Signature, tuple[DictConfig, dict[str, Any], dict[str, Any]]] = {}
 
@@ -157,11 +159,7 @@ class Composer:
 
     def _signature(self, signature: Signature) -> tuple[DictConfig, dict[str, Any], dict[str, Any]]:
         if signature not in self._composed:
-            full = self._loader.load_sweep_config(self._master, list(signature.structural))
-            choices = dict(full.hydra.runtime.choices)
-            task_cfg = copy.deepcopy(full)
-            with read_write(task_cfg), open_dict(task_cfg):
-                del task_cfg["hydra"]
+            task_cfg, choices = _without_hydra(self._loader.load_sweep_config(self._master, list(signature.structural)))
             # What each plain key holds as composed: a container as a copy of its node (which
             # keeps a structured node's type), any other value as written (an interpolation
             # stays one). A key the composition lacks is left for its override to refuse.
@@ -179,12 +177,22 @@ class Composer:
         return self._composed[signature]
 
     def job_config(self, signature: Signature, job: Job) -> tuple[DictConfig, dict[str, Any]]:
+        if not self._derive:
+            return _without_hydra(self._loader.load_sweep_config(self._master, list(job.overrides)))
         task_cfg, choices, originals = self._signature(signature)
         for key, value in originals.items():  # back to the composition's value
             OmegaConf.update(task_cfg, key, copy.deepcopy(value), merge=False)
-        plain = [_parse(o) for o in job.overrides if self._splitter.is_plain(o)]
-        ConfigLoaderImpl._apply_overrides_to_config(plain, task_cfg)
+        apply_overrides([_parse(o) for o in job.overrides if self._splitter.is_plain(o)], task_cfg)
         return task_cfg, choices
+
+
+def _without_hydra(full: DictConfig) -> tuple[DictConfig, dict[str, Any]]:
+    """A composed config without its ``hydra`` node, and the group choices that node held."""
+    choices = dict(full.hydra.runtime.choices)
+    task_cfg = copy.deepcopy(full)
+    with read_write(task_cfg), open_dict(task_cfg):
+        del task_cfg["hydra"]
+    return task_cfg, choices
 
 
 def _lookup(tree: Any, dotted: str) -> Any:

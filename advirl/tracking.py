@@ -215,15 +215,6 @@ def finished_runs(client: MlflowClient, experiment: str) -> dict[str, str]:
     return {r.data.tags["config_hash"]: r.info.run_id for r in runs if "config_hash" in r.data.tags}
 
 
-def upload_artifacts(artifact_uri: str, folder: str | Path, uri: str) -> None:
-    """Upload a folder's files to a run's artifact location, given the run's
-    ``artifact_uri`` (``client.log_artifacts`` would first query the store for it); a
-    server's proxied ``mlflow-artifacts:`` location resolves against its tracking ``uri``."""
-    from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
-
-    get_artifact_repository(artifact_uri, tracking_uri=uri).log_artifacts(str(folder))
-
-
 def log_batch(
     client: MlflowClient,
     run_id: str,

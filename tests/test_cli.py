@@ -55,13 +55,13 @@ def test_the_import_probe_sees_the_heavy_libraries_of_a_real_run(tmp_path):
     assert {"mlflow", "cvxpy"} <= modules
 
 
-DRIVER = "import sys; from advirl.help_speedup import apply_if_asked; {apply}from advirl.app import main; main()"
+DRIVER = "import sys; from advirl.adapters.hydra import memoise_help; {apply}from advirl.app import main; main()"
 
 
 @pytest.mark.parametrize("flag", ["--help", "--hydra-help"])
 def test_the_help_speedup_prints_hydras_own_text(tmp_path, flag):
     def text(apply):
-        code = DRIVER.format(apply="apply_if_asked(sys.argv[1:]); " if apply else "")
+        code = DRIVER.format(apply="memoise_help(sys.argv[1:]); " if apply else "")
         proc = subprocess.run([sys.executable, "-c", code, flag], cwd=tmp_path, capture_output=True, text=True,
                               timeout=120, check=True)  # fmt: skip
         return proc.stdout

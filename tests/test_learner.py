@@ -250,7 +250,7 @@ def test_stepped_lbfgsb_makes_scipys_iterates_bit_for_bit(n, bound, max_iter):
     # A convex objective: with 20 and 73 coordinates at their bounds, and stopped by the iteration limit.
     from scipy.optimize import minimize
 
-    from advirl.learners.lbfgsb import lbfgsb_steps
+    from advirl.adapters.lbfgsb import lbfgsb_steps
 
     rng = np.random.default_rng(n)
     Q = rng.normal(size=(n, n))

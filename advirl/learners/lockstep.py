@@ -3,7 +3,7 @@
 A MaxEnt fit spends its time in soft value iteration, and numpy's per-call overhead makes
 a batch of ``K`` rewards cost little more than one (:func:`advirl.planning.soft_partitions`).
 Each minimisation here is a generator that yields the point it needs evaluated and is
-sent the answer (scipy's L-BFGS-B stepped from outside, :mod:`advirl.learners.lbfgsb`,
+sent the answer (scipy's L-BFGS-B stepped from outside, :mod:`advirl.adapters.lbfgsb`,
 or a gradient loop). The coordinator advances every live run to its next request,
 evaluates all their points in one call and sends each its answer, all in one thread.
 

@@ -42,8 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from advirl.adapters.lbfgsb import lbfgsb_steps
 from advirl.errors import LearnerDivergedError
-from advirl.learners.lbfgsb import lbfgsb_steps
 from advirl.learners.lockstep import lockstep
 from advirl.mdp import TabularMDP
 from advirl.planning import SoftModel, check_policy, soft_models, soft_partitions

@@ -2,6 +2,7 @@
 and with launcher errors said in one line.
 
 Hydra finds plugins only in the ``hydra_plugins`` namespace package, hence this module's home.
+Hydra's basic sweeper is private (:mod:`advirl.adapters.hydra` has a public stand-in).
 
 The basic sweeper composes every job once, in the main process, to validate the batch
 (about 70 ms a composition here: 3 minutes of a 2520-point grid), and the launcher then
@@ -24,9 +25,12 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeper, BasicSweeperConf
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
+
+from advirl.adapters.hydra import basic_sweeper
+
+BasicSweeper, BasicSweeperConf = basic_sweeper()
 
 
 class FirstJobValidatingSweeper(BasicSweeper):
