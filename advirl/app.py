@@ -52,7 +52,7 @@ from advirl.checks import check_point
 from advirl.errors import AdvirlError, ConfigError, RunNotWrittenError
 from advirl.memo import BoundedCache
 from advirl.processes import age_seconds
-from advirl.provenance import code_fingerprint, code_version
+from advirl.provenance import code_fingerprint, code_version, packages_fingerprint
 from advirl.run_store import RunRecord, RunWriter
 from advirl.sweep import JobRecord, SweepDir, SweepState
 from advirl.targets import check_targets
@@ -159,7 +159,7 @@ def run_job(cfg: DictConfig, ctx: JobContext, batch: RunBatch | None = None) -> 
         if parent is None:  # a sweep's callback has checked the server already
             tracking.check_reachable(uri, cfg.tracking.timeout)
         stages, world = _built(cfg, resolved)
-        chash = tracking.config_hash(resolved, world, code_fingerprint())
+        chash = tracking.config_hash(resolved, world, code_of(resolved))
         if parent and cfg.tracking.skip_finished:
             done = parent.finished.get(chash)
             if done is not None:
@@ -336,6 +336,11 @@ def _key(resolved: dict[str, Any], keys: tuple[str, ...]) -> str:
     return json.dumps({k: resolved.get(k) for k in keys}, sort_keys=True, default=str)
 
 
+def code_of(resolved: dict[str, Any]) -> str:
+    """What code computes a point: advirl's, and that of the packages its config trusts."""
+    return code_fingerprint() + packages_fingerprint(tuple(resolved.get("trusted_packages") or ()))
+
+
 _WORLDS: dict[str, str] = {}  # env config → world fingerprint, for point_hash
 
 
@@ -347,7 +352,7 @@ def point_hash(cfg: DictConfig) -> str:
     key = _key(resolved, ("env",))
     if key not in _WORLDS:
         _WORLDS[key] = build_world(cfg).fingerprint()
-    return tracking.config_hash(resolved, _WORLDS[key], code_fingerprint())
+    return tracking.config_hash(resolved, _WORLDS[key], code_of(resolved))
 
 
 def _built(cfg: DictConfig, resolved: dict[str, Any]) -> tuple[Stages, str]:

@@ -67,6 +67,25 @@ def code_fingerprint() -> str:
     return h.hexdigest()[:16]
 
 
+@lru_cache(maxsize=16)
+def packages_fingerprint(packages: tuple[str, ...]) -> str:
+    """16 hex digits naming the source of the packages a config trusts (``trusted_packages``:
+    a user's own worlds, attackers, learners), so that an edit there re-runs its points too;
+    empty for none, which leaves every other point's hash as it was."""
+    if not packages:
+        return ""
+    h = hashlib.sha256()
+    for name in packages:
+        spec = importlib.util.find_spec(name)
+        if spec is None:
+            raise ModuleNotFoundError(f"trusted_packages: no package named {name!r} is installed")
+        if spec.submodule_search_locations:  # a package: its source trees
+            h.update(source_fingerprint(Path(p) for p in spec.submodule_search_locations).encode())
+        elif spec.origin:  # a single module: its file
+            h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()[:16]
+
+
 @lru_cache(maxsize=1)
 def code_version() -> str:
     """``<version>+g<commit>[.dirty]`` of the source tree, or ``<version>`` outside a git checkout."""

@@ -1,0 +1,1 @@
+"""ringworld's config members (Hydra reads them as ``pkg://ringworld.conf``)."""
