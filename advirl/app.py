@@ -497,16 +497,13 @@ def compute(
 
 def write_figures(point: PointResult, folder: Path, full: bool) -> None:
     """``figures/compact.png`` and ``figures/point.npz`` always, ``figures/point.png`` when ``full``."""
-    from PIL import Image
-
-    from advirl.snapshot import PointArrays, compact_image
+    from advirl.snapshot import PointArrays, compact_picture
 
     arrays = PointArrays.of(point)
     (folder / "figures").mkdir()
     arrays.save(folder / "figures" / "point.npz")
-    # Pillow directly: matplotlib's imsave of the same RGB array takes 6.5 ms. At zlib level 1
-    # this takes 1.2 ms for Four Rooms' 3 kB; Pillow's default, level 6, 1.8 ms for 2 kB.
-    Image.fromarray(compact_image(arrays)).save(folder / "figures" / "compact.png", compress_level=1)
+    # A palette PNG at zlib level 1: Four Rooms' in ~2 ms and ~15 kB (README, "What is tracked").
+    compact_picture(arrays).save(folder / "figures" / "compact.png", compress_level=1)
     if full:
         import matplotlib.pyplot as plt
 

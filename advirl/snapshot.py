@@ -1,21 +1,26 @@
 """What a point's figures are drawn from: a few arrays, a compact picture of them, an npz file.
 
 A sweep logs, for every run, the arrays (``figures/point.npz``) and a compact picture
-drawn straight from them (``figures/compact.png``): six panels side by side, each one
-pixel block per grid cell, with no text, in a few milliseconds. Left to right: the world
-(wall, floor, start, goal, cliff, hazard in the colours of :data:`KIND_COLOURS`), the
-true reward and the learned reward (blue negative, red positive, centred on zero, each
-on its own scale), and the expected visits of the expert, the adversary and the deployed
-policy (magma, one shared square-root scale). The full annotated matplotlib figure
+drawn straight from them (``figures/compact.png``), made to be read at 100% in the MLflow
+UI: six titled panels in two rows, each grid cell a block of at least :data:`MIN_CELL`
+pixels. Top: the world (wall, floor, start, goal, cliff, hazard in the colours of
+:data:`KIND_COLOURS`), the true reward and the learned reward (blue negative, red
+positive, centred on zero, each on its own scale); bottom: the expected visits of the
+expert, the adversary and the deployed policy (magma, one shared square-root scale). Each
+heat map has a colour bar with its range, walls are dark grey, and the start and goal
+cells are outlined and lettered on every panel. It is a palette image (one byte a pixel:
+coolwarm and magma in :data:`LEVELS` steps each), which keeps it to a few milliseconds
+and ~10 kB for Four Rooms. The full annotated matplotlib figure
 (:func:`advirl.plots.point_figure`) is drawn from the same arrays, for single runs, or for
 any run later with ``python scripts/figure.py RUN_ID``.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,9 +33,16 @@ if TYPE_CHECKING:
 #: Colour of each cell kind, shared by the compact picture and the matplotlib figures.
 KIND_COLOURS = {"#": "#404040", ".": "#f4f4f4", "S": "#4c9be8", "G": "#3cb371", "C": "#e05c5c", "B": "#f0a040"}
 VISITED = ("expert", "adversary", "deployed")
-#: Pixels per grid cell in the compact picture (at least), and between panels.
-CELL_PIXELS = 96
-GAP = 2
+#: Pixels per grid cell in the compact picture, at least (worlds of up to 40 cells a side).
+MIN_CELL = 12
+#: A panel's side in pixels: at least (a small world's cells grow), at most (where 12-pixel
+#: cells would make it larger).
+MIN_PANEL, MAX_PANEL = 150, 480
+#: Colour steps of each heat map's scale.
+LEVELS = 96
+#: Heights of a panel's title and colour bar, and the margin around panels, in pixels.
+TITLE, BAR, PAD = 15, 24, 8
+TITLES = ("world", "true reward", "learned reward", "expert visits", "adversary visits", "deployed visits")
 
 
 @dataclass(frozen=True)
@@ -87,35 +99,134 @@ def _hex_rgb(colour: str) -> tuple[int, int, int]:
 
 
 _KINDS = list(KIND_COLOURS)
-_KIND_RGB = np.array([_hex_rgb(c) for c in KIND_COLOURS.values()], dtype=np.uint8)
-_WALL_RGB = _KIND_RGB[_KINDS.index("#")]
+#: The palette: the cell kinds, white, black, a grey for labels, then each colour scale.
+_WHITE, _BLACK, _GREY = len(_KINDS), len(_KINDS) + 1, len(_KINDS) + 2
+_COOLWARM, _MAGMA = len(_KINDS) + 3, len(_KINDS) + 3 + LEVELS
 
 
-def _panel(grid: GridInfo, rgb: np.ndarray) -> np.ndarray:
-    """Per-state colours ``(S, 3)`` onto the ``(rows, cols, 3)`` grid, walls dark."""
-    image = np.broadcast_to(_WALL_RGB, (*grid.shape, 3)).copy()
-    image[grid.cells[:, 0], grid.cells[:, 1]] = rgb
-    return image
-
-
-def _colour(values: np.ndarray, cmap: str, low: float, high: float) -> np.ndarray:
+@functools.cache
+def _palette() -> list[int]:
     from matplotlib import colormaps
 
+    steps = np.linspace(0.0, 1.0, LEVELS)
+    colours = np.concatenate([
+        np.array([_hex_rgb(c) for c in KIND_COLOURS.values()]), [[255, 255, 255], [0, 0, 0], [80, 80, 80]],
+        colormaps["coolwarm"](steps, bytes=True)[:, :3], colormaps["magma"](steps, bytes=True)[:, :3],
+    ])  # fmt: skip
+    return [int(v) for v in colours.astype(np.uint8).ravel()]
+
+
+@functools.cache
+def _font() -> Any:
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=11)
+
+
+@functools.lru_cache(maxsize=1024)
+def _glyphs(text: str) -> np.ndarray:
+    """``text`` rendered once, as a boolean mask (a palette image has no partial ink)."""
+    from PIL import Image, ImageDraw
+
+    _, _, right, bottom = _font().getbbox(text)
+    image = Image.new("L", (max(right, 1), max(bottom, 1)))
+    ImageDraw.Draw(image).text((0, 0), text, fill=255, font=_font())
+    return np.asarray(image) > 70  # thin strokes (a minus sign) keep a pixel
+
+
+def _write(canvas: np.ndarray, text: str, x: float, y: float, ink: int, anchor: str = "la") -> None:
+    """Ink ``text`` into ``canvas`` with its left (``l``), middle (``m``) or right (``r``)
+    edge at ``x``, and its top (``a``) or middle (``m``) at ``y``."""
+    mask = _glyphs(text)
+    height, width = mask.shape
+    left = round(x - {"l": 0.0, "m": width / 2, "r": width}[anchor[0]])
+    top = round(y - {"a": 0.0, "m": height / 2}[anchor[1]])
+    box = canvas[max(top, 0) : top + height, max(left, 0) : left + width]
+    box[mask[max(-top, 0) : max(-top, 0) + box.shape[0], max(-left, 0) : max(-left, 0) + box.shape[1]]] = ink
+
+
+def _outline(canvas: np.ndarray, top: int, left: int, size: int, ink: int) -> None:
+    canvas[top, left : left + size] = canvas[top + size - 1, left : left + size] = ink
+    canvas[top : top + size, left] = canvas[top : top + size, left + size - 1] = ink
+
+
+def _levels(values: np.ndarray, low: float, high: float) -> np.ndarray:
     scaled = np.clip((values - low) / (high - low), 0.0, 1.0) if high > low else np.full_like(values, 0.5)
-    return colormaps[cmap](scaled, bytes=True)[:, :3]
+    return np.rint(scaled * (LEVELS - 1)).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the compact picture puts things: ``scale`` pixels a cell, each panel's top-left
+    pixel ``(y, x)`` (the grid, below its title), and the picture's size ``(height, width)``."""
+
+    scale: int
+    origins: tuple[tuple[int, int], ...]
+    size: tuple[int, int]
+
+    @staticmethod
+    def of(grid: GridInfo) -> Layout:
+        rows, cols = grid.shape
+        side = max(rows, cols)
+        scale = max(1, min(max(MIN_CELL, -(-MIN_PANEL // side)), MAX_PANEL // side))
+        width, height = cols * scale + PAD, TITLE + rows * scale + BAR + PAD
+        origins = tuple((PAD + (i // 3) * height + TITLE, PAD + (i % 3) * width) for i in range(6))
+        return Layout(scale, origins, (2 * height + PAD, 3 * width + PAD))
+
+
+def compact_picture(arrays: PointArrays) -> Any:
+    """The six panels as a palette ``PIL.Image`` (see the module docstring)."""
+    from PIL import Image
+
+    grid = arrays.grid
+    rows, cols = grid.shape
+    layout = Layout.of(grid)
+    scale = layout.scale
+    world = np.array([[_KINDS.index(c) for c in row] for row in grid.layout], dtype=np.uint8)
+
+    def heat(values: np.ndarray, offset: int, low: float, high: float) -> np.ndarray:
+        panel = np.full(grid.shape, _KINDS.index("#"), dtype=np.uint8)
+        panel[grid.cells[:, 0], grid.cells[:, 1]] = offset + _levels(values, low, high)
+        return panel
+
+    bounds = [max(float(np.abs(v).max()), 1e-12) for v in (arrays.reward, arrays.learned_reward)]
+    top = max(float(v.max()) for v in arrays.visits.values())
+    panels = [world] + [heat(v, _COOLWARM, -b, b) for v, b in zip((arrays.reward, arrays.learned_reward), bounds,
+                                                                  strict=True)]  # fmt: skip
+    panels += [heat(np.sqrt(arrays.visits[k]), _MAGMA, 0.0, np.sqrt(top)) for k in VISITED]
+    ranges = [None, (_COOLWARM, -bounds[0], bounds[0]), (_COOLWARM, -bounds[1], bounds[1])] + [(_MAGMA, 0.0, top)] * 3
+    canvas = np.full(layout.size, _WHITE, dtype=np.uint8)
+    ph, pw = rows * scale, cols * scale
+    ramp = (np.arange(pw) * LEVELS // max(pw, 1)).astype(np.uint8)
+    for (y, x), panel, bar in zip(layout.origins, panels, ranges, strict=True):
+        canvas[y : y + ph, x : x + pw] = np.repeat(np.repeat(panel, scale, axis=0), scale, axis=1)
+        if bar is not None:
+            canvas[y + ph + 3 : y + ph + 9, x : x + pw] = bar[0] + ramp
+    marked = [(r, c, ch) for r, row in enumerate(grid.layout) for c, ch in enumerate(row) if ch in "SG"]
+    for i, ((y, x), bar) in enumerate(zip(layout.origins, ranges, strict=True)):
+        _write(canvas, TITLES[i], x, y - TITLE + 2, _BLACK)
+        if bar is not None:
+            _write(canvas, f"{bar[1]:.3g}", x, y + ph + 11, _GREY)
+            _write(canvas, f"{bar[2]:.3g}", x + pw, y + ph + 11, _GREY, "ra")
+            if bar[0] == _MAGMA:
+                _write(canvas, "square-root scale", x + pw / 2, y + ph + 11, _GREY, "ma")
+        for r, c, ch in marked:  # outlined and lettered, in the colour that reads on the cell
+            top, left = y + r * scale, x + c * scale
+            ink = _BLACK if _light(int(canvas[top + scale // 2, left + scale // 2])) else _WHITE
+            _outline(canvas, top, left, scale, ink)
+            if scale >= 10:
+                _write(canvas, ch, left + scale / 2, top + scale / 2, ink, "mm")
+    picture = Image.fromarray(canvas, mode="P")
+    picture.putpalette(_palette())
+    return picture
+
+
+def _light(index: int) -> bool:
+    """Whether palette colour ``index`` is light (black reads on it)."""
+    r, g, b = _palette()[3 * index : 3 * index + 3]
+    return 0.299 * r + 0.587 * g + 0.114 * b > 140
 
 
 def compact_image(arrays: PointArrays) -> np.ndarray:
-    """The six panels as one ``(H, W, 3)`` uint8 image (see the module docstring)."""
-    grid = arrays.grid
-    world = np.array([[_KINDS.index(c) for c in row] for row in grid.layout])
-    panels = [_KIND_RGB[world]]
-    for values in (arrays.reward, arrays.learned_reward):
-        bound = max(float(np.abs(values).max()), 1e-12)
-        panels.append(_panel(grid, _colour(values, "coolwarm", -bound, bound)))
-    top = max(float(v.max()) for v in arrays.visits.values())
-    panels += [_panel(grid, _colour(np.sqrt(arrays.visits[k]), "magma", 0.0, np.sqrt(top))) for k in VISITED]
-    scale = max(1, -(-CELL_PIXELS // max(grid.shape)))
-    blocks = [np.repeat(np.repeat(p, scale, axis=0), scale, axis=1) for p in panels]
-    gap = np.full((blocks[0].shape[0], GAP, 3), 255, dtype=np.uint8)
-    return np.concatenate([part for block in blocks for part in (block, gap)][:-1], axis=1)
+    """The compact picture's pixels, ``(H, W, 3)`` uint8."""
+    return np.asarray(compact_picture(arrays).convert("RGB"))

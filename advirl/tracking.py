@@ -156,20 +156,29 @@ def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
     raise AssertionError("unreachable")
 
 
+#: The experiment tag by which MLflow's UI (3.x) opens an experiment on its training runs
+#: instead of its GenAI overview.
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
 def experiment_id(client: MlflowClient, name: str, uri: str) -> str:
-    """Get or create the experiment; safe when two processes race to create it."""
+    """Get or create the experiment, tagged :data:`EXPERIMENT_KIND` (an experiment made before
+    advirl tagged them gets the tag, unless it has a kind already); safe when two processes
+    race to create it."""
     from mlflow.exceptions import MlflowException
 
     found = client.get_experiment_by_name(name)
-    if found is not None:
-        return found.experiment_id
-    try:
-        return client.create_experiment(name, artifact_location=artifact_location(uri, name))
-    except MlflowException:
-        found = client.get_experiment_by_name(name)
-        if found is None:
-            raise
-        return found.experiment_id
+    if found is None:
+        try:
+            return client.create_experiment(name, artifact_location=artifact_location(uri, name), tags=EXPERIMENT_KIND)
+        except MlflowException:
+            found = client.get_experiment_by_name(name)
+            if found is None:
+                raise
+    if not set(EXPERIMENT_KIND) & set(found.tags):
+        for key, value in EXPERIMENT_KIND.items():
+            retry_locked(functools.partial(client.set_experiment_tag, found.experiment_id, key, value))
+    return found.experiment_id
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

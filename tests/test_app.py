@@ -187,6 +187,10 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
     (run,) = runs(tmp_path)
     assert run.info.status == "FINISHED"
     assert run.data.params["delta"] == "0.1" and run.data.params["env.horizon"] == "10"
+    # A training experiment for MLflow's UI, not a GenAI one.
+    assert mlflow.MlflowClient().get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == (
+        "custom_model_development"
+    )
     for key in ["return_deployed", "return_relearned", "theorem1_prediction", "return_adversary", "time_figures"]:
         assert key in run.data.metrics
     for tag in ["config_hash", "code_version", "code_fingerprint", "hydra_job_num"]:

@@ -9,7 +9,17 @@ from advirl.evaluation import Evaluator
 from advirl.experiment import run_point
 from advirl.learners import MaxEntIRL
 from advirl.planning import occupancy
-from advirl.snapshot import CELL_PIXELS, GAP, KIND_COLOURS, VISITED, PointArrays, compact_image
+from advirl.snapshot import (
+    KIND_COLOURS,
+    MIN_CELL,
+    MIN_PANEL,
+    TITLE,
+    VISITED,
+    Layout,
+    PointArrays,
+    compact_image,
+    compact_picture,
+)
 
 
 @pytest.fixture(scope="module")
@@ -42,25 +52,42 @@ def _rgb(colour):
 
 
 @pytest.mark.parametrize("make", [cliffworld, fourrooms])
-def test_compact_picture_shows_six_panels_cell_by_cell(make):
+def test_compact_picture_shows_six_titled_panels_cell_by_cell(make, tmp_path):
     mdp = make()
     uniform = np.full(mdp.n_states, 1.0)
     arrays = PointArrays(mdp.name, mdp.grid, mdp.reward, -mdp.reward, {k: uniform * (i + 1) for i, k in
                          enumerate(VISITED)}, np.zeros(3))  # fmt: skip
     image = compact_image(arrays)
+    layout = Layout.of(mdp.grid)
     rows, cols = mdp.grid.shape
-    scale = -(-CELL_PIXELS // max(rows, cols))
-    assert image.shape == (rows * scale, 6 * cols * scale + 5 * GAP, 3) and image.dtype == np.uint8
+    assert image.shape == (*layout.size, 3) and image.dtype == np.uint8
+    assert layout.scale >= MIN_CELL and max(rows, cols) * layout.scale >= MIN_PANEL  # readable at 100%
 
     def cell(panel, r, c):
-        return [int(v) for v in image[r * scale + scale // 2, panel * (cols * scale + GAP) + c * scale + scale // 2]]
+        y, x = layout.origins[panel]
+        return [int(v) for v in image[y + r * layout.scale + 2, x + c * layout.scale + 2]]  # inside the outline
 
     start = tuple(mdp.grid.cells[np.argmax(mdp.initial)])
     goal_state = int(np.flatnonzero([mdp.grid.layout[r][c] == "G" for r, c in mdp.grid.cells])[0])
     goal = tuple(mdp.grid.cells[goal_state])
     assert cell(0, *start) == _rgb(KIND_COLOURS["S"]) and cell(0, *goal) == _rgb(KIND_COLOURS["G"])
+    wall = next((r, c) for r, row in enumerate(mdp.grid.layout) for c, ch in enumerate(row) if ch == "#") if any(
+        "#" in row for row in mdp.grid.layout) else None  # fmt: skip
+    if wall is not None:
+        assert all(cell(p, *wall) == _rgb(KIND_COLOURS["#"]) for p in range(6))  # walls dark on every panel
     # The goal has the largest true reward: the reddest cell of panel 1, the bluest of panel 2 (r̂ = −r).
     red, blue = cell(1, *goal), cell(2, *goal)
     assert red[0] > red[2] and blue[2] > blue[0]
     # Visits: the deployed panel (the largest values) is the brightest.
     assert sum(cell(5, *start)) > sum(cell(3, *start))
+    for y, x in layout.origins:  # each panel has a title: ink in the band above it
+        assert (image[y - TITLE + 2 : y - 2, x : x + cols * layout.scale] == 0).all(axis=-1).any()
+    # Start and goal outlined on every panel.
+    for panel in range(6):
+        y, x = layout.origins[panel]
+        r, c = goal
+        border = image[y + r * layout.scale, x + c * layout.scale : x + (c + 1) * layout.scale]
+        assert len({tuple(px) for px in border}) == 1 and tuple(border[0]) in {(0, 0, 0), (255, 255, 255)}
+    path = tmp_path / "compact.png"
+    compact_picture(arrays).save(path, compress_level=1)  # as a sweep writes it
+    assert path.stat().st_size <= 20_000
