@@ -6,7 +6,7 @@ comma := ,
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint docs bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,5 +32,10 @@ lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 test: lint
 	$(BIN)/python -m pytest
 
+# The docs site (mkdocs.yml), into site/; strict: a broken link or docstring fails it.
+docs: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
+	@$(BIN)/python -c "import mkdocs" 2>/dev/null || $(BIN)/python -m pip install -q -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache site

@@ -211,7 +211,7 @@ class RunBatch:
 
     A run costs one transaction of MLflow's tables, ~6 ms alone (an fsync-bound commit
     that touches some 180 index pages, whatever it holds) against ~1.5 ms in a block of
-    runs (README, "Performance"). The task writes its batch at the end of each block of
+    runs (docs/performance.md, "Writing runs"). The task writes its batch at the end of each block of
     points (all δ of one seed, whose fits ran together), and after any point that ends
     :data:`FLUSH_S` or more after the oldest run in the batch, or that itself took that long
     (:meth:`due`). So a worker that dies loses the point it was computing and, of its block,
@@ -502,7 +502,7 @@ def write_figures(point: PointResult, folder: Path, full: bool) -> None:
     arrays = PointArrays.of(point)
     (folder / "figures").mkdir()
     arrays.save(folder / "figures" / "point.npz")
-    # A palette PNG at zlib level 1: Four Rooms' in ~2 ms and ~15 kB (README, "What is tracked").
+    # A palette PNG at zlib level 1: Four Rooms' in ~2 ms and ~15 kB (docs/guide/tracking.md).
     compact_picture(arrays).save(folder / "figures" / "compact.png", compress_level=1)
     if full:
         import matplotlib.pyplot as plt

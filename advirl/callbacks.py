@@ -26,8 +26,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-#: How a sweep ended, for the process's exit status (``advirl.__main__``, README "Errors and
-#: resuming"): 0 every point finished or was skipped, 3 some failed, 4 some were lost
+#: How a sweep ended, for the process's exit status (``advirl.__main__``, docs/guide/errors.md,
+#: "Exit status"): 0 every point finished or was skipped, 3 some failed, 4 some were lost
 #: (their task died), 128 + the signal when it was cancelled. 1 is any error before or
 #: outside the points (a config error, a launcher that cannot start), as Hydra exits.
 EXIT_FAILED, EXIT_LOST = 3, 4

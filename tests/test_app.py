@@ -213,7 +213,7 @@ def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_
     # epsilon=0.001 is below epsilon_min: those two jobs fail, the other two finish.
     proc = advirl(tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2",
                   check=False)  # fmt: skip
-    assert proc.returncode == 3, proc.stderr[-2000:]  # some points failed (README, "Errors and resuming")
+    assert proc.returncode == 3, proc.stderr[-2000:]  # some points failed (docs/guide/errors.md)
     # Not a terminal: progress lines, then the summary table, and no per-point summaries.
     assert "advirl sweep: 4/4 points (100%): 2 finished, 2 failed, 0 skipped" in proc.stdout
     assert "advirl sweep: 4 points in" in proc.stdout and "return_deployed" not in proc.stdout

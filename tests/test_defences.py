@@ -116,7 +116,7 @@ def cliff_demos():
 # The likelihood filter catches uniform trajectories in CliffWorld. The spectral filter
 # needs them to move the counts along one direction: in Four Rooms they stay in the first
 # room while the expert crosses to the goal; in CliffWorld they scatter over several cliff
-# cells, and it finds about half of them at delta = 0.1 (README, Defences).
+# cells, and it finds about half of them at delta = 0.1 (docs/guide/defences.md).
 @pytest.mark.parametrize("world, defence", [("cliffworld", LikelihoodFilter()), ("fourrooms", SpectralFilter())])
 def test_filters_catch_a_uniform_policy_adversary(world, defence):
     mdp = cliffworld() if world == "cliffworld" else gridworld("fourrooms")

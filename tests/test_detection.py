@@ -116,7 +116,7 @@ def test_embedding_figure_draws_every_trajectory_in_its_group(world):
 
 @pytest.mark.slow
 def test_detection_from_the_app(tmp_path):
-    # At ε = 10 the adversary's actions are far from the expert's (README: AUROC 1.00 at N = 1000):
+    # At ε = 10 the adversary's actions are far from the expert's (docs/guide/detection.md: AUROC 1.00 at N = 1000):
     # the app must hand the detectors the right labels for the oracle score to see it.
     advirl(
         tmp_path,

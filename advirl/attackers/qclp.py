@@ -62,7 +62,9 @@ class QCLPAttacker(OccupancyAttacker):
             certificate comes. ``"auto"``: ``dual`` where it applies; ``support`` where
             it applies and the program has at least
             :data:`~advirl.attackers.support.AUTO_MIN_VARS` variables; else ``conic``.
-        norm, solver, solver_options: see :class:`~advirl.attackers.base.OccupancyAttacker`.
+        norm: the budget's norm ``p``: 1, 2 or ``inf`` (:class:`~advirl.attackers.base.OccupancyAttacker`).
+        solver: the cvxpy solver of the conic programs.
+        solver_options: passed to that solver.
     """
 
     name = "qclp"

@@ -336,7 +336,8 @@ class RayLauncher(TaskLauncher):
 
 
 def ray_exposure(address: str) -> str:
-    """What of a Ray cluster listens where, and whether it asks for a token (README, "Ray")."""
+    """What of a Ray cluster listens where, and whether it asks for a token
+    (docs/guide/clusters.md, "What Ray exposes")."""
     exposure = (
         f"Ray cluster {address}: its GCS (port 6379 by default), raylets, object managers and workers listen on "
         "every interface of their nodes (Ray has no setting to bind them to one)"

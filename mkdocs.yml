@@ -1,0 +1,60 @@
+# The docs site: make docs (mkdocs build --strict, into site/); the API reference comes from the docstrings.
+site_name: advirl
+site_description: Poisoning attacks on Maximum Entropy inverse reinforcement learning, and defences against them
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, navigation.top, content.code.copy]
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            show_signature_annotations: true
+            separate_signature: true
+validation:
+  omitted_files: info
+  absolute_links: info
+  unrecognized_links: warn
+nav:
+  - Home: index.md
+  - User guide:
+      - Running experiments: guide/running.md
+      - Sweeps: guide/sweeps.md
+      - What is tracked: guide/tracking.md
+      - Errors and resuming: guide/errors.md
+      - Reproducing the thesis: guide/thesis.md
+      - Defences: guide/defences.md
+      - Detection: guide/detection.md
+      - Clusters: guide/clusters.md
+      - Worlds at scale: guide/scale.md
+  - Extending advirl: extending.md
+  - Performance: performance.md
+  - Design: design.md
+  - Results:
+      - Thesis claims: report/claims.md
+      - Defences: defences/defences.md
+      - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
+      - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
+      - Worlds at scale: scale/claims.md
+  - API reference:
+      - Worlds and planning: reference/worlds.md
+      - Data and experiment: reference/experiment.md
+      - Attackers: reference/attackers.md
+      - Learners: reference/learners.md
+      - Defences: reference/defences.md
+      - Tracking and sweeps: reference/tracking.md
+      - Adapters: reference/adapters.md

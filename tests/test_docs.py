@@ -1,0 +1,66 @@
+"""Every `python -m advirl …` command in the README and the docs composes as written."""
+
+import importlib.util
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from advirl.adapters.hydra import PublicSweeper
+from advirl.app import CONF_DIR
+
+REPO = Path(__file__).resolve().parents[1]
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+EXTENSION_CONF = REPO / "examples" / "extension" / "ringworld" / "conf"
+
+
+def _commands() -> list[tuple[str, str]]:
+    """``(where, command)`` of each ``python -m advirl`` line of a code block (continuations joined)."""
+    found = []
+    for page in PAGES:
+        in_code, joined = False, ""
+        for number, line in enumerate(page.read_text().splitlines(), 1):
+            if line.lstrip().startswith("```"):
+                in_code = not in_code
+                continue
+            if not in_code:
+                continue
+            joined += line.rstrip()
+            if joined.endswith("\\"):
+                joined = joined[:-1] + " "
+                continue
+            command, joined = joined.split(" #")[0].strip(), ""  # a trailing comment is not an argument
+            if command.startswith("python -m advirl"):
+                found.append((f"{page.relative_to(REPO)}:{number}", command))
+    return found
+
+
+COMMANDS = _commands()
+
+
+def test_the_docs_hold_the_commands_to_check():
+    assert len(COMMANDS) >= 20
+    assert any("--multirun" in c for _, c in COMMANDS) and any("hydra/launcher=slurm" in c for _, c in COMMANDS)
+
+
+@pytest.mark.parametrize("where, command", COMMANDS, ids=[where for where, _ in COMMANDS])
+def test_a_documented_command_composes(where, command):
+    arguments = [a for a in shlex.split(command)[3:] if a not in ("--multirun", "-m")]
+    if "--cfg" in arguments or "--help" in arguments or "-h" in arguments:
+        arguments = [a for a in arguments if not a.startswith("-") and a not in ("job", "hydra", "all")]
+    if any(a in ("hydra/launcher=slurm", "hydra/launcher=submitit_local") for a in arguments) and (
+        importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None
+    ):
+        pytest.skip("the cluster extra (hydra-submitit-launcher) is not installed")
+    if any("ringworld" in a for a in arguments):  # the example extension, from its source folder
+        arguments.append(f"hydra.searchpath=[file://{EXTENSION_CONF}]")
+    (first_job, *_) = PublicSweeper.job_overrides(arguments)  # a sweep: its first point
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=first_job, return_hydra_config=True)
+    for override in first_job:  # each key it sets is in the config it composes
+        key = override.partition("=")[0]
+        if re.fullmatch(r"[a-z_][\w.]*", key) and not key.startswith("hydra"):
+            assert OmegaConf.select(cfg, key) is not None, (where, override)
