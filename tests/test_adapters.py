@@ -1,6 +1,10 @@
 """Each private API advirl uses, and its public fallback: both paths run, with the same answers."""
 
+import importlib
+import os
+import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -11,10 +15,12 @@ from mlflow.tracking import MlflowClient
 from advirl import tracking
 from advirl.adapters import hydra as hydra_adapter
 from advirl.adapters import lbfgsb
+from advirl.adapters import loky as loky_adapter
 from advirl.adapters import mlflow as mlflow_adapter
 from advirl.app import CONF_DIR
 from advirl.envs import cliffworld
 from advirl.learners import MaxEntIRL
+from hydra_plugins.advirl_launcher import launcher
 
 # --- scipy's setulb ---
 
@@ -187,3 +193,49 @@ def test_the_public_join_names_a_runs_folder_as_mlflow_does(root, monkeypatch):
     expected = mlflow_adapter.join_uri(root, "abc", "artifacts")
     monkeypatch.setitem(sys.modules, "mlflow.utils.uri", None)
     assert mlflow_adapter.join_uri(root, "abc", "artifacts") == expected
+
+
+# --- joblib's copy of loky ---
+
+
+@pytest.fixture(params=["joblib.externals.loky", "loky"])
+def pool(request, monkeypatch):
+    """The launcher's loky: joblib's copy, or the package it falls back to."""
+    module = importlib.import_module(request.param)
+    monkeypatch.setattr(loky_adapter, "loky", lambda: module)
+    return module
+
+
+def test_a_worker_runs_tasks_and_its_death_is_told_on_either_path(pool):
+    executor = launcher._executor(n_workers=2)
+    try:
+        pid = executor.submit(os.getpid).result(timeout=60)
+        assert pid != os.getpid()
+        threads = executor.submit(os.getenv, "OMP_NUM_THREADS").result(timeout=60)
+        assert threads == os.environ.get("OMP_NUM_THREADS", str(max(pool.cpu_count() // 2, 1)))
+        future = executor.submit(time.sleep, 60)
+        time.sleep(0.2)
+        os.kill(pid, signal.SIGKILL)
+        done, _ = pool.wait([future], timeout=30, return_when=pool.FIRST_COMPLETED)
+        assert done == {future}
+        with pytest.raises(pool.BrokenProcessPool):
+            future.result()
+    finally:
+        executor.shutdown(wait=False, kill_workers=True)
+
+
+def test_loky_is_joblibs_copy_else_the_package_else_an_error_that_says_what_to_install(monkeypatch, caplog):
+    loky_adapter.loky.cache_clear()
+    try:
+        assert loky_adapter.loky() is importlib.import_module("joblib.externals.loky")
+        loky_adapter.loky.cache_clear()
+        monkeypatch.setitem(sys.modules, "joblib.externals.loky", None)  # a joblib without it
+        with caplog.at_level("WARNING"):
+            assert loky_adapter.loky() is importlib.import_module("loky")
+        assert "the loky package" in caplog.text
+        loky_adapter.loky.cache_clear()
+        monkeypatch.setitem(sys.modules, "loky", None)
+        with pytest.raises(ImportError, match="pip install loky"):
+            loky_adapter.loky()
+    finally:
+        loky_adapter.loky.cache_clear()

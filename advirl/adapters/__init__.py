@@ -7,6 +7,8 @@
   of each job, public override parsing and an unhurried ``--help``.
 * :mod:`.mlflow`: the artifact repository registry and ``append_to_uri_path``, checked on
   MLflow 3.10-3.18; fall back to ``MlflowClient.log_artifacts`` and a plain join.
+* :mod:`.loky`: joblib's vendored copy of loky (``joblib.externals.loky``), checked on
+  joblib 1.6.0; falls back to the standalone ``loky`` package, the same API made public.
 
 Each decides once per process, by a check of its own, which path it takes, and says so
 (once) when it falls back. ``tests/test_adapters.py`` runs both paths of each and compares

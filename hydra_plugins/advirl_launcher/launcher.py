@@ -95,10 +95,10 @@ _STARTED: list[Any] = []
 
 def _executor(n_workers: int) -> Any:
     """A loky executor of one worker process, with the thread-pool sizes joblib gives its workers."""
-    from joblib.externals.loky import ProcessPoolExecutor, cpu_count
+    from advirl.adapters.loky import loky
 
-    env = {var: os.environ.get(var, str(max(cpu_count() // n_workers, 1))) for var in THREAD_VARS}
-    return ProcessPoolExecutor(max_workers=1, env=env)
+    env = {var: os.environ.get(var, str(max(loky().cpu_count() // n_workers, 1))) for var in THREAD_VARS}
+    return loky().ProcessPoolExecutor(max_workers=1, env=env)
 
 
 def _import_task_modules() -> None:
@@ -129,9 +129,10 @@ def start_workers(config: Any) -> None:
 
 
 def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_workers: int) -> Iterator[Finished]:
-    from joblib.externals.loky import FIRST_COMPLETED, BrokenProcessPool, wait
-
+    from advirl.adapters.loky import loky
     from advirl.tasks import run_task
+
+    pool = loky()
 
     queue = deque(tasks)
     executors: list[Any] = [None] * n_workers
@@ -163,12 +164,12 @@ def _on_workers(tasks: list[Any], args: tuple[Any, ...], cancel: Cancel, n_worke
                     yield queue.popleft(), TaskNotRun("its task was cancelled before it started")
             if not running:
                 continue
-            done, _ = wait(list(running), timeout=POLL_S, return_when=FIRST_COMPLETED)
+            done, _ = pool.wait(list(running), timeout=POLL_S, return_when=pool.FIRST_COMPLETED)
             for future in done:
                 slot, task = running.pop(future)
                 try:
                     yield task, future.result()
-                except BrokenProcessPool as err:  # the worker died: a fresh one takes its slot
+                except pool.BrokenProcessPool as err:  # the worker died: a fresh one takes its slot
                     executors[slot].shutdown(wait=False, kill_workers=True)
                     executors[slot] = None
                     yield task, err
