@@ -71,6 +71,15 @@ class ParentRun(Callback):
     """
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        # Hydra turns a callback's exception into a warning and launches the sweep anyway,
+        # every point then failing on the same cause: a sweep that cannot start stops here.
+        try:
+            self._start(config)
+        except Exception as err:
+            print(f"advirl: error: the sweep cannot start: {err}", file=sys.stderr)
+            raise SystemExit(1) from err
+
+    def _start(self, config: DictConfig) -> None:
         start_workers(config)  # their imports overlap MLflow's and the parent run's creation
         from mlflow.tracking import MlflowClient
 

@@ -67,7 +67,7 @@ def resolve_uri(uri: str, launch_dir: Path, *, create: bool = False) -> str:
         if create and not path.exists():
             _seed(path)
         return SQLITE + str(path)
-    if "://" not in uri:
+    if "://" not in uri or (uri.startswith("file:") and os.environ.get("MLFLOW_ALLOW_FILE_STORE") != "true"):
         raise ConfigError(
             f"tracking.uri={uri!r}: MLflow no longer accepts a plain file store; "
             "use sqlite:///mlruns/mlflow.db or an http(s) server address"

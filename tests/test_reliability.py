@@ -332,3 +332,14 @@ def test_a_launcher_error_closes_the_parent_failed_and_says_one_line(tmp_path):
     assert len(lines) == 1 and "is a dashboard URL" in lines[0]
     (parent,), children = _sweep_runs(tmp_path)
     assert parent.info.status == "FAILED" and "is a dashboard URL" in parent.data.tags["error"] and not children
+
+
+@pytest.mark.parametrize("uri", ["mlruns", "file:///nowhere/mlruns", "http://127.0.0.1:9"])
+def test_a_sweep_whose_store_is_unusable_stops_before_any_point_with_one_line(tmp_path, uri):
+    # Hydra turns a callback's exception into a warning and launches anyway: every point
+    # used to fail on the same cause, and the sweep exited 0.
+    proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", f"tracking.uri={uri}", check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
+    assert len(lines) == 1 and "the sweep cannot start" in lines[0] and uri in lines[0], proc.stderr
+    assert "AdvirlLauncher" not in proc.stdout + proc.stderr and not (tmp_path / ".cache").exists()
