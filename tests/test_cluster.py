@@ -231,10 +231,12 @@ def test_a_ray_driver_without_the_token_is_refused(ray_cluster):
     script = f"import ray; ray.init(address={address!r}); print('connected', flush=True)"
     driver = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True, env=bare)  # fmt: skip
-    try:  # the GCS refuses each try; the driver would retry for ~20 s before it gives up
+    # Ray ≤ 2.60: the GCS refuses each try (InvalidAuthToken), the driver retrying for ~20 s;
+    # Ray 2.61 learns from the GCS that the cluster wants a token and raises at once.
+    try:
         for line in driver.stdout:
             assert "connected" not in line
-            if "InvalidAuthToken" in line:
+            if "InvalidAuthToken" in line or "AuthenticationError: Token authentication" in line:
                 break
         else:
             pytest.fail("the driver ended without being refused for its token")
