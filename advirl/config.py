@@ -68,6 +68,13 @@ class OccupancyConf:
 class QCLPConf(OccupancyConf):
     _target_: str = "advirl.attackers.QCLPAttacker"
     entropy: float = 0.0
+    # What the adversary knows (advirl.attackers.knowledge): white, dynamics, reward or black.
+    knowledge: str = "white"
+    n_observed: Optional[int] = None  # expert demonstrations it observes; None: n_demos
+    observed: str = "same"  # same: the victim's own; fresh: an independent sample
+    prior: float = 1.0  # Dirichlet concentration on each successor of a row's support
+    prior_support: str = "local"  # local: the cell and its grid neighbours; all: every state
+    margin: float = 0.0  # plan with the radius (1 - margin) * epsilon
 
 
 @dataclass

@@ -95,7 +95,7 @@ def _demonstrations(
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
     mu_expert = mean_feature_counts(mdp, expert)
-    attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rngs["adversary"])
+    attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, expert=expert, rng=rngs["adversary"])
     adversary = attack.sample(mdp, n_demos, rngs["adversary"])
     visits = [expected_visits(mdp, policy) for policy in (expert_policy, attack.policy)]
     return Demonstrations(expert_policy, expert, mu_expert, attack, adversary, *visits)
@@ -242,6 +242,7 @@ def _learn_and_evaluate(
         "feature_distance_mix": float(np.linalg.norm(mu_mix - mu_expert, ord=norm)),
         "feature_distance_defended": float(np.linalg.norm(defended.estimate - mu_expert, ord=norm)),
         "attack_distance": demos.attack.distance,
+        "attack_budget_violation": max(0.0, demos.attack.distance - demos.attack.epsilon),
         "attack_objective": demos.attack.objective,
         "attack_solve_time": demos.attack.solve_time,
         "learner_iterations": float(learned.iterations),
@@ -249,5 +250,6 @@ def _learn_and_evaluate(
         "learner_converged": float(learned.converged),
         "learner_seconds": learned.seconds,
     }
+    metrics |= demos.attack.diagnostics  # an adversary planning from estimates: its plan and its errors
     metrics |= defence_metrics(mdp, defended, is_adv)
     return PointResult(mdp, metrics, demos, mixed, is_adv, defended, deployed)

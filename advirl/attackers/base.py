@@ -5,13 +5,15 @@ from __future__ import annotations
 import importlib.util
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its import costs ~1 s
     import cvxpy as cp
+
+    from advirl.attackers.knowledge import Knowledge
 
 from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
@@ -42,6 +44,8 @@ class AttackResult:
         components: for an adversary that mixes policies, its ``(share, policy)`` pairs;
             its demonstrations come from them (:meth:`sample`), and ``policy`` is the
             Markov policy with the mixture's occupancy. Empty: one policy.
+        diagnostics: metrics of an attack planned from estimates
+            (:func:`advirl.attackers.knowledge.planned_and_executed`); empty for a white box.
     """
 
     attacker: str
@@ -55,6 +59,7 @@ class AttackResult:
     epsilon: float
     norm: float
     components: tuple[tuple[float, np.ndarray], ...] = ()
+    diagnostics: dict[str, float] = field(default_factory=dict)
 
     def sample(self, mdp: TabularMDP, n: int, rng: np.random.Generator) -> Trajectories:
         """``n`` demonstrations of the adversary; a mixture gives ``⌊share·n + ½⌋`` to each
@@ -144,6 +149,8 @@ class Attacker(ABC):
 
     name: str = "attacker"
     norm: float = 2.0
+    #: What the adversary knows (:mod:`advirl.attackers.knowledge`); ``None``: the white box.
+    knowledge: Knowledge | None = None
 
     def __repr__(self) -> str:
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
@@ -156,9 +163,12 @@ class Attacker(ABC):
         epsilon: float,
         *,
         expert_policy: np.ndarray | None = None,
+        expert: Trajectories | None = None,
         rng: np.random.Generator | None = None,
     ) -> AttackResult:
-        """Return the adversary's policy; ``expert_policy`` and ``rng`` serve attackers that need them.
+        """Return the adversary's policy; ``expert_policy``, the victim's demonstrations
+        ``expert`` and ``rng`` serve attackers that need them (``expert``: an adversary
+        that observes them, :mod:`advirl.attackers.knowledge`).
 
         Raises:
             ValueError: ``mu_expert`` is not ``d`` finite numbers, or ``ε`` is negative or not finite.
@@ -172,13 +182,22 @@ class Attacker(ABC):
             raise ValueError(f"mu_expert: non-finite entry at k={int(np.flatnonzero(~np.isfinite(mu))[0])}")
         if not (epsilon >= 0 and np.isfinite(epsilon)):
             raise ValueError(f"epsilon: the stealth budget must be a finite number >= 0, got {epsilon}")
-        return self._attack(
-            mdp,
-            mu,
-            float(epsilon),
-            expert_policy=expert_policy,
-            rng=rng if rng is not None else np.random.default_rng(0),
-        )
+        rng = rng if rng is not None else np.random.default_rng(0)
+        if self.knowledge is not None and not self.knowledge.white:
+            return self.knowledge.attack(
+                self._plan, mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng
+            )
+        return self._attack(mdp, mu, float(epsilon), expert_policy=expert_policy, rng=rng)
+
+    def _plan(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        expert_policy: np.ndarray,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        return self._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
 
     @abstractmethod
     def _attack(
@@ -226,6 +245,8 @@ class OccupancyAttacker(Attacker):
         solver_options: keyword options passed to the solver (for Clarabel, these are
             its settings; ``direct_solve_method`` is chosen by the program's size unless
             given, :mod:`advirl.attackers.kkt`).
+        knowledge, n_observed, observed, prior, prior_support, margin: what the adversary
+            knows (:class:`~advirl.attackers.knowledge.Knowledge`); ``white`` by default.
     """
 
     #: L-BFGS gradient tolerance of the entropy dual (attackers that have one).
@@ -233,12 +254,22 @@ class OccupancyAttacker(Attacker):
     #: Whether :meth:`_attack` solves the entropy-regularised program by its dual.
     use_dual: bool = False
 
-    def __init__(self, norm: float | str = 2, solver: str = "CLARABEL", solver_options: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        norm: float | str = 2,
+        solver: str = "CLARABEL",
+        solver_options: dict[str, Any] | None = None,
+        knowledge: str = "white",
+        **settings: Any,
+    ):
+        from advirl.attackers.knowledge import Knowledge
+
         self.norm = parse_norm(norm)
         self.solver = str(solver).upper()
         check_solver(self.solver)
         self.solver_options = dict(solver_options or {})
         check_options(self.solver, self.solver_options)
+        self.knowledge = Knowledge(knowledge, **settings)
 
     @abstractmethod
     def _objective(

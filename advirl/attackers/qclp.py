@@ -65,6 +65,8 @@ class QCLPAttacker(OccupancyAttacker):
         norm: the budget's norm ``p``: 1, 2 or ``inf`` (:class:`~advirl.attackers.base.OccupancyAttacker`).
         solver: the cvxpy solver of the conic programs.
         solver_options: passed to that solver.
+        knowledge: ``knowledge`` and its settings (:mod:`advirl.attackers.knowledge`):
+            the white box by default; else the attack is planned from estimates.
     """
 
     name = "qclp"
@@ -76,12 +78,13 @@ class QCLPAttacker(OccupancyAttacker):
         solver_options: dict[str, Any] | None = None,
         entropy: float = 0.0,
         method: str = "auto",
+        **knowledge: Any,
     ):
         if not (entropy >= 0 and np.isfinite(entropy)):
             raise ValueError(f"attacker.entropy: the entropy weight tau must be a finite number >= 0, got {entropy}")
         if method not in QCLP_METHODS:
             raise ValueError(f"attacker.method: must be one of {QCLP_METHODS}, got {method!r}")
-        super().__init__(norm=norm, solver=solver, solver_options=solver_options)
+        super().__init__(norm=norm, solver=solver, solver_options=solver_options, **knowledge)
         if method == "dual" and (entropy == 0 or self.norm != 2.0):
             raise ValueError("attacker.method: 'dual' needs attacker.entropy > 0 and norm=2; use method=conic")
         if method == "support" and (entropy > 0 or self.norm != 2.0):

@@ -1,0 +1,283 @@
+"""What a planning adversary knows: the white box of the thesis, or estimates from demonstrations.
+
+The thesis' adversary knows the dynamics ``P``, the true reward ``w*`` and the victim's
+expert demonstrations exactly (``knowledge=white``). A black-box adversary sees
+demonstrations only: ``n_observed`` expert trajectories, the victim's own first ones
+(``observed=same``) or an independent sample of the expert (``observed=fresh``). From
+them it estimates what it does not know, plans its attack in the world it believes in,
+and its policy is then executed, and judged, in the true world.
+
+* ``dynamics``: ``P̂`` is the posterior mean of a Dirichlet prior on each row
+  ``P(· | s, a)``, concentration ``prior`` on every successor of its support, updated by
+  the observed transition counts ``n(s, a, s')``:
+
+      P̂(s' | s, a) = (n(s, a, s') + prior·[s' ∈ support(s)]) / (n(s, a) + prior·|support(s)|).
+
+  A pair never observed gets the prior: the uniform distribution on its support. The
+  support is ``local`` (the cell itself and its four neighbours: the adversary knows the
+  map's cells, not the walls between them or where a move leads) or ``all`` states
+  (dense rows, ``S²A`` entries). A successor observed outside the support is counted too.
+* ``reward``: ``ŵ`` is the adversary's own MaxEnt IRL fit (default settings) to the
+  observed demonstrations, in the world it believes in.
+* ``black``: both.
+
+A non-white adversary also does not know the expert's policy or the victim's ``μ̂_E``: it
+uses the empirical policy of what it observed (uniform where it observed nothing) and the
+observed feature mean ``μ̂_obs`` as the centre of its ball, with radius ``(1 − margin)·ε``.
+Few observations may put ``μ̂_obs`` further than that from every policy of its world
+(``ε̂_min`` of the believed world exceeds the radius): it then plans as close as its world
+allows, with the radius raised to ``ε̂_min`` (``attack_radius_planned`` says so).
+The budget is judged against the victim's ``μ̂_E`` in the true world, where the executed
+policy may leave the ball: ``attack_budget_violation = max(0, ‖μ_P(π) − μ̂_E‖_p − ε)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+
+from advirl.attackers.flow import policy_from_occupancy
+from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
+from advirl.errors import ConfigError, InfeasibleBudgetError
+from advirl.mdp import TabularMDP
+from advirl.planning import occupancy
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from advirl.attackers.base import AttackResult
+
+    #: ``(world, μ̂, ε, expert_policy, rng) → AttackResult``: an attacker's plan on validated inputs.
+    Plan = Callable[[TabularMDP, np.ndarray, float, np.ndarray, np.random.Generator], AttackResult]
+
+LEVELS = ("white", "dynamics", "reward", "black")
+OBSERVED = ("same", "fresh")
+SUPPORTS = ("local", "all")
+#: The relative slack over ``ε̂_min`` of a radius raised to make the plan feasible.
+RAISE = 1e-4
+#: Dense rows beyond this many entries (``S²A``) are refused: use the local support.
+MAX_DENSE = 5 * 10**7
+
+
+@dataclass(frozen=True)
+class Knowledge:
+    """The adversary's knowledge (``attacker.knowledge`` and its settings).
+
+    Attributes:
+        level: ``white``, ``dynamics``, ``reward`` or ``black``.
+        n_observed: expert demonstrations it observes; ``None``: as many as the victim has (``n_demos``).
+        observed: ``same`` (the victim's first ``n_observed``) or ``fresh`` (an independent sample).
+        prior: the Dirichlet concentration on each successor of the support, ``> 0``.
+        prior_support: ``local`` (the cell and its grid neighbours) or ``all`` states.
+        margin: plan with the radius ``(1 − margin)·ε``, ``0 ≤ margin < 1``.
+    """
+
+    level: str = "white"
+    n_observed: int | None = None
+    observed: str = "same"
+    prior: float = 1.0
+    prior_support: str = "local"
+    margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.level in LEVELS, f"attacker.knowledge={self.level!r}: must be one of {', '.join(LEVELS)}"),
+            (self.observed in OBSERVED, f"attacker.observed={self.observed!r}: must be same or fresh"),
+            (
+                self.prior_support in SUPPORTS,
+                f"attacker.prior_support={self.prior_support!r}: must be local or all",
+            ),
+            (
+                self.n_observed is None or (float(self.n_observed).is_integer() and self.n_observed >= 1),
+                f"attacker.n_observed={self.n_observed}: must be an integer >= 1, or null for n_demos",
+            ),
+            (
+                np.isfinite(self.prior) and self.prior > 0,
+                f"attacker.prior={self.prior}: the Dirichlet concentration must be > 0 (unseen pairs get the prior)",
+            ),
+            (0 <= self.margin < 1, f"attacker.margin={self.margin}: must lie in [0, 1)"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+    @property
+    def white(self) -> bool:
+        return self.level == "white"
+
+    def observe(
+        self, mdp: TabularMDP, expert: Trajectories | None, expert_policy: np.ndarray, rng: np.random.Generator
+    ) -> Trajectories:
+        """The expert demonstrations the adversary sees."""
+        if self.observed == "fresh" and self.n_observed is not None:
+            return sample_trajectories(mdp, expert_policy, self.n_observed, rng)
+        if expert is None:
+            raise ValueError(f"attacker.observed={self.observed}: the attack needs the victim's demonstrations")
+        n = self.n_observed or len(expert)
+        if self.observed == "fresh":
+            return sample_trajectories(mdp, expert_policy, n, rng)
+        if n > len(expert):
+            raise ConfigError(
+                f"attacker.n_observed={n} with attacker.observed=same: the victim has only "
+                f"n_demos={len(expert)}; lower it, or use attacker.observed=fresh"
+            )
+        return expert[:n]
+
+    def believed_world(self, mdp: TabularMDP, seen: Trajectories) -> TabularMDP:
+        """The world the adversary plans in: its estimates where it lacks knowledge."""
+        transitions = mdp.transitions
+        if self.level in ("dynamics", "black"):
+            transitions = estimate_dynamics(mdp, seen, self.prior, self.prior_support)
+        world = replace_world(mdp, transitions, mdp.reward_weights)
+        if self.level in ("reward", "black"):
+            world = replace_world(world, transitions, estimate_reward(world, seen))
+        return world
+
+    def attack(
+        self,
+        plan: Plan,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert: Trajectories | None,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        """Observe, estimate, plan in the believed world, and execute in ``mdp``."""
+        if expert_policy is None:
+            raise ValueError(f"attacker.knowledge={self.level}: the attack needs the expert's policy to observe it")
+        seen = self.observe(mdp, expert, expert_policy, rng)
+        world = self.believed_world(mdp, seen)
+        return planned_and_executed(plan, mdp, world, seen, mu_expert, epsilon, self.margin, rng)
+
+
+def replace_world(mdp: TabularMDP, transitions: sp.csr_matrix, weights: np.ndarray) -> TabularMDP:
+    if transitions is mdp.transitions and weights is mdp.reward_weights:
+        return mdp
+    return TabularMDP(
+        transitions, mdp.initial, mdp.horizon, mdp.features, weights, mdp.discount, mdp.grid, f"{mdp.name}-believed"
+    )
+
+
+def planned_and_executed(
+    plan: Plan,
+    mdp: TabularMDP,
+    world: TabularMDP,
+    seen: Trajectories,
+    mu_expert: np.ndarray,
+    epsilon: float,
+    margin: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> AttackResult:
+    """Plan in ``world`` around the observed features, then execute the policy in ``mdp``.
+
+    The result's distance, return and occupancy are the true world's, against the
+    victim's ``μ̂_E``; its objective and solve time are the plan's. ``diagnostics`` holds
+    the plan's radius, distance and return (in ``world``, under its reward), and the
+    estimation errors: ``estimate_dynamics_l1`` (``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over
+    the observed pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and
+    ``w*``), NaN where the world holds the truth.
+    """
+    from advirl.attackers.base import make_result
+
+    mu_seen = mean_feature_counts(mdp, seen)
+    radius = (1 - margin) * epsilon
+    args = (empirical_policy(mdp, seen), rng or np.random.default_rng(0))
+    try:
+        planned = plan(world, mu_seen, radius, *args)
+    except InfeasibleBudgetError as err:  # few observations: their mean may be far from any policy's
+        radius = err.epsilon_min * (1 + RAISE) + RAISE
+        planned = plan(world, mu_seen, radius, *args)
+    if planned.components:  # the Markov policy of the mixture, as the components run in mdp
+        x = np.sum([share * occupancy(mdp, policy)[1] for share, policy in planned.components], axis=0)
+        policy = policy_from_occupancy(x)
+    else:
+        policy = planned.policy
+        x = occupancy(mdp, policy)[1]
+    result = make_result(
+        planned.attacker, mdp, policy, x, mu_expert, epsilon, planned.norm, planned.status, planned.objective,
+        planned.solve_time,
+    )  # fmt: skip
+    knew_dynamics = (world.transitions != mdp.transitions).nnz == 0
+    knew_reward = np.array_equal(world.reward_weights, mdp.reward_weights)
+    diagnostics = {
+        "attack_radius_planned": radius,
+        "attack_distance_planned": planned.distance,
+        "attack_return_planned": float(np.dot(planned.occupancy.sum(axis=2).ravel(), _discounted(world))),
+        "estimate_dynamics_l1": np.nan if knew_dynamics else dynamics_error(mdp, world, seen),
+        "estimate_reward_corr": (
+            np.nan if knew_reward else float(np.corrcoef(world.reward_weights, mdp.reward_weights)[0, 1])
+        ),
+        "n_observed": float(len(seen)),
+    }
+    return replace(result, components=planned.components, diagnostics=diagnostics)
+
+
+def _discounted(world: TabularMDP) -> np.ndarray:
+    """``γ^t r(s)`` as a flat ``(T·S,)`` vector of the world's own reward."""
+    return np.outer(world.discounts, world.reward).ravel()
+
+
+def transition_counts(mdp: TabularMDP, seen: Trajectories) -> sp.csr_matrix:
+    """``n(s, a, s')`` as a sparse ``(S·A, S)`` matrix, row ``s·A + a``."""
+    S, A = mdp.n_states, mdp.n_actions
+    rows = (seen.states[:, :-1] * A + seen.actions).ravel()
+    counts = sp.csr_matrix((np.ones(rows.size), (rows, seen.states[:, 1:].ravel())), shape=(S * A, S))
+    counts.sum_duplicates()
+    return counts
+
+
+def prior_support(mdp: TabularMDP, support: str) -> sp.csr_matrix:
+    """The successors a row's prior covers, as a 0/1 sparse ``(S·A, S)`` matrix."""
+    S, A = mdp.n_states, mdp.n_actions
+    if support == "all":
+        if S * S * A > MAX_DENSE:
+            raise ConfigError(
+                f"attacker.prior_support=all: dense rows of {S} states and {A} actions hold "
+                f"{S * S * A:.3g} entries (at most {MAX_DENSE:.3g}); use attacker.prior_support=local"
+            )
+        return sp.csr_matrix(np.ones((S * A, S)))
+    if mdp.grid is None:
+        raise ConfigError(f"attacker.prior_support=local needs a grid world; {mdp.name} has none: use all")
+    rows, cols = mdp.grid.shape
+    index = np.full((rows + 2, cols + 2), -1)
+    r, c = mdp.grid.cells[:, 0] + 1, mdp.grid.cells[:, 1] + 1
+    index[r, c] = np.arange(S)
+    near = np.stack([index[r + dr, c + dc] for dr, dc in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))], axis=1)
+    state, successor = np.nonzero(near >= 0)
+    cells = sp.csr_matrix((np.ones(state.size), (state, near[state, successor])), shape=(S, S))
+    return cells[np.repeat(np.arange(S), A)]
+
+
+def estimate_dynamics(mdp: TabularMDP, seen: Trajectories, prior: float, support: str = "local") -> sp.csr_matrix:
+    """The posterior mean ``P̂`` of the Dirichlet prior given the observed transitions (see the module)."""
+    pseudo = transition_counts(mdp, seen) + prior * prior_support(mdp, support)
+    totals = np.asarray(pseudo.sum(axis=1)).ravel()
+    return sp.csr_matrix(sp.diags(1.0 / totals) @ pseudo)
+
+
+def dynamics_error(mdp: TabularMDP, world: TabularMDP, seen: Trajectories) -> float:
+    """``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over the pairs the observed demonstrations visit."""
+    visited = np.unique(seen.states[:, :-1] * mdp.n_actions + seen.actions)
+    diff = world.transitions[visited] - mdp.transitions[visited]
+    return float(np.asarray(abs(diff).sum(axis=1)).mean())
+
+
+def estimate_reward(world: TabularMDP, seen: Trajectories) -> np.ndarray:
+    """``ŵ``: MaxEnt IRL (its default settings) fitted to the observed demonstrations in ``world``."""
+    from advirl.learners import MaxEntIRL
+
+    return MaxEntIRL().fit(world.without_reward(), mean_feature_counts(world, seen)).weights
+
+
+def empirical_policy(mdp: TabularMDP, seen: Trajectories) -> np.ndarray:
+    """``π̂_t(a|s)``: the observed action frequencies at ``(t, s)``, uniform where none was observed."""
+    T, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    counts = np.zeros((T, S, A))
+    t = np.broadcast_to(np.arange(T), seen.actions.shape)
+    np.add.at(counts, (t, seen.states[:, :-1], seen.actions), 1.0)
+    return policy_from_occupancy(counts)

@@ -1,0 +1,192 @@
+"""The black-box adversary (advirl.attackers.knowledge): its estimators against closed
+forms, its white box against today's attack, and its budget judged in the true world."""
+
+import numpy as np
+import pytest
+
+from advirl.attackers import QCLPAttacker, SplitAttacker
+from advirl.attackers.knowledge import Knowledge, empirical_policy, estimate_dynamics, planned_and_executed
+from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
+from advirl.envs import cliffworld
+from advirl.envs.gridworld import gridworld
+from advirl.errors import ConfigError
+from advirl.evaluation import Evaluator
+from advirl.experiment import demonstrations, run_point
+from advirl.learners import MaxEntIRL
+from advirl.planning import feature_expectation, soft_value_iteration, uniform_policy
+from tests.conftest import random_mdp
+
+
+@pytest.fixture(scope="module")
+def cliff():
+    mdp = cliffworld()
+    expert_policy = soft_value_iteration(mdp).policy
+    expert = sample_trajectories(mdp, expert_policy, 300, np.random.default_rng(0))
+    return mdp, expert_policy, expert, mean_feature_counts(mdp, expert)
+
+
+def test_p_hat_is_the_observed_frequencies_with_the_prior():
+    mdp = random_mdp(0, n_states=4, n_actions=2, horizon=3)
+    seen = Trajectories(
+        np.array([[0, 1, 1, 2], [0, 1, 3, 3], [2, 2, 2, 0]]), np.array([[1, 0, 0], [1, 0, 1], [0, 0, 1]])
+    )
+    prior, S, A = 0.5, 4, 2
+    counts = np.zeros((S, A, S))
+    for states, actions in zip(seen.states, seen.actions, strict=True):
+        for t in range(3):
+            counts[states[t], actions[t], states[t + 1]] += 1
+    expected = (counts + prior) / (counts.sum(axis=2, keepdims=True) + S * prior)
+    P_hat = estimate_dynamics(mdp, seen, prior, "all").toarray().reshape(S, A, S)
+    np.testing.assert_allclose(P_hat, expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(P_hat[3, 0], np.full(S, 1 / S))  # never observed: the prior
+
+
+def test_a_local_prior_covers_the_cell_and_its_neighbours_and_counts_any_observed_successor():
+    mdp = gridworld("#####\n#S.G#\n#####\n", horizon=2)  # three cells in a row: S=0, .=1, G=2
+    seen = Trajectories(np.array([[0, 2, 2]]), np.array([[3, 0]]))  # 0 → 2 is not a neighbour's move
+    P_hat = estimate_dynamics(mdp, seen, 1.0, "local").toarray().reshape(3, mdp.n_actions, 3)
+    np.testing.assert_allclose(P_hat[1, 0], [1 / 3, 1 / 3, 1 / 3])  # unseen middle cell: itself and both sides
+    np.testing.assert_allclose(P_hat[0, 0], [1 / 2, 1 / 2, 0])  # unseen left cell: itself and the middle
+    np.testing.assert_allclose(P_hat[0, 3], [1 / 3, 1 / 3, 1 / 3])  # (1 + 0, 1, 0 + 1) / 3
+    with pytest.raises(ConfigError, match="prior_support=local needs a grid world"):
+        estimate_dynamics(random_mdp(0), seen, 1.0, "local")
+
+
+def test_p_hat_tends_to_p_when_every_pair_is_observed_often():
+    mdp = random_mdp(1, n_states=5, n_actions=2, horizon=4)  # p0 > 0 everywhere: every pair is visited
+    errors = []
+    for n in (100, 1000, 20000):
+        seen = sample_trajectories(mdp, uniform_policy(mdp), n, np.random.default_rng(n))
+        errors.append(np.abs(estimate_dynamics(mdp, seen, 1.0, "all") - mdp.transitions).max())
+    assert errors[0] > errors[1] > errors[2] and errors[2] < 0.03, errors
+
+
+def test_the_reward_estimate_is_the_true_reward_up_to_a_constant_when_the_expert_is_maxents_model():
+    # The soft expert at α = 1 is MaxEnt IRL's own model; one-hot state features are
+    # identified up to a constant shift (Σ_t Σ_s D_t(s) = T whatever the policy).
+    mdp = random_mdp(2, n_states=4, n_actions=2, horizon=4)
+    seen = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 50000, np.random.default_rng(0))
+    world = Knowledge("reward").believed_world(mdp, seen)
+    assert (world.transitions != mdp.transitions).nnz == 0
+    shift = world.reward_weights - mdp.reward_weights
+    assert np.ptp(shift) < 0.1 * np.ptp(mdp.reward_weights), (world.reward_weights, mdp.reward_weights)
+
+
+def test_the_empirical_policy_is_the_observed_frequencies_and_uniform_elsewhere(cliff):
+    mdp, _, expert, _ = cliff
+    pi = empirical_policy(mdp, expert[:5])
+    np.testing.assert_allclose(pi.sum(axis=2), 1.0)
+    t, s = 1, expert.states[0, 1]
+    at = expert.states[:5, 1] == s
+    np.testing.assert_allclose(pi[t, s], np.bincount(expert.actions[:5, 1][at], minlength=mdp.n_actions) / at.sum())
+    unseen = np.setdiff1d(np.arange(mdp.n_states), expert.states[:5, 0])
+    np.testing.assert_allclose(pi[0, unseen], 1 / mdp.n_actions)
+
+
+@pytest.mark.parametrize("make", [QCLPAttacker, lambda **kw: QCLPAttacker(entropy=0.5, **kw), SplitAttacker])
+def test_white_ignores_the_other_settings_and_observes_nothing(cliff, monkeypatch, make):
+    mdp, expert_policy, expert, mu = cliff
+    kwargs = dict(expert_policy=expert_policy, expert=expert, rng=np.random.default_rng(1))
+    plain = make().attack(mdp, mu, 2.0, **kwargs)
+    monkeypatch.setattr(Knowledge, "observe", lambda *a, **k: pytest.fail("a white box observed demonstrations"))
+    settings = dict(n_observed=7, observed="fresh", prior=3.0, prior_support="all", margin=0.5)
+    white = make(knowledge="white", **settings).attack(mdp, mu, 2.0, **kwargs | {"rng": np.random.default_rng(1)})
+    assert np.array_equal(white.policy, plain.policy) and white.objective == plain.objective
+    assert white.diagnostics == {} == plain.diagnostics
+
+
+@pytest.mark.parametrize("entropy", [0.0, 0.5])
+def test_an_attack_planned_with_the_true_world_and_the_victims_data_is_the_white_box_attack(cliff, entropy):
+    mdp, expert_policy, expert, mu = cliff
+    attacker = QCLPAttacker(entropy=entropy)
+    white = attacker.attack(mdp, mu, 2.0, expert_policy=expert_policy)
+    handed = planned_and_executed(attacker._plan, mdp, mdp, expert, mu, 2.0)
+    assert np.array_equal(handed.policy, white.policy)
+    assert handed.true_return == pytest.approx(white.true_return, abs=1e-10)
+    assert handed.distance == pytest.approx(white.distance, abs=1e-10)
+    assert np.isnan(handed.diagnostics["estimate_dynamics_l1"]) and np.isnan(handed.diagnostics["estimate_reward_corr"])
+
+
+@pytest.mark.parametrize("level", ["dynamics", "reward", "black"])
+def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
+    mdp, expert_policy, expert, mu = cliff
+    attacker = QCLPAttacker(knowledge=level, n_observed=100, margin=0.2)
+    result = attacker.attack(mdp, mu, 2.0, expert_policy=expert_policy, expert=expert)
+    d = result.diagnostics
+    assert d["attack_radius_planned"] == pytest.approx(1.6) and d["attack_distance_planned"] <= 1.6 * (1 + 1e-6)
+    assert result.distance == pytest.approx(np.linalg.norm(feature_expectation(mdp, result.policy) - mu), rel=1e-12)
+    np.testing.assert_allclose(result.occupancy.sum(axis=(1, 2)), 1.0)  # a distribution of the true world per t
+    assert (np.isnan(d["estimate_dynamics_l1"])) == (level == "reward")
+    assert (np.isnan(d["estimate_reward_corr"])) == (level == "dynamics")
+    assert d["n_observed"] == 100
+
+
+def test_a_plan_the_observed_mean_makes_infeasible_raises_its_radius_to_the_believed_worlds_minimum(cliff):
+    mdp, expert_policy, expert, mu = cliff
+    knowledge = Knowledge("dynamics", n_observed=10)
+    seen = knowledge.observe(mdp, expert, expert_policy, np.random.default_rng(0))
+    attacker = QCLPAttacker(knowledge="dynamics", n_observed=10)
+    floor = attacker.epsilon_min(knowledge.believed_world(mdp, seen), mean_feature_counts(mdp, seen))
+    assert floor > 1.0  # ten demonstrations' mean is far from every policy's features
+    d = attacker.attack(mdp, mu, 1.0, expert_policy=expert_policy, expert=expert).diagnostics
+    assert d["attack_radius_planned"] == pytest.approx(floor * (1 + 1e-4) + 1e-4, rel=1e-6)
+    assert d["attack_distance_planned"] <= d["attack_radius_planned"] * (1 + 1e-6)
+
+
+def test_a_split_attack_from_estimates_runs_its_components_in_the_true_world(cliff):
+    mdp, expert_policy, expert, mu = cliff
+    result = SplitAttacker(knowledge="dynamics", n_observed=50).attack(
+        mdp, mu, 2.0, expert_policy=expert_policy, expert=expert
+    )
+    (share, harm), (rest, imitation) = result.components
+    mixture = share * feature_expectation(mdp, harm) + rest * feature_expectation(mdp, imitation)
+    np.testing.assert_allclose(feature_expectation(mdp, result.policy), mixture, atol=1e-9)
+
+
+def test_the_observed_demonstrations_are_the_victims_or_a_fresh_sample(cliff):
+    mdp, expert_policy, expert, _ = cliff
+    rng = np.random.default_rng(0)
+    same = Knowledge("dynamics", n_observed=20).observe(mdp, expert, expert_policy, rng)
+    assert np.array_equal(same.states, expert.states[:20])
+    fresh = Knowledge("dynamics", n_observed=20, observed="fresh").observe(mdp, expert, expert_policy, rng)
+    assert len(fresh) == 20 and not np.array_equal(fresh.states, expert.states[:20])
+    assert len(Knowledge("dynamics").observe(mdp, expert, expert_policy, rng)) == len(expert)
+
+
+@pytest.mark.parametrize(
+    "settings, message",
+    [
+        (dict(level="grey"), "attacker.knowledge='grey': must be one of white, dynamics, reward, black"),
+        (dict(level="black", observed="both"), "attacker.observed='both'"),
+        (dict(level="black", prior=0.0), "attacker.prior=0.0: the Dirichlet concentration must be > 0"),
+        (dict(level="black", margin=1.0), "attacker.margin=1.0: must lie in \\[0, 1\\)"),
+        (dict(level="black", n_observed=0), "attacker.n_observed=0: must be an integer >= 1"),
+        (dict(level="black", prior_support="near"), "attacker.prior_support='near'"),
+    ],
+)
+def test_bad_settings_name_themselves(settings, message):
+    with pytest.raises(ConfigError, match=message):
+        Knowledge(**settings)
+
+
+def test_observing_more_of_the_victims_data_than_it_has_says_what_to_do(cliff):
+    mdp, expert_policy, expert, mu = cliff
+    with pytest.raises(ConfigError, match=r"n_observed=301 with attacker\.observed=same.*n_demos=300"):
+        QCLPAttacker(knowledge="black", n_observed=301).attack(mdp, mu, 2.0, expert_policy=expert_policy, expert=expert)
+
+
+def test_a_point_logs_the_violation_and_the_estimates_and_the_cache_tells_the_settings_apart(tmp_path):
+    from advirl.cache import cached
+
+    mdp = cliffworld()
+    memo = cached(demonstrations, tmp_path)
+    args = dict(mdp=mdp, epsilon=1.0, n_demos=100, seed=0, expert_alpha=1.0)
+    memo(attacker=QCLPAttacker(), **args)
+    for attacker in (QCLPAttacker(knowledge="black"), QCLPAttacker(knowledge="black", n_observed=10)):
+        assert not memo.check_call_in_cache(attacker=attacker, **args)
+        memo(attacker=attacker, **args)
+    point = run_point(mdp, QCLPAttacker(knowledge="black", n_observed=10), MaxEntIRL(), Evaluator(),
+                      delta=0.2, epsilon=1.0, n_demos=100, seed=0)  # fmt: skip
+    m = point.metrics
+    assert m["attack_budget_violation"] == max(0.0, m["attack_distance"] - 1.0)
+    assert m["estimate_dynamics_l1"] > 0 and -1 <= m["estimate_reward_corr"] <= 1 and m["n_observed"] == 10
