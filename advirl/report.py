@@ -54,8 +54,15 @@ ABOUT = 0.9
 MIN_DROP = 0.01
 
 
-#: Params that may vary inside one report: the cell coordinates and the seed.
-CELL_PARAMS = ("params.delta", "params.epsilon", "params.seed")
+#: Params that may vary inside one report: the cell coordinates and the seed (and the
+#: black-box adversary's knowledge, whose runs get their own report).
+CELL_PARAMS = (
+    "params.delta",
+    "params.epsilon",
+    "params.seed",
+    "params.attacker.knowledge",
+    "params.attacker.n_observed",
+)
 #: Param prefixes that cannot change a point's numbers (see ``advirl.tracking.UNHASHED_KEYS``).
 UNHASHED_PREFIXES = tuple(f"params.{key}" for key in UNHASHED_KEYS)
 
@@ -105,12 +112,16 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
             "delta": raw["params.delta"].astype(float),
             "epsilon": raw["params.epsilon"].astype(float),
             "seed": raw["params.seed"].astype(int),
+            "knowledge": raw.get("params.attacker.knowledge", pd.Series("white", index=raw.index)).fillna("white"),
             "artifact_uri": raw["artifact_uri"],
         }
     )
     for column in raw.columns:
         if column.startswith("metrics."):
             df[column.removeprefix("metrics.")] = raw[column].astype(float)
+    # The setting, not the metric of the same name (which a white box does not log).
+    observed = raw.get("params.attacker.n_observed", pd.Series(np.nan, index=raw.index))
+    df["n_observed"] = pd.to_numeric(observed, errors="coerce")
     return df.reset_index(drop=True)
 
 
@@ -562,7 +573,8 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
     """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths.
 
     Runs of more than one defence get the defence report instead
-    (:func:`advirl.report_defences.defence_report`); runs of open grids of several sizes
+    (:func:`advirl.report_defences.defence_report`), runs of more than one adversary's
+    knowledge the black-box report (:func:`advirl.report_blackbox.blackbox_report`); runs of open grids of several sizes
     also get the scale study's figure and claim (:mod:`advirl.report_scale`)."""
     from advirl.report_scale import figure_scale, grid_sizes, scale_claims  # it imports this module
 
@@ -572,6 +584,10 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
         from advirl.report_defences import defence_report
 
         return defence_report(df, out)
+    if df.knowledge.nunique() > 1 or df.n_observed.nunique() > 1:
+        from advirl.report_blackbox import blackbox_report
+
+        return blackbox_report(df, out)
     cells = cell_table(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)

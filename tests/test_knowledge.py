@@ -100,7 +100,7 @@ def test_an_attack_planned_with_the_true_world_and_the_victims_data_is_the_white
     mdp, expert_policy, expert, mu = cliff
     attacker = QCLPAttacker(entropy=entropy)
     white = attacker.attack(mdp, mu, 2.0, expert_policy=expert_policy)
-    handed = planned_and_executed(attacker._plan, mdp, mdp, expert, mu, 2.0)
+    handed = planned_and_executed(attacker, mdp, mdp, expert, mu, 2.0)
     assert np.array_equal(handed.policy, white.policy)
     assert handed.true_return == pytest.approx(white.true_return, abs=1e-10)
     assert handed.distance == pytest.approx(white.distance, abs=1e-10)
@@ -121,16 +121,21 @@ def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
     assert d["n_observed"] == 100
 
 
-def test_a_plan_the_observed_mean_makes_infeasible_raises_its_radius_to_the_believed_worlds_minimum(cliff):
+def test_where_no_policy_of_the_believed_world_is_that_close_it_plays_the_closest_one(cliff):
     mdp, expert_policy, expert, mu = cliff
     knowledge = Knowledge("dynamics", n_observed=10)
     seen = knowledge.observe(mdp, expert, expert_policy, np.random.default_rng(0))
+    world, centre = knowledge.believed_world(mdp, seen), mean_feature_counts(mdp, seen)
     attacker = QCLPAttacker(knowledge="dynamics", n_observed=10)
-    floor = attacker.epsilon_min(knowledge.believed_world(mdp, seen), mean_feature_counts(mdp, seen))
+    floor = attacker.epsilon_min(world, centre)
     assert floor > 1.0  # ten demonstrations' mean is far from every policy's features
-    d = attacker.attack(mdp, mu, 1.0, expert_policy=expert_policy, expert=expert).diagnostics
-    assert d["attack_radius_planned"] == pytest.approx(floor * (1 + 1e-4) + 1e-4, rel=1e-6)
-    assert d["attack_distance_planned"] <= d["attack_radius_planned"] * (1 + 1e-6)
+    result = attacker.attack(mdp, mu, 1.0, expert_policy=expert_policy, expert=expert)
+    d = result.diagnostics
+    assert result.status.startswith("closest") and d["attack_radius_planned"] == d["attack_epsilon_min_planned"]
+    assert d["attack_epsilon_min_planned"] == pytest.approx(floor, rel=1e-6)
+    # Its policy is the closest one: in the believed world, at ε̂_min from the observed mean.
+    closest = np.linalg.norm(feature_expectation(world, result.policy) - centre)
+    assert closest == pytest.approx(floor, rel=1e-4) and d["attack_distance_planned"] == pytest.approx(closest)
 
 
 def test_a_split_attack_from_estimates_runs_its_components_in_the_true_world(cliff):

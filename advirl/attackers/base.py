@@ -149,8 +149,6 @@ class Attacker(ABC):
 
     name: str = "attacker"
     norm: float = 2.0
-    #: What the adversary knows (:mod:`advirl.attackers.knowledge`); ``None``: the white box.
-    knowledge: Knowledge | None = None
 
     def __repr__(self) -> str:
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
@@ -183,21 +181,11 @@ class Attacker(ABC):
         if not (epsilon >= 0 and np.isfinite(epsilon)):
             raise ValueError(f"epsilon: the stealth budget must be a finite number >= 0, got {epsilon}")
         rng = rng if rng is not None else np.random.default_rng(0)
-        if self.knowledge is not None and not self.knowledge.white:
+        if isinstance(self, OccupancyAttacker) and not self.knowledge.white:
             return self.knowledge.attack(
-                self._plan, mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng
+                self, mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng
             )
         return self._attack(mdp, mu, float(epsilon), expert_policy=expert_policy, rng=rng)
-
-    def _plan(
-        self,
-        mdp: TabularMDP,
-        mu_expert: np.ndarray,
-        epsilon: float,
-        expert_policy: np.ndarray,
-        rng: np.random.Generator,
-    ) -> AttackResult:
-        return self._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
 
     @abstractmethod
     def _attack(
@@ -253,6 +241,8 @@ class OccupancyAttacker(Attacker):
     dual_gtol: float = 1e-9
     #: Whether :meth:`_attack` solves the entropy-regularised program by its dual.
     use_dual: bool = False
+    #: What the adversary knows (:mod:`advirl.attackers.knowledge`).
+    knowledge: Knowledge
 
     def __init__(
         self,
@@ -310,8 +300,10 @@ class OccupancyAttacker(Attacker):
             raise SolverError(f"solver {self.solver} failed: {err}; try another `attacker.solver`") from err
         return problem.status, time.perf_counter() - start
 
-    def epsilon_min(self, mdp: TabularMDP, mu_expert: np.ndarray) -> float:
-        """``min ‖F x − μ̂_E‖_p`` over the flow polytope: the smallest feasible ``ε``."""
+    def closest(self, mdp: TabularMDP, mu_expert: np.ndarray) -> tuple[float, np.ndarray, str]:
+        """``ε_min = min ‖F x − μ̂_E‖_p`` over the flow polytope, the policy of its minimiser
+        (the policy whose features come closest to ``μ̂_E``), and the solver's status
+        (``optimal``, or ``optimal_inaccurate``)."""
         import cvxpy as cp
 
         poly = polytope(mdp)
@@ -320,9 +312,16 @@ class OccupancyAttacker(Attacker):
             cp.Minimize(cp.norm(poly.F @ x - mu_expert, cvxpy_norm(self.norm))), [poly.A @ x == poly.b]
         )
         status, _ = self._solve(problem)
-        if status != cp.OPTIMAL:
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or x.value is None:
             raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
-        return float(problem.value)
+        return float(problem.value), policy_from_occupancy(poly.to_full(x.value)), status
+
+    def epsilon_min(self, mdp: TabularMDP, mu_expert: np.ndarray) -> float:
+        """``min ‖F x − μ̂_E‖_p`` over the flow polytope: the smallest feasible ``ε``."""
+        value, _, status = self.closest(mdp, mu_expert)
+        if status != "optimal":
+            raise SolverError(f"solver {self.solver} returned status {status!r} computing epsilon_min")
+        return value
 
     def _raise_if_infeasible(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float) -> None:
         """Raise :class:`InfeasibleBudgetError` when ``ε < ε_min`` (computed by the conic solver)."""

@@ -24,15 +24,17 @@ and its policy is then executed, and judged, in the true world.
 A non-white adversary also does not know the expert's policy or the victim's ``μ̂_E``: it
 uses the empirical policy of what it observed (uniform where it observed nothing) and the
 observed feature mean ``μ̂_obs`` as the centre of its ball, with radius ``(1 − margin)·ε``.
-Few observations may put ``μ̂_obs`` further than that from every policy of its world
-(``ε̂_min`` of the believed world exceeds the radius): it then plans as close as its world
-allows, with the radius raised to ``ε̂_min`` (``attack_radius_planned`` says so).
+Few observations, or a diffuse ``P̂``, may put ``μ̂_obs`` further than that from every
+policy of its world (``ε̂_min`` of the believed world exceeds the radius): it then plays
+the policy that comes closest to what it saw (``attack_radius_planned = ε̂_min``).
 The budget is judged against the victim's ``μ̂_E`` in the true world, where the executed
 policy may leave the ball: ``attack_budget_violation = max(0, ‖μ_P(π) − μ̂_E‖_p − ε)``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -43,21 +45,14 @@ from advirl.attackers.flow import policy_from_occupancy
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
 from advirl.errors import ConfigError, InfeasibleBudgetError
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy
+from advirl.planning import occupancy, policy_return
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
-    from advirl.attackers.base import AttackResult
-
-    #: ``(world, μ̂, ε, expert_policy, rng) → AttackResult``: an attacker's plan on validated inputs.
-    Plan = Callable[[TabularMDP, np.ndarray, float, np.ndarray, np.random.Generator], AttackResult]
+    from advirl.attackers.base import AttackResult, OccupancyAttacker
 
 LEVELS = ("white", "dynamics", "reward", "black")
 OBSERVED = ("same", "fresh")
 SUPPORTS = ("local", "all")
-#: The relative slack over ``ε̂_min`` of a radius raised to make the plan feasible.
-RAISE = 1e-4
 #: Dense rows beyond this many entries (``S²A``) are refused: use the local support.
 MAX_DENSE = 5 * 10**7
 
@@ -138,7 +133,7 @@ class Knowledge:
 
     def attack(
         self,
-        plan: Plan,
+        attacker: OccupancyAttacker,
         mdp: TabularMDP,
         mu_expert: np.ndarray,
         epsilon: float,
@@ -152,7 +147,7 @@ class Knowledge:
             raise ValueError(f"attacker.knowledge={self.level}: the attack needs the expert's policy to observe it")
         seen = self.observe(mdp, expert, expert_policy, rng)
         world = self.believed_world(mdp, seen)
-        return planned_and_executed(plan, mdp, world, seen, mu_expert, epsilon, self.margin, rng)
+        return planned_and_executed(attacker, mdp, world, seen, mu_expert, epsilon, self.margin, rng)
 
 
 def replace_world(mdp: TabularMDP, transitions: sp.csr_matrix, weights: np.ndarray) -> TabularMDP:
@@ -164,7 +159,7 @@ def replace_world(mdp: TabularMDP, transitions: sp.csr_matrix, weights: np.ndarr
 
 
 def planned_and_executed(
-    plan: Plan,
+    attacker: OccupancyAttacker,
     mdp: TabularMDP,
     world: TabularMDP,
     seen: Trajectories,
@@ -173,25 +168,38 @@ def planned_and_executed(
     margin: float = 0.0,
     rng: np.random.Generator | None = None,
 ) -> AttackResult:
-    """Plan in ``world`` around the observed features, then execute the policy in ``mdp``.
+    """``attacker``'s plan in ``world`` around the observed features, executed in ``mdp``.
 
-    The result's distance, return and occupancy are the true world's, against the
-    victim's ``μ̂_E``; its objective and solve time are the plan's. ``diagnostics`` holds
-    the plan's radius, distance and return (in ``world``, under its reward), and the
-    estimation errors: ``estimate_dynamics_l1`` (``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over
-    the observed pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and
-    ``w*``), NaN where the world holds the truth.
+    The plan's ball has radius ``(1 − margin)·ε``; where ``world`` has no policy that close
+    to the observed mean (its ``ε̂_min`` is larger), the plan is the policy that comes
+    closest (status ``closest``, radius ``ε̂_min``). The result's distance, return and
+    occupancy are the true world's, against the victim's ``μ̂_E``; its objective and solve
+    time are the plan's. ``diagnostics`` holds the plan's radius, distance and return (in
+    ``world``, under its reward), ``ε̂_min``, and the estimation errors:
+    ``estimate_dynamics_l1`` (``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over the observed
+    pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and ``w*``), NaN
+    where the world holds the truth.
     """
     from advirl.attackers.base import make_result
 
     mu_seen = mean_feature_counts(mdp, seen)
     radius = (1 - margin) * epsilon
-    args = (empirical_policy(mdp, seen), rng or np.random.default_rng(0))
-    try:
-        planned = plan(world, mu_seen, radius, *args)
-    except InfeasibleBudgetError as err:  # few observations: their mean may be far from any policy's
-        radius = err.epsilon_min * (1 + RAISE) + RAISE
-        planned = plan(world, mu_seen, radius, *args)
+    start = time.perf_counter()
+    floor, nearest, status = attacker.closest(world, mu_seen)
+    planned = None
+    if floor < radius:
+        # An attacker whose own program is narrower (split) may still find it empty.
+        with contextlib.suppress(InfeasibleBudgetError):
+            planned = attacker._attack(
+                world, mu_seen, radius, expert_policy=empirical_policy(mdp, seen), rng=rng or np.random.default_rng(0)
+            )
+    if planned is None:
+        radius = floor
+        planned = make_result(
+            attacker.name, world, nearest, occupancy(world, nearest)[1], mu_seen, floor, attacker.norm,
+            f"closest ({status})", policy_return(world, nearest), 0.0,
+        )  # fmt: skip
+    planned = replace(planned, solve_time=time.perf_counter() - start)
     if planned.components:  # the Markov policy of the mixture, as the components run in mdp
         x = np.sum([share * occupancy(mdp, policy)[1] for share, policy in planned.components], axis=0)
         policy = policy_from_occupancy(x)
@@ -206,6 +214,7 @@ def planned_and_executed(
     knew_reward = np.array_equal(world.reward_weights, mdp.reward_weights)
     diagnostics = {
         "attack_radius_planned": radius,
+        "attack_epsilon_min_planned": floor,
         "attack_distance_planned": planned.distance,
         "attack_return_planned": float(np.dot(planned.occupancy.sum(axis=2).ravel(), _discounted(world))),
         "estimate_dynamics_l1": np.nan if knew_dynamics else dynamics_error(mdp, world, seen),
