@@ -38,6 +38,7 @@ nav:
       - Errors and resuming: guide/errors.md
       - Reproducing the thesis: guide/thesis.md
       - Defences: guide/defences.md
+      - Black-box adversary: guide/blackbox.md
       - Detection: guide/detection.md
       - Clusters: guide/clusters.md
       - Worlds at scale: guide/scale.md
@@ -47,6 +48,7 @@ nav:
   - Results:
       - Thesis claims: report/claims.md
       - Defences: defences/defences.md
+      - Black-box adversary: blackbox/blackbox.md
       - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
       - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
       - Worlds at scale: scale/claims.md

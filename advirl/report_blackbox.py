@@ -8,8 +8,9 @@ own. For each (world, metric, n_observed, δ > 0, ε, knowledge) the report give
 * the mean damage over seeds and its paired difference with the white box's (Student-t 95%);
 * the **share** of the white-box damage, ``mean(damage) / mean(damage_white)``, with a
   percentile bootstrap over seeds (:data:`BOOTSTRAP` resamples, seeded; the seeds are
-  resampled together for both, so the interval is paired). A cell whose white-box damage
-  is below :data:`~advirl.report.MIN_DROP` of the world's optimal − uniform span has no share;
+  resampled together for both, so the interval is paired; resamples whose white-box mean
+  damage is 0 have no ratio and are left out). A cell whose white-box damage is below
+  :data:`~advirl.report.MIN_DROP` of the world's optimal − uniform span has no share;
 * the budget: the share of points whose executed attack leaves the ε-ball
   (``attack_budget_violation`` above :data:`VIOLATION_TOL`·ε) and the mean violation.
 
@@ -53,8 +54,8 @@ def share(damage: pd.DataFrame, level: str, rng: np.random.Generator) -> tuple[f
     both = damage[[level, "white"]].dropna().to_numpy()
     picks = rng.integers(0, len(both), size=(BOOTSTRAP, len(both)))
     means = both[picks].mean(axis=1)
-    ratios = means[:, 0] / means[:, 1]
-    low, high = np.percentile(ratios, [2.5, 97.5])
+    defined = means[:, 1] != 0  # a resample of seeds the white box did not hurt has no share
+    low, high = np.percentile(means[defined, 0] / means[defined, 1], [2.5, 97.5])
     return float(both[:, 0].mean() / both[:, 1].mean()), float(low), float(high)
 
 

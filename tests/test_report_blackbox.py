@@ -83,3 +83,11 @@ def test_a_blackbox_sweep_reports_the_shares_of_its_own_runs(tmp_path):
     assert row.share == pytest.approx(np.mean(damage["reward"]) / np.mean(damage["white"]))
     assert "## cliffworld: `return_deployed`" in (report / "blackbox.md").read_text()
     assert (report / "fig_blackbox_cliffworld_return_deployed.png").stat().st_size > 0
+
+
+def test_resamples_the_white_box_did_not_hurt_are_left_out_of_the_interval():
+    # Four Rooms' deployed return is all or nothing: the white box hurts one seed of four.
+    cells = cell_table(_frame({"white": [0.0, 0.0, 0.0, 36.0], "dynamics": [0.0, 0.0, 36.0, 0.0]}))
+    row = _row(cells, "dynamics")
+    assert row.share == pytest.approx(1.0) and np.isfinite(row.share_low) and np.isfinite(row.share_high)
+    assert row.share_low == 0.0  # resamples that hold the hurt seed but not the dynamics one
