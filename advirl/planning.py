@@ -175,6 +175,13 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return D, D[:, :, None] * pi
 
 
+def causal_entropy(mdp: TabularMDP, policy: np.ndarray) -> float:
+    """The undiscounted causal entropy ``H = −Σ_t Σ_{s,a} x_t(s,a) log π_t(a|s)`` of a policy."""
+    _, x = occupancy(mdp, policy)
+    pi = np.asarray(policy, dtype=float)
+    return float(-np.sum(x * np.log(np.where(x > 0, pi, 1.0))))
+
+
 def expected_visits(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     """Expected visits ``Σ_t D_t(s)`` of each state, undiscounted (a count of steps), shape ``(S,)``."""
     return _state_occupancy(mdp, _internal(check_policy(mdp, policy)))[..., 0].sum(axis=0)

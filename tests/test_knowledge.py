@@ -107,6 +107,13 @@ def test_an_attack_planned_with_the_true_world_and_the_victims_data_is_the_white
     assert np.isnan(handed.diagnostics["estimate_dynamics_l1"]) and np.isnan(handed.diagnostics["estimate_reward_corr"])
 
 
+@pytest.mark.parametrize("attacker", [QCLPAttacker(), QCLPAttacker(entropy=0.5), SplitAttacker(entropy=0.5)])
+def test_an_attackers_objective_of_its_own_answer_is_its_programs_value(cliff, attacker):
+    mdp, expert_policy, _, mu = cliff
+    result = attacker.attack(mdp, mu, 2.0, expert_policy=expert_policy)
+    assert attacker.objective_of(mdp, result) == pytest.approx(result.objective, rel=1e-5, abs=1e-6)
+
+
 @pytest.mark.parametrize("level", ["dynamics", "reward", "black"])
 def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
     mdp, expert_policy, expert, mu = cliff
@@ -119,6 +126,7 @@ def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
     assert (np.isnan(d["estimate_dynamics_l1"])) == (level == "reward")
     assert (np.isnan(d["estimate_reward_corr"])) == (level == "dynamics")
     assert d["n_observed"] == 100
+    assert d["attack_objective_true"] == pytest.approx(result.true_return, rel=1e-12)  # τ = 0: the true return
 
 
 def test_where_no_policy_of_the_believed_world_is_that_close_it_plays_the_closest_one(cliff):

@@ -270,6 +270,11 @@ class OccupancyAttacker(Attacker):
     def _set_parameters(self, program: OccupancyProgram, rng: np.random.Generator) -> None:
         """Give the objective's parameters their values for one solve."""
 
+    def objective_of(self, mdp: TabularMDP, result: AttackResult) -> float:
+        """This attacker's objective for ``result``'s policy in ``mdp``: its program's value
+        had it been solved there (the true return, for an attacker that minimises it)."""
+        return policy_return(mdp, result.policy)
+
     def _cache_key(self) -> tuple:
         # The solver and its options are part of the key: cvxpy warm-starts Clarabel from
         # the solver it cached on the problem, keeping every setting not passed again.

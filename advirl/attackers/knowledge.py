@@ -175,7 +175,9 @@ def planned_and_executed(
     closest (status ``closest``, radius ``ε̂_min``). The result's distance, return and
     occupancy are the true world's, against the victim's ``μ̂_E``; its objective and solve
     time are the plan's. ``diagnostics`` holds the plan's radius, distance and return (in
-    ``world``, under its reward), ``ε̂_min``, and the estimation errors:
+    ``world``, under its reward), ``ε̂_min``, the attacker's objective for the executed
+    policy in ``mdp`` (``attack_objective_true``; ``attack_objective`` is the plan's), and
+    the estimation errors:
     ``estimate_dynamics_l1`` (``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over the observed
     pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and ``w*``), NaN
     where the world holds the truth.
@@ -223,7 +225,8 @@ def planned_and_executed(
         ),
         "n_observed": float(len(seen)),
     }
-    return replace(result, components=planned.components, diagnostics=diagnostics)
+    result = replace(result, components=planned.components)
+    return replace(result, diagnostics=diagnostics | {"attack_objective_true": attacker.objective_of(mdp, result)})
 
 
 def _discounted(world: TabularMDP) -> np.ndarray:

@@ -35,7 +35,7 @@ from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.attackers.support import AUTO_MIN_VARS, solve_on_support
 from advirl.errors import InfeasibleBudgetError
 from advirl.mdp import TabularMDP
-from advirl.planning import feature_expectation, occupancy, policy_return
+from advirl.planning import causal_entropy, feature_expectation, occupancy, policy_return
 
 if TYPE_CHECKING:
     import cvxpy as cp
@@ -92,6 +92,11 @@ class QCLPAttacker(OccupancyAttacker):
         self.entropy = float(entropy)
         self.use_dual = self.entropy > 0 and self.norm == 2.0 and method != "conic"
         self.method = method
+
+    def objective_of(self, mdp: TabularMDP, result: AttackResult) -> float:
+        """``return(π) − τ·H(π)`` in ``mdp``."""
+        entropy = causal_entropy(mdp, result.policy) if self.entropy > 0 else 0.0
+        return policy_return(mdp, result.policy) - self.entropy * entropy
 
     def _entropy_program(self, mdp: TabularMDP) -> tuple[np.ndarray, float, float]:
         # min return − τH = −max (−return + τH)
@@ -169,6 +174,14 @@ class SplitAttacker(QCLPAttacker):
             raise ValueError(f"attacker.harm_share: the harmful share lambda must lie in (0, 1], got {harm_share}")
         super().__init__(**kwargs)
         self.harm_share = float(harm_share)
+
+    def objective_of(self, mdp: TabularMDP, result: AttackResult) -> float:
+        """``λ·(the harmful part's QCLP objective) + (1 − λ)·return(the expert part)`` in ``mdp``."""
+        if not result.components:  # the closest policy an estimated world allowed (knowledge)
+            return super().objective_of(mdp, result)
+        (lam, harm), (_, expert) = result.components
+        harmful = super().objective_of(mdp, replace(result, policy=harm, components=()))
+        return lam * harmful + (1 - lam) * policy_return(mdp, expert)
 
     def _cache_key(self) -> tuple:  # the same program as the QCLP's, with other parameters
         return (QCLPAttacker.__name__, *super()._cache_key()[1:])
