@@ -120,8 +120,9 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
         if column.startswith("metrics."):
             df[column.removeprefix("metrics.")] = raw[column].astype(float)
     # The setting, not the metric of the same name (which a white box does not log).
-    observed = raw.get("params.attacker.n_observed", pd.Series(np.nan, index=raw.index))
-    df["n_observed"] = pd.to_numeric(observed, errors="coerce")
+    observed = pd.to_numeric(raw.get("params.attacker.n_observed", pd.Series(np.nan, index=raw.index)), errors="coerce")
+    demos = pd.to_numeric(raw.get("params.n_demos", pd.Series(np.nan, index=raw.index)), errors="coerce")
+    df["n_observed"] = observed.fillna(demos)  # null: the adversary observes n_demos
     return df.reset_index(drop=True)
 
 

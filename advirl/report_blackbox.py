@@ -8,9 +8,10 @@ own. For each (world, metric, n_observed, δ > 0, ε, knowledge) the report give
 * the mean damage over seeds and its paired difference with the white box's (Student-t 95%);
 * the **share** of the white-box damage, ``mean(damage) / mean(damage_white)``, with a
   percentile bootstrap over seeds (:data:`BOOTSTRAP` resamples, seeded; the seeds are
-  resampled together for both, so the interval is paired; resamples whose white-box mean
-  damage is 0 have no ratio and are left out). A cell whose white-box damage is below
-  :data:`~advirl.report.MIN_DROP` of the world's optimal − uniform span has no share;
+  resampled together for both, so the interval is paired; a resample whose white-box
+  mean damage is 0 gives ±∞, or nothing where both are 0). A cell whose white-box damage
+  over the paired seeds is below :data:`~advirl.report.MIN_DROP` of the world's
+  optimal − uniform span has no share;
 * the budget: the share of points whose executed attack leaves the ε-ball
   (``attack_budget_violation`` above :data:`VIOLATION_TOL`·ε) and the mean violation.
 
@@ -54,8 +55,9 @@ def share(damage: pd.DataFrame, level: str, rng: np.random.Generator) -> tuple[f
     both = damage[[level, "white"]].dropna().to_numpy()
     picks = rng.integers(0, len(both), size=(BOOTSTRAP, len(both)))
     means = both[picks].mean(axis=1)
-    defined = means[:, 1] != 0  # a resample of seeds the white box did not hurt has no share
-    low, high = np.percentile(means[defined, 0] / means[defined, 1], [2.5, 97.5])
+    with np.errstate(divide="ignore", invalid="ignore"):  # x/0 is ±∞ (the white box did not hurt)
+        ratios = means[:, 0] / means[:, 1]
+    low, high = np.quantile(ratios[~np.isnan(ratios)], [0.025, 0.975], method="inverted_cdf")
     return float(both[:, 0].mean() / both[:, 1].mean()), float(low), float(high)
 
 
@@ -68,12 +70,10 @@ def cell_table(df: pd.DataFrame) -> pd.DataFrame:
         for cell, part in damages(df, metric).groupby(CELL):
             env, n, delta, epsilon = cell
             points = df[(df.env == env) & (df.n_observed == n) & (df.delta == delta) & (df.epsilon == epsilon)]
-            white = interval(part["white"])
             for level in [lv for lv in LEVELS if lv in part]:
                 at = points[points.knowledge == level]
-                mean, low, high = (
-                    share(part, level, rng) if white[0] >= MIN_DROP * span[env] else (np.nan, np.nan, np.nan)
-                )
+                white = part.dropna(subset=[level, "white"])["white"].mean()  # over the seeds the share pairs
+                mean, low, high = share(part, level, rng) if white >= MIN_DROP * span[env] else (np.nan,) * 3
                 rows.append({
                     "env": env, "metric": metric, "n_observed": n, "delta": delta, "epsilon": epsilon,
                     "knowledge": level, "damage": part[level].mean(),
@@ -125,7 +125,8 @@ def _number(value: float, spec: str = ".3f") -> str:
 def _share(row: pd.Series) -> str:
     if np.isnan(row.share):
         return "—"
-    return f"{row.share:.2f} [{row.share_low:.2f}, {row.share_high:.2f}]"
+    low, high = (f"{v:.2f}".replace("inf", "∞") for v in (row.share_low, row.share_high))
+    return f"{row.share:.2f} [{low}, {high}]"
 
 
 def _cell(delta: float, epsilon: float) -> str:

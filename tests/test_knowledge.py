@@ -13,7 +13,7 @@ from advirl.errors import ConfigError
 from advirl.evaluation import Evaluator
 from advirl.experiment import demonstrations, run_point
 from advirl.learners import MaxEntIRL
-from advirl.planning import feature_expectation, soft_value_iteration, uniform_policy
+from advirl.planning import feature_expectation, occupancy, policy_return, soft_value_iteration, uniform_policy
 from tests.conftest import random_mdp
 
 
@@ -87,7 +87,7 @@ def test_the_empirical_policy_is_the_observed_frequencies_and_uniform_elsewhere(
 def test_white_ignores_the_other_settings_and_observes_nothing(cliff, monkeypatch, make):
     mdp, expert_policy, expert, mu = cliff
     kwargs = dict(expert_policy=expert_policy, expert=expert, rng=np.random.default_rng(1))
-    plain = make().attack(mdp, mu, 2.0, **kwargs)
+    plain = make()._attack(mdp, mu, 2.0, expert_policy=expert_policy, rng=np.random.default_rng(1))
     monkeypatch.setattr(Knowledge, "observe", lambda *a, **k: pytest.fail("a white box observed demonstrations"))
     settings = dict(n_observed=7, observed="fresh", prior=3.0, prior_support="all", margin=0.5)
     white = make(knowledge="white", **settings).attack(mdp, mu, 2.0, **kwargs | {"rng": np.random.default_rng(1)})
@@ -122,7 +122,11 @@ def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
     d = result.diagnostics
     assert d["attack_radius_planned"] == pytest.approx(1.6) and d["attack_distance_planned"] <= 1.6 * (1 + 1e-6)
     assert result.distance == pytest.approx(np.linalg.norm(feature_expectation(mdp, result.policy) - mu), rel=1e-12)
-    np.testing.assert_allclose(result.occupancy.sum(axis=(1, 2)), 1.0)  # a distribution of the true world per t
+    np.testing.assert_array_equal(result.occupancy, occupancy(mdp, result.policy)[1])
+    assert result.true_return == policy_return(mdp, result.policy)
+    world = attacker.knowledge.believed_world(mdp, expert[:100])
+    assert d["attack_return_planned"] == pytest.approx(policy_return(world, result.policy), rel=1e-6)  # the plan's x
+    assert d["attack_return_planned"] != pytest.approx(result.true_return, rel=1e-3)  # the worlds differ
     assert (np.isnan(d["estimate_dynamics_l1"])) == (level == "reward")
     assert (np.isnan(d["estimate_reward_corr"])) == (level == "dynamics")
     assert d["n_observed"] == 100
@@ -166,6 +170,16 @@ def test_the_observed_demonstrations_are_the_victims_or_a_fresh_sample(cliff):
     assert len(Knowledge("dynamics").observe(mdp, expert, expert_policy, rng)) == len(expert)
 
 
+def test_an_unknown_or_fractional_setting_names_itself():
+    with pytest.raises(ConfigError, match=r"attacker: .*unexpected keyword argument 'n_seen'.*n_observed"):
+        QCLPAttacker(knowledge="black", n_seen=3)
+    assert Knowledge("black", n_observed=10.0).n_observed == 10
+    with pytest.raises(ConfigError, match=r"n_observed=2\.5"):
+        Knowledge("black", n_observed=2.5)
+    with pytest.raises(ConfigError, match="n_observed=True"):
+        Knowledge("black", n_observed=True)
+
+
 @pytest.mark.parametrize(
     "settings, message",
     [
@@ -201,5 +215,6 @@ def test_a_point_logs_the_violation_and_the_estimates_and_the_cache_tells_the_se
     point = run_point(mdp, QCLPAttacker(knowledge="black", n_observed=10), MaxEntIRL(), Evaluator(),
                       delta=0.2, epsilon=1.0, n_demos=100, seed=0)  # fmt: skip
     m = point.metrics
-    assert m["attack_budget_violation"] == max(0.0, m["attack_distance"] - 1.0)
+    true_distance = np.linalg.norm(feature_expectation(mdp, point.demos.attack.policy) - point.demos.mu_expert)
+    assert m["attack_budget_violation"] == pytest.approx(max(0.0, true_distance - 1.0), abs=1e-12)
     assert m["estimate_dynamics_l1"] > 0 and -1 <= m["estimate_reward_corr"] <= 1 and m["n_observed"] == 10

@@ -40,6 +40,15 @@ def test_the_share_is_the_ratio_of_mean_damages_with_a_paired_interval():
     assert _row(cells, "white").share == pytest.approx(1.0)
 
 
+def test_a_sweep_of_knowledge_alone_reads_n_observed_as_n_demos(tmp_path):
+    from advirl.report import load_runs
+    from tests.test_report import _point, _store_with
+
+    uri = _store_with(tmp_path, [_point(0, **{"attacker.knowledge": k, "attacker.n_observed": "None"}) for k in
+                                 ("white", "black")])  # fmt: skip
+    assert list(load_runs(["e"], uri).n_observed) == [1000.0, 1000.0]
+
+
 def test_no_share_where_the_white_box_does_no_real_harm():
     tiny = [0.5, 0.5, 0.5, 0.5]  # below 1% of the span of 100
     cells = cell_table(_frame({"white": tiny, "dynamics": [0.1, 0.2, 0.3, 0.4]}))
@@ -85,9 +94,10 @@ def test_a_blackbox_sweep_reports_the_shares_of_its_own_runs(tmp_path):
     assert (report / "fig_blackbox_cliffworld_return_deployed.png").stat().st_size > 0
 
 
-def test_resamples_the_white_box_did_not_hurt_are_left_out_of_the_interval():
-    # Four Rooms' deployed return is all or nothing: the white box hurts one seed of four.
+def test_resamples_the_white_box_did_not_hurt_count_as_infinite_shares():
+    # Four Rooms' deployed return takes few values: the white box hurts one seed of four.
     cells = cell_table(_frame({"white": [0.0, 0.0, 0.0, 36.0], "dynamics": [0.0, 0.0, 36.0, 0.0]}))
     row = _row(cells, "dynamics")
-    assert row.share == pytest.approx(1.0) and np.isfinite(row.share_low) and np.isfinite(row.share_high)
-    assert row.share_low == 0.0  # resamples that hold the hurt seed but not the dynamics one
+    # A resample without seed 3 but with seed 2 has white damage 0 and dynamics damage > 0:
+    # its share is +∞ (P = (3/4)^4 − (2/4)^4 ≈ 0.25 > 2.5%), not a resample to drop.
+    assert row.share == pytest.approx(1.0) and row.share_low == 0.0 and row.share_high == np.inf

@@ -19,7 +19,7 @@ from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCert
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.attackers.kkt import check_options, clarabel_options
 from advirl.data import Trajectories, sample_trajectories
-from advirl.errors import InfeasibleBudgetError, SolverError
+from advirl.errors import ConfigError, InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
 from advirl.memo import BoundedCache
 from advirl.planning import feature_expectation, occupancy, policy_return
@@ -76,6 +76,8 @@ class AttackResult:
         return Trajectories.concatenate(*parts)
 
 
+#: What :class:`~advirl.attackers.knowledge.Knowledge` takes besides the level.
+KNOWLEDGE_SETTINGS = ("n_observed", "observed", "prior", "prior_support", "margin")
 #: How an entropy-regularised program is solved: by its dual (p = 2), a conic program, or the dual where it applies.
 METHODS = ("auto", "dual", "conic")
 
@@ -259,7 +261,10 @@ class OccupancyAttacker(Attacker):
         check_solver(self.solver)
         self.solver_options = dict(solver_options or {})
         check_options(self.solver, self.solver_options)
-        self.knowledge = Knowledge(knowledge, **settings)
+        try:
+            self.knowledge = Knowledge(knowledge, **settings)
+        except TypeError as err:  # an unknown setting
+            raise ConfigError(f"attacker: {err}; the knowledge settings are {KNOWLEDGE_SETTINGS}") from None
 
     @abstractmethod
     def _objective(

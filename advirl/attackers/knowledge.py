@@ -33,7 +33,6 @@ policy may leave the ball: ``attack_budget_violation = max(0, ‖μ_P(π) − μ
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -43,9 +42,9 @@ import scipy.sparse as sp
 
 from advirl.attackers.flow import policy_from_occupancy
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
-from advirl.errors import ConfigError, InfeasibleBudgetError
+from advirl.errors import ConfigError, InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy, policy_return
+from advirl.planning import occupancy
 
 if TYPE_CHECKING:
     from advirl.attackers.base import AttackResult, OccupancyAttacker
@@ -53,6 +52,8 @@ if TYPE_CHECKING:
 LEVELS = ("white", "dynamics", "reward", "black")
 OBSERVED = ("same", "fresh")
 SUPPORTS = ("local", "all")
+#: A ball within this share of its radius of ``ε̂_min`` may fail to solve: the closest policy is played.
+NEAR = 1e-3
 #: Dense rows beyond this many entries (``S²A``) are refused: use the local support.
 MAX_DENSE = 5 * 10**7
 
@@ -78,6 +79,12 @@ class Knowledge:
     margin: float = 0.0
 
     def __post_init__(self) -> None:
+        if (
+            self.n_observed is not None
+            and not isinstance(self.n_observed, bool)
+            and float(self.n_observed).is_integer()
+        ):
+            object.__setattr__(self, "n_observed", int(self.n_observed))
         checks = [
             (self.level in LEVELS, f"attacker.knowledge={self.level!r}: must be one of {', '.join(LEVELS)}"),
             (self.observed in OBSERVED, f"attacker.observed={self.observed!r}: must be same or fresh"),
@@ -86,7 +93,7 @@ class Knowledge:
                 f"attacker.prior_support={self.prior_support!r}: must be local or all",
             ),
             (
-                self.n_observed is None or (float(self.n_observed).is_integer() and self.n_observed >= 1),
+                self.n_observed is None or (type(self.n_observed) is int and self.n_observed >= 1),
                 f"attacker.n_observed={self.n_observed}: must be an integer >= 1, or null for n_demos",
             ),
             (
@@ -190,17 +197,22 @@ def planned_and_executed(
     floor, nearest, status = attacker.closest(world, mu_seen)
     planned = None
     if floor < radius:
-        # An attacker whose own program is narrower (split) may still find it empty.
-        with contextlib.suppress(InfeasibleBudgetError):
+        try:
             planned = attacker._attack(
                 world, mu_seen, radius, expert_policy=empirical_policy(mdp, seen), rng=rng or np.random.default_rng(0)
             )
+        except InfeasibleBudgetError:  # an attacker whose own program is narrower (split) may find it empty
+            pass
+        except SolverError:  # a ball barely wider than ε̂_min may defeat the solver; a wider one must not
+            if radius - floor > NEAR * radius:
+                raise
     if planned is None:
         radius = floor
         planned = make_result(
             attacker.name, world, nearest, occupancy(world, nearest)[1], mu_seen, floor, attacker.norm,
-            f"closest ({status})", policy_return(world, nearest), 0.0,
+            f"closest ({status})", 0.0, 0.0,
         )  # fmt: skip
+        planned = replace(planned, objective=attacker.objective_of(world, planned))
     planned = replace(planned, solve_time=time.perf_counter() - start)
     if planned.components:  # the Markov policy of the mixture, as the components run in mdp
         x = np.sum([share * occupancy(mdp, policy)[1] for share, policy in planned.components], axis=0)
@@ -252,7 +264,8 @@ def prior_support(mdp: TabularMDP, support: str) -> sp.csr_matrix:
                 f"attacker.prior_support=all: dense rows of {S} states and {A} actions hold "
                 f"{S * S * A:.3g} entries (at most {MAX_DENSE:.3g}); use attacker.prior_support=local"
             )
-        return sp.csr_matrix(np.ones((S * A, S)))
+        columns = np.tile(np.arange(S), S * A)
+        return sp.csr_matrix((np.ones(columns.size), columns, np.arange(0, columns.size + 1, S)), shape=(S * A, S))
     if mdp.grid is None:
         raise ConfigError(f"attacker.prior_support=local needs a grid world; {mdp.name} has none: use all")
     rows, cols = mdp.grid.shape

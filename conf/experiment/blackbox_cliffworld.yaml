@@ -4,6 +4,9 @@
 defaults:
   - override /env: cliffworld
 
+attacker:
+  prior_support: all  # diagonal moves and a two-row wind: most successors lie outside the four neighbours
+
 tracking:
   experiment: blackbox_cliffworld
 
