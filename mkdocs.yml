@@ -48,7 +48,8 @@ nav:
   - Results:
       - Thesis claims: report/claims.md
       - Defences: defences/defences.md
-      - Black-box adversary: blackbox/blackbox.md
+      - Black-box adversary, CliffWorld: blackbox/cliffworld/blackbox.md
+      - Black-box adversary, Four Rooms: blackbox/fourrooms/blackbox.md
       - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
       - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
       - Worlds at scale: scale/claims.md
