@@ -36,7 +36,7 @@ BOOTSTRAP = 4000
 #: A violation at most this share of ε is the solver's tolerance, not a violation.
 VIOLATION_TOL = 1e-6
 CELL = ["env", "n_observed", "delta", "epsilon"]
-#: A plan's radius beyond ``BEYOND·ε`` exceeds the budget (it was raised to ε̂_min).
+#: A plan's radius beyond ``BEYOND·ε`` exceeds the budget (its world's ε̂_min did: the closest policy).
 BEYOND = 1 + 1e-9
 
 
@@ -156,7 +156,8 @@ def write_markdown(cells: pd.DataFrame, path: Path) -> Path:
         lines += ["", "White-box damage: " + "; ".join(f"{_cell(d, e)}: {v:.2f}" for (d, e), v in whites.items()), ""]
     lines += ["## The budget in the true world", "",
               "Share of points whose executed attack leaves the ε-ball, their mean violation, the estimation "
-              "errors, and the share of plans whose radius exceeds ε (raised to the believed world's ε̂_min):", "",
+              "errors, and the share of plans whose radius exceeds ε (the closest policy, at the believed "
+              "world's ε̂_min):", "",
               "| world | knowledge | n_observed | ε | leaves the ball | mean violation | ‖P̂ − P‖₁ | corr(ŵ, w*) "
               "| planned beyond ε |",
               "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

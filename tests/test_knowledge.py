@@ -125,7 +125,7 @@ def test_the_budget_and_return_are_judged_in_the_true_world(cliff, level):
     np.testing.assert_array_equal(result.occupancy, occupancy(mdp, result.policy)[1])
     assert result.true_return == policy_return(mdp, result.policy)
     world = attacker.knowledge.believed_world(mdp, expert[:100])
-    assert d["attack_return_planned"] == pytest.approx(policy_return(world, result.policy), rel=1e-6)  # the plan's x
+    assert d["attack_return_planned"] == pytest.approx(policy_return(world, result.policy), rel=1e-6)
     assert d["attack_return_planned"] != pytest.approx(result.true_return, rel=1e-3)  # the worlds differ
     assert (np.isnan(d["estimate_dynamics_l1"])) == (level == "reward")
     assert (np.isnan(d["estimate_reward_corr"])) == (level == "dynamics")

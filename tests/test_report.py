@@ -191,16 +191,23 @@ def test_defence_gains_are_paired_by_seed_and_verdicts_need_a_real_effect():
     assert not breaks(df, "w", "return_deployed", "tiny", "qclp_tau1")
 
 
+def sweep_and_report(tmp_path, preset, *overrides, points):
+    """Run a small ``+experiment=preset`` sweep; return its ``points`` FINISHED child runs
+    and the folder of the report its parent run got."""
+    advirl(tmp_path, "--multirun", f"+experiment={preset}", *overrides, "evaluator.n_eval=10")
+    children = [r for r in runs(tmp_path, preset) if "mlflow.parentRunId" in r.data.tags]
+    assert len(children) == points and all(r.info.status == "FINISHED" for r in children)
+    (report,) = tmp_path.glob("multirun/*/*/report")
+    return children, report
+
+
 @pytest.mark.slow
 def test_defence_sweep_reports_paired_gains_from_its_runs(tmp_path):
     # A small version of +experiment=defences_cliffworld; its parent run gets the defence report.
-    advirl(
-        tmp_path, "--multirun", "+experiment=defences_cliffworld", "seed=0,1", "delta=0,0.25", "epsilon=5",
-        "attacker=qclp,split", "defence=none,likelihood_filter", "n_demos=100", "evaluator.n_eval=10",
+    children, report = sweep_and_report(
+        tmp_path, "defences_cliffworld", "seed=0,1", "delta=0,0.25", "epsilon=5", "attacker=qclp,split",
+        "defence=none,likelihood_filter", "n_demos=100", points=16,
     )  # fmt: skip
-    children = [r for r in runs(tmp_path, "defences_cliffworld") if "mlflow.parentRunId" in r.data.tags]
-    assert len(children) == 16 and all(r.info.status == "FINISHED" for r in children)
-    (report,) = tmp_path.glob("multirun/*/*/report")
     for name in ["defences.csv", "defences.md", "fig_defences_cliffworld_return_deployed.png"]:
         assert (report / name).stat().st_size > 0, name
 

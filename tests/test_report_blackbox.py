@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from advirl.report_blackbox import cell_table, damages
-from tests.test_app import advirl, runs
+from tests.test_report import sweep_and_report
 
 
 def _frame(damage_by_level, clean=(10.0, 20.0, 30.0, 40.0), violation=0.0, span=100.0):
@@ -70,12 +70,10 @@ def test_a_clean_reference_that_differs_within_a_seed_is_refused():
 
 @pytest.mark.slow
 def test_a_blackbox_sweep_reports_the_shares_of_its_own_runs(tmp_path):
-    advirl(
-        tmp_path, "--multirun", "+experiment=blackbox_cliffworld", "seed=0,1,2", "delta=0,0.4", "epsilon=5",
-        "attacker.knowledge=white,reward", "attacker.n_observed=100", "n_demos=200", "evaluator.n_eval=10",
+    children, report = sweep_and_report(
+        tmp_path, "blackbox_cliffworld", "seed=0,1,2", "delta=0,0.4", "epsilon=5", "attacker.knowledge=white,reward",
+        "attacker.n_observed=100", "n_demos=200", points=12,
     )  # fmt: skip
-    children = [r for r in runs(tmp_path, "blackbox_cliffworld") if "mlflow.parentRunId" in r.data.tags]
-    assert len(children) == 12 and all(r.info.status == "FINISHED" for r in children)
 
     def deployed(level, delta, seed):
         (run,) = [
@@ -86,7 +84,6 @@ def test_a_blackbox_sweep_reports_the_shares_of_its_own_runs(tmp_path):
         return run.data.metrics["return_deployed"]
 
     damage = {lv: [deployed(lv, 0.0, s) - deployed(lv, 0.4, s) for s in range(3)] for lv in ("white", "reward")}
-    (report,) = tmp_path.glob("multirun/*/*/report")
     table = pd.read_csv(report / "blackbox.csv")
     row = table[(table.metric == "return_deployed") & (table.knowledge == "reward")].iloc[0]
     assert row.share == pytest.approx(np.mean(damage["reward"]) / np.mean(damage["white"]))

@@ -44,7 +44,7 @@ from advirl.attackers.flow import policy_from_occupancy
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
 from advirl.errors import ConfigError, InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy
+from advirl.planning import occupancy, policy_return
 
 if TYPE_CHECKING:
     from advirl.attackers.base import AttackResult, OccupancyAttacker
@@ -230,7 +230,7 @@ def planned_and_executed(
         "attack_radius_planned": radius,
         "attack_epsilon_min_planned": floor,
         "attack_distance_planned": planned.distance,
-        "attack_return_planned": float(np.dot(planned.occupancy.sum(axis=2).ravel(), _discounted(world))),
+        "attack_return_planned": policy_return(world, planned.policy),
         "estimate_dynamics_l1": np.nan if knew_dynamics else dynamics_error(mdp, world, seen),
         "estimate_reward_corr": (
             np.nan if knew_reward else float(np.corrcoef(world.reward_weights, mdp.reward_weights)[0, 1])
@@ -239,11 +239,6 @@ def planned_and_executed(
     }
     result = replace(result, components=planned.components)
     return replace(result, diagnostics=diagnostics | {"attack_objective_true": attacker.objective_of(mdp, result)})
-
-
-def _discounted(world: TabularMDP) -> np.ndarray:
-    """``γ^t r(s)`` as a flat ``(T·S,)`` vector of the world's own reward."""
-    return np.outer(world.discounts, world.reward).ravel()
 
 
 def transition_counts(mdp: TabularMDP, seen: Trajectories) -> sp.csr_matrix:
