@@ -62,7 +62,7 @@ if TYPE_CHECKING:
     from advirl.defences import Defence
     from advirl.evaluation import Evaluator
     from advirl.experiment import Demonstrations, PointResult
-    from advirl.learners import MaxEntIRL
+    from advirl.learners import Learner
     from advirl.mdp import TabularMDP
 
 log = logging.getLogger(__name__)
@@ -264,7 +264,7 @@ class Stages:
     """The instantiated members of the stage groups."""
 
     mdp: TabularMDP
-    learner: MaxEntIRL
+    learner: Learner
     evaluator: Evaluator
     defence: Defence
     attacker: Attacker

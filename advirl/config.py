@@ -155,6 +155,33 @@ class MaxEntConf:
 
 
 @dataclass
+class RobustMaxEntConf(MaxEntConf):
+    _target_: str = "advirl.learners.RobustMaxEntIRL"
+    radius: float = 1.0
+    norm: str = "2"
+
+
+@dataclass
+class BayesianConf:
+    _target_: str = "advirl.learners.BayesianIRL"
+    beta: float = 1.0
+    prior: str = "gaussian"
+    prior_scale: float = 1.0
+    chains: int = 2
+    samples: int = 2000
+    warmup: int = 2000
+    thin: int = 1
+    seed: int = 0
+
+
+@dataclass
+class ProjectionConf:
+    _target_: str = "advirl.learners.ProjectionIRL"
+    tol: float = 0.1
+    max_iter: int = 500
+
+
+@dataclass
 class EvaluatorConf:
     _target_: str = "advirl.evaluation.Evaluator"
     deploy: str = "greedy"
@@ -228,7 +255,12 @@ SCHEMAS: dict[str, dict[str, type]] = {
         "likelihood_filter": LikelihoodFilterConf,
         "partition": PartitionConf,
     },
-    "learner": {"maxent": MaxEntConf},
+    "learner": {
+        "maxent": MaxEntConf,
+        "robust_maxent": RobustMaxEntConf,
+        "bayesian": BayesianConf,
+        "projection": ProjectionConf,
+    },
     "evaluator": {"default": EvaluatorConf},
     "detect": {"default": DetectConf},
 }

@@ -33,5 +33,9 @@ class LearnerDivergedError(AdvirlError, RuntimeError):
     """The IRL learner produced non-finite or exploding weights."""
 
 
+class LearnerInputError(AdvirlError, ValueError):
+    """A learner was handed what it cannot learn from, or a defence or metric that does not apply to it."""
+
+
 class RunNotWrittenError(AdvirlError, RuntimeError):
     """A point's run could not be written to the tracking store."""

@@ -31,7 +31,7 @@ from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajector
 from advirl.defences import Defence, Defended, NoDefence, defence_metrics
 from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, normalised_score
-from advirl.learners import LearnerResult, MaxEntIRL, PrefittedIRL
+from advirl.learners import Learner, LearnerResult, PrefittedLearner
 from advirl.mdp import TabularMDP
 from advirl.planning import expected_visits, policy_return, soft_value_iteration
 
@@ -125,7 +125,7 @@ CleanReturn = Callable[[Defence], float]
 def run_point(
     mdp: TabularMDP,
     attacker: Attacker,
-    learner: MaxEntIRL,
+    learner: Learner,
     evaluator: Evaluator,
     *,
     delta: float,
@@ -156,7 +156,7 @@ def run_point(
 
 
 def clean_return(
-    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
+    mdp: TabularMDP, learner: Learner, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
 ) -> float:
     """``return_deployed`` at δ = 0 (the expert's data only) with ``defence``: the reference
     of ``defence_clean_cost = clean_return(defence) − clean_return(none)``."""
@@ -165,7 +165,7 @@ def clean_return(
 
 
 def _clean_return(
-    mdp: TabularMDP, learner: MaxEntIRL, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
+    mdp: TabularMDP, learner: Learner, evaluator: Evaluator, expert: Trajectories, seed: int, defence: Defence
 ) -> float:
     rngs = streams(seed)
     defended = defence.defend(mdp, expert, learner, rngs["defence"])
@@ -175,18 +175,21 @@ def _clean_return(
 def _deployed(
     mdp: TabularMDP, evaluator: Evaluator, defended: Defended, rng: np.random.Generator
 ) -> tuple[np.ndarray, dict[str, float]]:
-    if defended.deployed_policy is None:
+    own = defended.deployed_policy if defended.deployed_policy is not None else defended.learned.deployed
+    if own is None:
         return evaluator.evaluate(mdp, defended.learned.reward, rng)
-    return defended.deployed_policy, evaluator.score(mdp, defended.deployed_policy, rng)
+    return own, evaluator.score(mdp, own, rng)
 
 
 def prefitted(
-    mdp: TabularMDP, learner: MaxEntIRL, defence: Defence, points: Sequence[tuple[Demonstrations, float, int]]
-) -> MaxEntIRL:
+    mdp: TabularMDP, learner: Learner, defence: Defence, points: Sequence[tuple[Demonstrations, float, int]]
+) -> Learner:
     """``learner`` with the fits that the points ``(δ-free part, δ, seed)`` (all else
-    equal) will ask for done ahead in one batch, when ``defence`` finds its input without
-    fitting; else, or if any of those fits fails (that point then fails on its own),
-    ``learner`` itself."""
+    equal) will ask for done ahead in one batch, when the learner batches its fits and
+    ``defence`` finds its input without fitting; else, or if any of those fits fails (that
+    point then fails on its own), ``learner`` itself."""
+    if not learner.batches:
+        return learner
     inputs = [
         defence.learner_input(mdp, _mixture(demos, delta, seed)[0], streams(seed)["defence"])
         for demos, delta, seed in points
@@ -195,7 +198,7 @@ def prefitted(
         return learner
     try:
         with single_threaded_blas():
-            return PrefittedIRL(learner, mdp, np.stack([found[0] for found in inputs if found is not None]))
+            return PrefittedLearner(learner, mdp, np.stack([found[0] for found in inputs if found is not None]))
     except LearnerDivergedError:
         return learner
 
@@ -206,7 +209,7 @@ def _mixture(demos: Demonstrations, delta: float, seed: int) -> tuple[Trajectori
 
 def _learn_and_evaluate(
     mdp: TabularMDP,
-    learner: MaxEntIRL,
+    learner: Learner,
     evaluator: Evaluator,
     defence: Defence,
     demos: Demonstrations,
@@ -250,6 +253,8 @@ def _learn_and_evaluate(
         "learner_converged": float(learned.converged),
         "learner_seconds": learned.seconds,
     }
+    metrics |= {f"learner_{key}": value for key, value in learned.metrics.items()}
+    metrics |= {f"return_{name}": policy_return(mdp, policy) for name, policy in learned.also.items()}
     metrics |= demos.attack.diagnostics  # an adversary planning from estimates: its plan and its errors
     metrics |= defence_metrics(mdp, defended, is_adv)
     return PointResult(mdp, metrics, demos, mixed, is_adv, defended, deployed)

@@ -89,6 +89,16 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
     return _single(_backward_induction(mdp, _one(_reward(mdp, reward)), greedy, mdp.discount))
 
 
+def optimal_q_values(mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
+    """``Q*_t(s, a)`` of a batch of state rewards ``(S, K)``, shape ``(T, A, S, K)``
+    (action-major, as :func:`_backward_induction` keeps policies)."""
+
+    def keep_q(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the "policy" slot stores Q itself
+        return q.max(axis=0), q
+
+    return _backward_induction(mdp, np.asarray(rewards, dtype=float)[None], keep_q, mdp.discount).policy
+
+
 def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
     """Soft (maximum causal entropy) planning at temperature ``α > 0``.
 

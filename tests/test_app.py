@@ -36,6 +36,21 @@ def user_map(tmp_path_factory):
     return path
 
 
+#: Per learner member: the learner's name, one setting and the value it takes.
+LEARNER_SETTINGS = {
+    "maxent": ("maxent", "tol", 0.002),
+    "robust_maxent": ("robust_maxent", "radius", 0.5),
+    "robust_maxent_r0.5": ("robust_maxent", "norm", "inf"),
+    "robust_maxent_r2": ("robust_maxent", "tol", 0.002),
+    "bayesian": ("bayesian", "samples", 33),
+    "projection": ("projection", "tol", 0.02),
+}
+
+
+def test_every_learner_member_has_a_setting():
+    assert sorted(LEARNER_SETTINGS) == members("learner")
+
+
 @pytest.mark.parametrize(
     "env, attacker, learner, evaluator",
     list(itertools.product(members("env"), members("attacker"), members("learner"), members("evaluator"))),
@@ -49,7 +64,7 @@ def test_every_config_combination_composes_into_stages_with_its_values(env, atta
             f"learner={learner}",
             f"evaluator={evaluator}",
             "env.horizon=7",
-            "learner.tol=0.002",
+            "learner.{1}={2}".format(*LEARNER_SETTINGS[learner]),
             "evaluator.n_eval=33",
             *extra,
         ]
@@ -60,7 +75,8 @@ def test_every_config_combination_composes_into_stages_with_its_values(env, atta
     assert stages.attacker.name == attacker.split("_tau")[0]
     assert stages.attacker.norm == float(cfg.attacker.norm)
     assert getattr(stages.attacker, "entropy", 0.0) == float(cfg.attacker.get("entropy", 0.0))
-    assert stages.learner.tol == 0.002 and stages.learner.optimizer == cfg.learner.optimizer
+    name, key, value = LEARNER_SETTINGS[learner]
+    assert stages.learner.name == name and getattr(stages.learner, key) == (float(value) if key == "norm" else value)
     assert stages.evaluator.n_eval == 33 and stages.evaluator.deploy == cfg.evaluator.deploy
 
 

@@ -8,7 +8,7 @@ from advirl.envs import cliffworld, fourrooms
 from advirl.errors import LearnerDivergedError
 from advirl.evaluation import Evaluator, deploy
 from advirl.experiment import _mixture, demonstrations, prefitted, run_point, single_threaded_blas, streams
-from advirl.learners import MaxEntIRL, PrefittedIRL
+from advirl.learners import MaxEntIRL, PrefittedLearner
 from advirl.mdp import TabularMDP
 from advirl.planning import (
     feature_expectation,
@@ -233,7 +233,7 @@ def test_a_prefitted_learner_answers_its_batch_and_computes_the_rest():
     demos, mu_hats = _mixture_inputs(mdp, [0, 0.25])
     learner = MaxEntIRL()
     ahead = prefitted(mdp, learner, NoDefence(), [(demos, 0, 0), (demos, 0.25, 0)])
-    assert isinstance(ahead, PrefittedIRL)
+    assert isinstance(ahead, PrefittedLearner)
     first = ahead.fit(mdp, mu_hats[1])
     assert first is ahead.fit(mdp, mu_hats[1])  # from memory
     with single_threaded_blas():  # as prefitted fits, and every point runs: BLAS sums vary with threads

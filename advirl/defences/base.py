@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from advirl.data import Trajectories, feature_counts, mean_feature_counts
-from advirl.learners import LearnerResult, MaxEntIRL
+from advirl.learners import Learner, LearnerResult
 from advirl.mdp import TabularMDP
 from advirl.planning import policy_return
 
@@ -52,6 +52,9 @@ class Defence:
     """Maps mixed demonstrations to the learner's input and its fit (module docstring)."""
 
     name: str = "defence"
+    #: Whether the estimate is the mean of the trajectories it keeps (of all, without a
+    #: filter), so that a learner reading the trajectories themselves can be given them.
+    keeps_trajectories: bool = True
 
     def __repr__(self) -> str:
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
@@ -63,22 +66,32 @@ class Defence:
         """The estimate the learner is fitted to, and the kept mask of a filter, when the
         defence finds them from the data alone; ``None`` when it needs fits on the way.
         A sweep then fits the inputs of a block of points in one batch
-        (:meth:`~advirl.learners.MaxEntIRL.fit_many`)."""
+        (:meth:`~advirl.learners.Learner.fit_many`)."""
         return None
 
-    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: MaxEntIRL, rng: np.random.Generator) -> Defended:
+    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: Learner, rng: np.random.Generator) -> Defended:
         """Learn from ``demos`` through the defence; ``rng`` is the defence's own stream.
         By default: fit the learner to :meth:`learner_input`."""
         found = self.learner_input(mdp, demos, rng)
         if found is None:
             raise NotImplementedError(f"{type(self).__name__}: define learner_input or defend")
-        return fitted(mdp, found[0], learner, found[1])
+        return fitted(mdp, found[0], learner, found[1], demos if self.keeps_trajectories else None)
 
 
-def fitted(mdp: TabularMDP, estimate: np.ndarray, learner: MaxEntIRL, kept: np.ndarray | None = None) -> Defended:
-    """Fit ``learner`` to ``estimate``; the common ending of every estimate-based defence."""
-    learned = learner.fit(mdp, estimate)
-    return Defended(estimate, learned, policy_return(mdp, learned.policy), kept=kept)
+def fitted(
+    mdp: TabularMDP, estimate: np.ndarray, learner: Learner, kept: np.ndarray | None = None,
+    demos: Trajectories | None = None,
+) -> Defended:  # fmt: skip
+    """Fit ``learner`` to ``estimate``, the mean of ``demos[kept]`` when ``demos`` is given;
+    the common ending of every estimate-based defence."""
+    used = None if demos is None else demos if kept is None else demos[kept]
+    learned = learner.fit(mdp, estimate, used)
+    return Defended(estimate, learned, relearned_return(mdp, learned), kept=kept)
+
+
+def relearned_return(mdp: TabularMDP, learned: LearnerResult) -> float:
+    """The true return of the relearned policy; NaN for a learner that has none."""
+    return float("nan") if learned.policy is None else policy_return(mdp, learned.policy)
 
 
 class NoDefence(Defence):
@@ -102,6 +115,8 @@ class EstimatorDefence(Defence, ABC):
     estimates already in the hull (the geometric median and median of means are convex
     combinations of the counts) and changes nothing else.
     """
+
+    keeps_trajectories = False
 
     @abstractmethod
     def estimate(self, counts: np.ndarray, rng: np.random.Generator) -> np.ndarray:

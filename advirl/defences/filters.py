@@ -26,7 +26,7 @@ import numpy as np
 from advirl.data import Trajectories, feature_counts, log_likelihoods
 from advirl.defences.base import Defence, fitted
 from advirl.defences.robust_mean import check_count, check_fraction
-from advirl.learners import MaxEntIRL
+from advirl.learners import Learner
 from advirl.mdp import TabularMDP
 
 #: Consistency factors: σ = 1.4826·MAD and σ = 1.2533·(mean absolute deviation) for Gaussian data.
@@ -109,10 +109,12 @@ class LikelihoodFilter(Defence):
         self.fraction = check_fraction("fraction", fraction, 1.0)
         self.rounds = check_count("rounds", rounds)
 
-    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: MaxEntIRL, rng: np.random.Generator):
+    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: Learner, rng: np.random.Generator):
         counts = feature_counts(mdp, demos)
-        result = fitted(mdp, counts.mean(axis=0), learner)
+        result = fitted(mdp, counts.mean(axis=0), learner, demos=demos)
         for _ in range(self.rounds):
+            if result.learned.policy is None:
+                learner.refuse("has no relearned policy, so defence=likelihood_filter cannot score trajectories")
             kept = least_extreme(log_likelihoods(demos, result.learned.policy), self.fraction)
-            result = fitted(mdp, counts[kept].mean(axis=0), learner, kept)
+            result = fitted(mdp, counts[kept].mean(axis=0), learner, kept, demos)
         return result

@@ -33,11 +33,11 @@ import hashlib
 import numpy as np
 
 from advirl.data import Trajectories, feature_counts
-from advirl.defences.base import Defence, Defended
+from advirl.defences.base import Defence, Defended, relearned_return
 from advirl.defences.robust_mean import check_count
-from advirl.learners import LearnerResult, MaxEntIRL
+from advirl.learners import Learner, LearnerResult, MaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import policy_return, soft_model, value_iteration
+from advirl.planning import soft_model, value_iteration
 
 
 def hash_groups(demos: Trajectories, groups: int, key: bytes) -> np.ndarray:
@@ -68,7 +68,12 @@ class Partition(Defence):
     def __init__(self, groups: int = 25):
         self.groups = check_count("groups", groups)
 
-    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: MaxEntIRL, rng: np.random.Generator) -> Defended:
+    def defend(self, mdp: TabularMDP, demos: Trajectories, learner: Learner, rng: np.random.Generator) -> Defended:
+        if not isinstance(learner, MaxEntIRL):
+            learner.refuse(
+                "is not a MaxEnt learner: defence=partition votes the greedy policies of MaxEnt fits to its groups' "
+                "feature means and scores the soft policy of their mean weights; use learner=maxent or robust_maxent"
+            )
         key = rng.bytes(16)
         group = hash_groups(demos, self.groups, key)
         counts = feature_counts(mdp, demos)
@@ -87,7 +92,7 @@ class Partition(Defence):
             seconds=sum(fit.seconds for fit in fits),
         )
         estimate = means.mean(axis=0)
-        relearned = float(np.mean([policy_return(mdp, fit.policy) for fit in fits]))
+        relearned = float(np.mean([relearned_return(mdp, fit) for fit in fits]))
         return Defended(
             estimate, learned, relearned, deployed_policy=deployed, vote_margin=margin, groups=group,
             group_count=self.groups,

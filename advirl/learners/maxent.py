@@ -38,15 +38,19 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Generator
-from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from advirl.adapters.lbfgsb import lbfgsb_steps
 from advirl.errors import LearnerDivergedError
+from advirl.learners.base import Learner, LearnerResult, check_mu_hats
 from advirl.learners.lockstep import lockstep
 from advirl.mdp import TabularMDP
 from advirl.planning import SoftModel, check_policy, soft_models, soft_partitions
+
+if TYPE_CHECKING:
+    from advirl.data import Trajectories
 
 OPTIMIZERS = ("lbfgs", "gradient")
 #: Weights beyond this magnitude make soft value iteration meaningless in float64.
@@ -56,36 +60,13 @@ STEPS = ("adam", "plain")
 Answer = tuple[float, np.ndarray]
 #: What an optimiser hands back: ``ŵ``, its iteration count and the objective per iteration.
 Fit = tuple[np.ndarray, int, list[float]]
+#: The optimiser's start ``u``, its bounds ``lower ≤ u ≤ upper`` and its preconditioner ``σ``.
+Box = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 #: An optimiser run: yields each ``ŵ`` to evaluate, is sent its :data:`Answer`, returns a :data:`Fit`.
 FitSteps = Generator[np.ndarray, Answer, Fit]
 
 
-@dataclass(frozen=True)
-class LearnerResult:
-    """What the learner hands back.
-
-    Attributes:
-        weights: ``ŵ``, shape ``(d,)``.
-        reward: ``r̂ = φŵ``, shape ``(S,)``.
-        policy: the relearned soft policy ``(T, S, A)``.
-        iterations: optimiser iterations.
-        gap: ``‖μ̂ − μ(ŵ)‖_∞`` at the end.
-        converged: whether the stopping rule was met.
-        trace: the objective ``L(ŵ)`` per iteration.
-        seconds: wall time.
-    """
-
-    weights: np.ndarray
-    reward: np.ndarray
-    policy: np.ndarray
-    iterations: int
-    gap: float
-    converged: bool
-    trace: list[float] = field(repr=False)
-    seconds: float = 0.0
-
-
-class MaxEntIRL:
+class MaxEntIRL(Learner):
     """MaxEnt IRL on feature expectations.
 
     Args:
@@ -102,6 +83,9 @@ class MaxEntIRL:
         precondition: start L-BFGS from the preconditioned point of the module docstring;
             ``False``: the plain start ``ŵ = 0`` in the original coordinates.
     """
+
+    name = "maxent"
+    batches = True
 
     def __init__(
         self,
@@ -135,8 +119,8 @@ class MaxEntIRL:
         self.lbfgs_memory = int(lbfgs_memory)
         self.precondition = bool(precondition)
 
-    def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
-        """Learn ``ŵ`` from the demonstrations' feature expectation ``μ̂``.
+    def fit(self, mdp: TabularMDP, mu_hat: np.ndarray, demos: Trajectories | None = None) -> LearnerResult:
+        """Learn ``ŵ`` from the demonstrations' feature expectation ``μ̂`` (``demos`` is not read).
 
         Only the dynamics and features of ``mdp`` are used; its true reward is dropped
         before anything else happens.
@@ -149,11 +133,7 @@ class MaxEntIRL:
         result is bit for bit what :meth:`fit` gives alone; ``seconds`` is the batch's wall
         time over ``K``. Raises the first fit's error, if any fails."""
         mdp = mdp.without_reward()
-        mu_hats = np.asarray(mu_hats, dtype=float)
-        if mu_hats.ndim != 2 or mu_hats.shape[1] != mdp.n_features or not np.all(np.isfinite(mu_hats)):
-            raise ValueError(
-                f"mu_hat: expected {mdp.n_features} finite features per fit, got shape {mu_hats.shape[1:]}"
-            )
+        mu_hats = check_mu_hats(mdp, mu_hats)
         if not len(mu_hats):
             return []
         start = time.perf_counter()
@@ -186,14 +166,13 @@ class MaxEntIRL:
             check_policy(mdp, model.policy, "relearned policy")
         except ValueError as err:
             raise LearnerDivergedError(f"learner diverged: {err}; lower `learner.lr`") from err
-        grad = mu_hat - model.features - self.l2 * weights
         return LearnerResult(
             weights=weights,
             reward=mdp.features @ weights,
             policy=model.policy,
             iterations=iterations,
             gap=float(np.abs(mu_hat - model.features).max()),
-            converged=bool(self._stationary(grad, weights)),
+            converged=bool(self._converged(mu_hat - model.features, weights)),
             trace=trace,
             seconds=seconds,
         )
@@ -217,15 +196,36 @@ class MaxEntIRL:
         return answers
 
     def _objective(self, mu_hat: np.ndarray, answer: Answer, w: np.ndarray) -> tuple[float, np.ndarray]:
-        """``L(ŵ)`` and ``∇L(ŵ)`` from the batch's answer ``(log Z(ŵ), μ(ŵ))``."""
+        """``L`` and its gradient in the optimiser's variables ``u`` (here ``u = ŵ``) from the
+        batch's answer ``(log Z(ŵ), μ(ŵ))`` at ``ŵ = lift(u)``."""
         log_partition, features = answer
         value = w @ mu_hat - log_partition - 0.5 * self.l2 * w @ w
         return value, mu_hat - features - self.l2 * w
 
-    def _stationary(self, grad: np.ndarray, w: np.ndarray) -> bool:
+    def _lift(self, u: np.ndarray) -> np.ndarray:
+        """The weights ``ŵ`` of the optimiser's variables ``u``."""
+        return u
+
+    def _box(self, mu_hat: np.ndarray, nonnegative: np.ndarray) -> Box:
+        """The optimiser's start, its bounds ``lower ≤ u ≤ upper`` and the preconditioner ``σ``
+        (L-BFGS-B runs on ``σ ⊙ u``)."""
+        n = len(mu_hat)
+        u, scale = np.zeros(n), np.ones(n)
+        if self.precondition:
+            if self.l2 == 0:  # with λ > 0 the optimum of an absent feature is finite
+                u = np.where(nonnegative & (mu_hat == 0), -self.weight_bound, 0.0)
+            scale = np.sqrt(np.abs(mu_hat) + 1.0)
+        return u, np.full(n, -self.weight_bound), np.full(n, self.weight_bound), scale
+
+    def _converged(self, data_gap: np.ndarray, w: np.ndarray) -> bool:
+        """The stopping rule at ``ŵ``, from ``μ̂ − μ(ŵ)``."""
+        bound = np.full(len(w), self.weight_bound)
+        return self._stationary(data_gap - self.l2 * w, w, -bound, bound)
+
+    def _stationary(self, grad: np.ndarray, u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
         """KKT test in the box: a coordinate at its bound only needs the gradient to push outward."""
-        at_lower = w <= -self.weight_bound + 1e-9
-        at_upper = w >= self.weight_bound - 1e-9
+        at_lower = u <= lower + 1e-9
+        at_upper = u >= upper - 1e-9
         projected = np.where(at_lower, np.maximum(grad, 0.0), np.where(at_upper, np.minimum(grad, 0.0), grad))
         return np.abs(projected).max() <= self.tol
 
@@ -239,35 +239,30 @@ class MaxEntIRL:
         with an empty memory, until ``max_iter`` iterations in all or a restart that
         makes no step.
         """
-        n = len(mu_hat)
-        v, scale = np.zeros(n), np.ones(n)
-        if self.precondition:
-            if self.l2 == 0:  # with λ > 0 the optimum of an absent feature is finite
-                v = np.where(nonnegative & (mu_hat == 0), -self.weight_bound, 0.0)
-            scale = np.sqrt(np.abs(mu_hat) + 1.0)
-            v = v * scale
-        bound = np.full(n, self.weight_bound) * scale
+        u, lower, upper, scale = self._box(mu_hat, nonnegative)
+        v, n = u * scale, len(u)
         trace: list[float] = []
-        evaluations, iterations, last_w, last_value = 0, 0, np.zeros(0), 0.0
+        evaluations, iterations, last_u, last_value = 0, 0, np.zeros(0), 0.0
         while True:
             left = self.max_iter - iterations
-            steps = lbfgsb_steps(v, -bound, bound, min(self.lbfgs_memory, n), left, 2 * left)
+            steps = lbfgsb_steps(v, lower * scale, upper * scale, min(self.lbfgs_memory, n), left, 2 * left)
             request = next(steps)
             try:
                 while True:
                     kind, x = request
-                    w = x / scale
+                    u = x / scale
+                    w = self._lift(u)
                     if kind == "iterate":
-                        same = np.array_equal(w, last_w)
-                        trace.append(float(last_value) if same else float(self._objective(mu_hat, (yield w), w)[0]))
+                        same = np.array_equal(u, last_u)
+                        trace.append(float(last_value) if same else float(self._objective(mu_hat, (yield w), u)[0]))
                         request = steps.send(None)
                         continue
                     evaluations += 1
-                    value, grad = self._objective(mu_hat, (yield w), w)
+                    value, grad = self._objective(mu_hat, (yield w), u)
                     if not np.isfinite(value):
                         raise LearnerDivergedError("learner objective became non-finite")
-                    last_w, last_value = w, value
-                    if self._stationary(grad, w):
+                    last_u, last_value = u, value
+                    if self._stationary(grad, u, lower, upper):
                         # The start (no step taken), or the trial point of the iteration
                         # after the last completed one, which has no trace entry yet.
                         trace.append(float(value))
@@ -277,10 +272,11 @@ class MaxEntIRL:
                 v, steps_taken, _ = done.value
             iterations += steps_taken
             if steps_taken == 0 or iterations >= self.max_iter:
-                return v / scale, iterations, trace
+                return self._lift(v / scale), iterations, trace
 
     def _gradient(self, mu_hat: np.ndarray) -> FitSteps:
         w = np.zeros(len(mu_hat))
+        bound = np.full(len(w), self.weight_bound)
         m = np.zeros_like(w)
         v = np.zeros_like(w)
         beta1, beta2, eps = 0.9, 0.999, 1e-8
@@ -292,7 +288,7 @@ class MaxEntIRL:
                 raise LearnerDivergedError(
                     f"learner diverged at iteration {it} (objective {value}); lower `learner.lr`"
                 )
-            if self._stationary(grad, w):
+            if self._stationary(grad, w, -bound, bound):
                 return w, it - 1, trace
             if self.step == "adam":
                 m = beta1 * m + (1 - beta1) * grad
@@ -302,18 +298,3 @@ class MaxEntIRL:
                 update = self.lr * grad
             w = np.clip(w + update, -self.weight_bound, self.weight_bound)
         return w, self.max_iter, trace
-
-
-class PrefittedIRL(MaxEntIRL):
-    """``learner``, with the fits of one world to the rows of ``mu_hats`` done ahead in one
-    batch (:meth:`MaxEntIRL.fit_many`): :meth:`fit` answers those from memory, bit for bit
-    what it would compute, and computes anything else. Raises what the batch raises."""
-
-    def __init__(self, learner: MaxEntIRL, mdp: TabularMDP, mu_hats: np.ndarray):
-        vars(self).update(vars(learner))
-        self._world = mdp
-        self._fits = {mu.tobytes(): fit for mu, fit in zip(mu_hats, learner.fit_many(mdp, mu_hats), strict=True)}
-
-    def fit(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
-        found = self._fits.get(np.asarray(mu_hat, dtype=float).tobytes()) if mdp is self._world else None
-        return found if found is not None else super().fit(mdp, mu_hat)

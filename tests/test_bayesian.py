@@ -1,0 +1,121 @@
+"""Bayesian IRL: its likelihood against a brute force, its posterior mean against numerical
+integration on a 2-state world, the chain diagnostics against closed forms, and its refusals."""
+
+import numpy as np
+import pytest
+
+from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
+from advirl.errors import LearnerInputError
+from advirl.learners import BayesianIRL
+from advirl.learners.bayesian import action_counts
+from advirl.learners.mcmc import effective_sample_size, split_rhat
+from advirl.mdp import TabularMDP
+from advirl.planning import soft_value_iteration
+from tests.conftest import random_mdp
+
+
+def brute_log_likelihood(mdp, demos, weights, beta):
+    """``Σ_n Σ_t log π^β_t(a | s)`` for each row of ``weights``, with ``Q*`` by explicit backward
+    induction and the demonstrations walked one step at a time."""
+    P = mdp.transitions.toarray().reshape(mdp.n_states, mdp.n_actions, mdp.n_states)  # row s·A + a
+    r = np.atleast_2d(weights) @ mdp.features.T  # (K, S)
+    q, v = [None] * mdp.horizon, np.zeros_like(r)
+    for t in reversed(range(mdp.horizon)):
+        q[t] = r[:, :, None] + mdp.discount * np.einsum("sap,kp->ksa", P, v)
+        v = q[t].max(axis=2)
+    total = np.zeros(len(r))
+    for states, actions in zip(demos.states, demos.actions, strict=True):
+        for t, (s, a) in enumerate(zip(states[:-1], actions, strict=True)):
+            logits = beta * q[t][:, s]
+            total += logits[:, a] - np.log(np.exp(logits).sum(axis=1))
+    return total
+
+
+def test_the_batched_likelihood_is_the_brute_force_one():
+    mdp = random_mdp(4, n_states=5, n_actions=3, horizon=4, discount=0.9)
+    demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 7, np.random.default_rng(0))
+    learner = BayesianIRL(beta=1.7)
+    weights = np.random.default_rng(1).normal(size=(3, mdp.n_features))
+    found = learner.log_likelihood(mdp.without_reward(), action_counts(mdp, demos), weights)
+    np.testing.assert_allclose(found, brute_log_likelihood(mdp, demos, weights, 1.7), rtol=1e-12)
+
+
+def two_state_world():
+    """State 0 and 1; action 0 stays, action 1 switches (with a 10% slip); T = 2, start in 0."""
+    stay, switch = np.eye(2), np.array([[0.0, 1.0], [1.0, 0.0]])
+    P = np.stack([0.9 * stay + 0.1 * switch, 0.9 * switch + 0.1 * stay], axis=1)  # (S, A, S)
+    return TabularMDP(P, np.array([1.0, 0.0]), 2, np.eye(2), np.zeros(2), name="two_states")
+
+
+@pytest.mark.parametrize("prior", ["gaussian", "box"])
+def test_the_posterior_mean_matches_numerical_integration_on_two_states(prior):
+    mdp = two_state_world()
+    demos = Trajectories(
+        np.array([[0, 1, 1], [0, 1, 1], [0, 0, 1], [0, 1, 0]]), np.array([[1, 0], [1, 0], [1, 1], [1, 0]])
+    )
+    learner = BayesianIRL(beta=1.0, prior=prior, prior_scale=2.0, chains=4, samples=20000, warmup=2000)
+    # Numerical integration on a grid over the prior's support (±5σ for the Gaussian).
+    edge = 10.0 if prior == "gaussian" else 2.0
+    axis = np.linspace(-edge, edge, 401)
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
+    log_post = brute_log_likelihood(mdp, demos, grid, 1.0) + learner.log_prior(grid)
+    density = np.exp(log_post - log_post.max())
+    density /= density.sum()
+    mean = density @ grid
+    spread = np.sqrt(density @ (grid - mean) ** 2)
+
+    fit = learner.fit(mdp, mean_feature_counts(mdp, demos), demos)
+    standard_error = spread / np.sqrt(fit.metrics["ess"])
+    assert fit.metrics["ess"] > 1000 and fit.metrics["rhat"] < 1.01 and fit.converged
+    assert np.all(np.abs(fit.weights - mean) < 5 * standard_error), (fit.weights, mean, standard_error)
+    assert 0.1 < fit.metrics["acceptance"] < 0.6
+
+
+def test_iid_draws_have_rhat_one_and_their_full_sample_size():
+    draws = np.random.default_rng(0).normal(size=(4, 5000, 3))
+    assert np.all(np.abs(split_rhat(draws) - 1) < 0.005)
+    np.testing.assert_allclose(effective_sample_size(draws), 20000, rtol=0.1)
+
+
+def test_an_ar1_chain_has_the_closed_form_sample_size():
+    rho, n = 0.8, 40000
+    rng = np.random.default_rng(1)
+    draws = np.empty((2, n, 1))
+    draws[:, 0] = rng.normal(size=(2, 1)) / np.sqrt(1 - rho**2)
+    for i in range(1, n):
+        draws[:, i] = rho * draws[:, i - 1] + rng.normal(size=(2, 1))
+    np.testing.assert_allclose(effective_sample_size(draws), 2 * n * (1 - rho) / (1 + rho), rtol=0.15)
+
+
+def test_chains_stuck_apart_have_a_large_rhat():
+    draws = np.random.default_rng(2).normal(size=(2, 1000, 1)) + np.array([0.0, 3.0])[:, None, None]
+    assert split_rhat(draws)[0] > 1.5
+
+
+def test_the_chains_are_a_function_of_the_data():
+    mdp = random_mdp(2, n_states=4, n_actions=2, horizon=3)
+    rng = np.random.default_rng(0)
+    demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 20, rng)
+    learner = BayesianIRL(samples=200, warmup=200)
+    mu = mean_feature_counts(mdp, demos)
+    a, b = learner.fit(mdp, mu, demos), learner.fit(mdp, mu, demos)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    other = learner.fit(mdp, mu, demos[:10])
+    assert not np.array_equal(a.weights, other.weights)
+    np.testing.assert_allclose(a.policy.sum(axis=2), 1.0)
+
+
+def test_a_feature_estimate_alone_is_refused():
+    mdp = random_mdp(2, n_states=4, n_actions=2, horizon=3)
+    with pytest.raises(LearnerInputError, match="learner=bayesian learns from the demonstrations"):
+        BayesianIRL().fit(mdp, np.ones(4))
+
+
+@pytest.mark.parametrize(
+    "settings, message",
+    [({"chains": 1}, "learner.chains"), ({"prior": "laplace"}, "learner.prior"), ({"beta": 0}, "learner.beta"),
+     ({"samples": 0}, "learner.samples")],
+)  # fmt: skip
+def test_bad_settings_are_refused_by_name(settings, message):
+    with pytest.raises(ValueError, match=message):
+        BayesianIRL(**settings)

@@ -1,0 +1,70 @@
+"""Every learner member through a whole point: what it deploys, what it logs, and the
+defences that do not apply to it."""
+
+import numpy as np
+import pytest
+
+from advirl.attackers import QCLPAttacker
+from advirl.defences import NoDefence, Partition, SpectralFilter, TrimmedMean
+from advirl.envs import cliffworld
+from advirl.errors import LearnerInputError
+from advirl.evaluation import Evaluator, deploy
+from advirl.experiment import run_point
+from advirl.learners import BayesianIRL, MaxEntIRL, ProjectionIRL, RobustMaxEntIRL
+from advirl.planning import policy_return
+
+LEARNERS = {
+    "maxent": MaxEntIRL(),
+    "robust_maxent": RobustMaxEntIRL(radius=0.5),
+    "bayesian": BayesianIRL(samples=100, warmup=100),
+    "projection": ProjectionIRL(tol=0.3),
+}
+
+
+def point(learner, defence=None):
+    return run_point(
+        cliffworld(), QCLPAttacker(), learner, Evaluator(n_eval=10), delta=0.2, epsilon=2.0, n_demos=60, seed=1,
+        defence=defence,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_each_learner_scores_what_it_deploys_and_what_it_relearns(name):
+    learner = LEARNERS[name]
+    result = point(learner)
+    mdp, metrics, learned = result.mdp, result.metrics, result.learned
+    own = learned.deployed
+    expected = own if own is not None else deploy(mdp, learned.reward)
+    np.testing.assert_array_equal(result.deployed_policy, expected)
+    assert metrics["return_deployed"] == pytest.approx(policy_return(mdp, expected), abs=1e-12)
+    assert metrics["return_relearned"] == pytest.approx(policy_return(mdp, learned.policy), abs=1e-12)
+    for key, value in learned.metrics.items():
+        assert metrics[f"learner_{key}"] == value
+    for key, policy in learned.also.items():
+        assert metrics[f"return_{key}"] == pytest.approx(policy_return(mdp, policy), abs=1e-12)
+    assert {"maxent": set(), "robust_maxent": set(), "bayesian": {"acceptance", "rhat", "ess"},
+            "projection": {"distance", "policies"}}[name] == set(learned.metrics)  # fmt: skip
+
+
+def test_bayesian_irl_learns_from_the_trajectories_a_filter_keeps():
+    kept = point(LEARNERS["bayesian"], SpectralFilter(threshold=1.0, max_removed=0.3))
+    assert kept.defended.kept is not None and not kept.defended.kept.all()
+    assert np.isfinite(kept.metrics["return_deployed"])
+
+
+@pytest.mark.parametrize(
+    "name, defence, message",
+    [
+        ("bayesian", TrimmedMean(), "handed a feature estimate alone"),
+        ("bayesian", Partition(groups=3), "defence=partition"),
+        ("projection", Partition(groups=3), "defence=partition"),
+    ],
+)
+def test_a_defence_that_does_not_apply_to_a_learner_is_refused_by_name(name, defence, message):
+    with pytest.raises(LearnerInputError, match=f"learner={name} .*{message}"):
+        point(LEARNERS[name], defence)
+
+
+def test_robust_maxent_takes_the_partition_defence():
+    assert np.isfinite(point(LEARNERS["robust_maxent"], Partition(groups=3)).metrics["return_deployed"])
+    assert np.isfinite(point(LEARNERS["robust_maxent"], NoDefence()).metrics["return_relearned"])
