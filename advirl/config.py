@@ -167,9 +167,11 @@ class BayesianConf:
     beta: float = 1.0
     prior: str = "gaussian"
     prior_scale: float = 1.0
+    sampler: str = "hmc"
     chains: int = 2
-    samples: int = 2000
-    warmup: int = 2000
+    samples: int = 300
+    warmup: int = 300
+    leapfrog_steps: int = 8
     thin: int = 1
     seed: int = 0
 

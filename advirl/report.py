@@ -109,6 +109,7 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
             "env": raw["tags.env"],
             "attacker": raw["tags.attacker"],
             "defence": raw["tags.defence"].fillna("none") if "tags.defence" in raw else "none",
+            "learner": raw["tags.learner"].fillna("maxent") if "tags.learner" in raw else "maxent",
             "delta": raw["params.delta"].astype(float),
             "epsilon": raw["params.epsilon"].astype(float),
             "seed": raw["params.seed"].astype(int),
@@ -127,9 +128,11 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
 
 
 def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
-    """Within each (world, attacker, defence), only δ, ε and the seed may vary; one code version overall."""
+    """Within each (world, attacker, defence, learner), only δ, ε and the seed may vary; one code version overall."""
     varying: dict[str, set[str]] = {}
-    keys = ["tags.env", "tags.attacker"] + (["tags.defence"] if "tags.defence" in raw else [])
+    keys = ["tags.env", "tags.attacker"] + [
+        f"tags.{group}" for group in ("defence", "learner") if f"tags.{group}" in raw
+    ]
     for _, part in raw.groupby(keys, dropna=False):
         for column in identity:
             if column not in CELL_PARAMS and part[column].nunique(dropna=False) > 1:
@@ -575,8 +578,10 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
 
     Runs of more than one defence get the defence report instead
     (:func:`advirl.report_defences.defence_report`), runs of more than one adversary's
-    knowledge the black-box report (:func:`advirl.report_blackbox.blackbox_report`); runs of open grids of several sizes
-    also get the scale study's figure and claim (:mod:`advirl.report_scale`)."""
+    knowledge the black-box report (:func:`advirl.report_blackbox.blackbox_report`), runs of
+    more than one learner the transfer report (:func:`advirl.report_transfer.transfer_report`);
+    runs of open grids of several sizes also get the scale study's figure and claim
+    (:mod:`advirl.report_scale`)."""
     from advirl.report_scale import figure_scale, grid_sizes, scale_claims  # it imports this module
 
     out.mkdir(parents=True, exist_ok=True)
@@ -589,6 +594,10 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
         from advirl.report_blackbox import blackbox_report
 
         return blackbox_report(df, out)
+    if df.learner.nunique() > 1:
+        from advirl.report_transfer import transfer_report
+
+        return transfer_report(df, out)
     cells = cell_table(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)

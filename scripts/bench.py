@@ -22,6 +22,10 @@
     and start: blocks fitted from the preconditioned start (memory 80) vs the plain start
     ``ŵ = 0`` (memory 20), each relearned return within the tolerance's bound of the other's.
 (h) tracking: a block of runs written in one transaction vs MLflow's client, run by run.
+(j) learners: one fit of each learner member beside MaxEnt's on the same expert data (the
+    time ratio member / maxent); each is checked against its own guarantee (robust: the fitted
+    features on the ball's boundary or ŵ = 0 inside it; projection: within t; bayesian: finite,
+    with its acceptance, split-R̂ and ESS printed, and the random-walk sampler beside HMC).
 (i) scaling: open N×N grids, seconds against T·S·A for soft VI, the learner and the attack
     (with Clarabel on the whole program while it finishes in a minute), the process's peak
     RSS so far, and the log-log figure with each curve's slope, next to the JSON.
@@ -55,9 +59,10 @@ from advirl.attackers.support import MAX_ROUNDS
 from advirl.data import mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld, fourrooms, open_grid
 from advirl.errors import SolverError
-from advirl.learners import MaxEntIRL
+from advirl.evaluation import deploy
+from advirl.learners import BayesianIRL, Learner, MaxEntIRL, ProjectionIRL, RobustMaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import policy_return, soft_value_iteration
+from advirl.planning import feature_expectation, policy_return, soft_model, soft_value_iteration
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,6 +126,54 @@ def bench_learner(worlds, quick: bool) -> list[dict]:
                 f"gaps {fast.gap:.1e} / {ref.gap:.1e}",
             )
         )
+    return rows
+
+
+def _guarantee(learner: Learner, mdp: TabularMDP, mu: np.ndarray, fit) -> tuple[bool, str]:
+    """Whether a fit meets its method's own guarantee, and what was checked."""
+    if isinstance(learner, RobustMaxEntIRL):
+        reached = float(np.linalg.norm(soft_model(mdp, fit.weights).features - mu, ord=learner.norm))
+        inside = not np.any(fit.weights)
+        # The fit stops with each coordinate of μ̂ − μ(ŵ) within tol of its optimum's.
+        slack = learner.tol * mdp.n_features ** (1 / learner.norm)
+        ok = fit.converged and (inside or abs(reached - learner.radius) <= slack)
+        return ok, f"‖μ(ŵ) − μ̂‖ = {reached:.4f} against radius {learner.radius:g}" + (" (ŵ = 0)" if inside else "")
+    if isinstance(learner, ProjectionIRL):
+        reached = float(np.linalg.norm(feature_expectation(mdp, fit.deployed) - mu))
+        return reached <= learner.tol + 1e-9, f"‖μ(mixture) − μ̂‖₂ = {reached:.4f} against t = {learner.tol:g}"
+    if isinstance(learner, BayesianIRL):
+        m = fit.metrics
+        return bool(np.all(np.isfinite(fit.weights))), (
+            f"{learner.sampler}: acceptance {m['acceptance']:.2f}, split-R̂ {m['rhat']:.3g}, ESS {m['ess']:.1f} "
+            f"({m['ess'] / fit.seconds:.2f} a second)"
+        )
+    return fit.converged, f"gap {fit.gap:.1e}"
+
+
+def bench_learners(worlds, quick: bool) -> list[dict]:
+    rows = []
+    for mdp in worlds:
+        demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 1000, np.random.default_rng(0))
+        mu = mean_feature_counts(mdp, demos)
+        base_t, _ = timed(1 if quick else 3, MaxEntIRL().fit, mdp, mu)
+        short = dict(samples=30, warmup=30) if quick else {}
+        members: list[tuple[str, Learner]] = [
+            ("maxent", MaxEntIRL()),
+            ("robust_maxent_r0.5", RobustMaxEntIRL(radius=0.5)),
+            ("robust_maxent_r2", RobustMaxEntIRL(radius=2.0)),
+            ("robust_maxent_r2_linf", RobustMaxEntIRL(radius=2.0, norm="inf")),
+            ("robust_maxent_r2_l1", RobustMaxEntIRL(radius=2.0, norm=1)),
+            ("projection", ProjectionIRL()),
+            ("bayesian", BayesianIRL(**short)),
+            ("bayesian_mh", BayesianIRL(sampler="mh", **(short or dict(samples=3000, warmup=3000)))),
+        ]
+        for name, learner in members:
+            seconds, fit = timed(1, learner.fit, mdp, mu, demos)
+            policy = fit.deployed if fit.deployed is not None else deploy(mdp, fit.reward)
+            agree, check = _guarantee(learner, mdp, mu, fit)
+            rows.append(dict(bench="learners", world=mdp.name, learner=name, seconds=seconds, maxent_s=base_t,
+                             times_maxent=seconds / base_t, return_deployed=policy_return(mdp, policy), agree=agree,
+                             check=check))  # fmt: skip
     return rows
 
 
@@ -531,7 +584,19 @@ def print_table(rows: list[dict]) -> None:
 SCALING_SIZES = [8, 16, 24, 32, 48, 64]
 #: The ε of the thesis grids (Four Rooms).
 THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
-BENCHES = ("learner", "batch", "start", "attack", "baseline", "compose", "tracking", "cli", "scaling", "sweep")
+BENCHES = (
+    "learner",
+    "learners",
+    "batch",
+    "start",
+    "attack",
+    "baseline",
+    "compose",
+    "tracking",
+    "cli",
+    "scaling",
+    "sweep",
+)
 
 
 def main() -> None:
@@ -551,6 +616,8 @@ def main() -> None:
     rows: list[dict] = []
     if "learner" in only:
         rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
+    if "learners" in only:
+        rows += bench_learners([cliff] if args.quick else [cliff, rooms], args.quick)
     if "batch" in only:
         rows += bench_batch([cliff] if args.quick else [cliff, rooms], args.quick)
     if "start" in only:

@@ -24,6 +24,7 @@ def test_quick_benchmark_sides_agree(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert {r["bench"] for r in rows} == {
         "learner",
+        "learners",
         "batch",
         "start",
         "attack",

@@ -11,16 +11,35 @@ with ``Q*`` from finite-horizon value iteration on ``φw`` under the known dynam
 
 Priors: ``gaussian`` (``w ~ N(0, σ²I)``) or ``box`` (``w`` uniform on ``[−σ, σ]^d``), with
 ``σ`` = ``prior_scale``. A constant added to every reward shifts ``Q*_t`` by the same amount
-for every action, and the rewards of states no demonstration can reach move no
+for every action, and the rewards of states no policy reaches within the horizon move no
 ``Q*`` the data see, so along those directions only the prior speaks.
 
-Sampler: random-walk Metropolis–Hastings (the continuous form of PolicyWalk's walk on a
-grid), ``chains`` chains whose value iterations run as one batch, each started from its own
-draw of the prior. During ``warmup`` each chain's proposal ``N(0, s² Σ)`` adapts:
-``log s`` by Robbins–Monro towards an acceptance rate of 0.234, ``Σ`` to the covariance of
-the warmup draws so far (pooled over chains, from the second quarter of the warmup on):
-Haario et al.'s adaptive Metropolis, stopped at the end of the warmup.
-The proposal is then frozen, so the ``samples`` kept from each chain are an exact MH chain.
+Start and metric. Both samplers start from a Laplace approximation: the posterior mode
+``ŵ_MAP`` (L-BFGS-B on the log posterior and its gradient, below) and the Hessian ``H`` of
+the negative log posterior there, by central differences of the gradient, its eigenvalues
+floored at the prior's precision (``1/σ²``; ``3/σ²`` for the box), so that ``Σ = H⁻¹`` is
+positive definite and no wider than the prior. Each chain starts from its own draw of
+``N(ŵ_MAP, 4Σ)``, over-dispersed so that R̂ can tell chains that have not mixed.
+
+Samplers (``sampler``), ``chains`` chains whose value iterations run as one batch; during
+``warmup`` each chain adapts its step size, which is then frozen, so the ``samples`` kept
+from each chain are an exact Markov chain for the posterior:
+
+* ``hmc``, Hamiltonian Monte Carlo with the metric ``Σ`` (momenta ``p ~ N(0, Σ⁻¹)``):
+  ``leapfrog_steps`` leapfrog steps with the gradient of the log posterior, the step size
+  jittered by ±10% and adapted in the warmup by Robbins–Monro towards an acceptance
+  probability of 0.8. Inside the box prior the dynamics follow the likelihood alone and a
+  proposal outside the box is rejected (a leapfrog step is volume-preserving and
+  reversible whatever potential it follows, so the MH test keeps the posterior exact).
+* ``mh``, random-walk Metropolis–Hastings, the continuous form of PolicyWalk's walk on a
+  grid: proposals ``N(0, s² Σ)``, ``log s`` adapted towards an acceptance rate of 0.234.
+
+The gradient. ``Q*`` is piecewise linear in ``w``; away from ties (almost everywhere)
+``∂ log p(D|w) / ∂Q*_t(s,a) = c_t(s,a) = β (n_t(s,a) − n_t(s) π^β_t(a|s))``, and the chain rule
+through ``Q*_t(s,a) = r(s) + γ Σ_s' P(s'|s,a) Q*_{t+1}(s', a*_{t+1}(s'))`` pushes these
+weights forward in time like an occupancy: ``F_0 = c_0``,
+``F_t(s,a) = c_t(s,a) + 1[a = a*_t(s)] · γ Σ_{s',a'} P(s|s',a') F_{t−1}(s',a')``, and
+``∇_r = Σ_t Σ_a F_t(·, a)``, ``∇_w = Φᵀ∇_r``: one forward pass after the backward one.
 
 What it hands back: ``ŵ``, the posterior mean over every chain's kept draws, whose greedy
 (or soft) policy the evaluator deploys; the relearned policy is the model's own,
@@ -38,6 +57,7 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.optimize import minimize
 
 from advirl.learners.base import Learner, LearnerResult, check_mu_hats
 from advirl.learners.mcmc import effective_sample_size, split_rhat
@@ -50,14 +70,25 @@ if TYPE_CHECKING:
 PRIORS = ("gaussian", "box")
 
 
-def _log_sum_exp(z: np.ndarray) -> np.ndarray:
-    """``log Σ_a exp z`` over axis 1 (scipy's logsumexp costs 15× more at these sizes)."""
-    top = z.max(axis=1)
-    return top + np.log(np.exp(z - top[:, None]).sum(axis=1))
+#: Columns of one batched value iteration while the Hessian is differenced.
+HESSIAN_BATCH = 32
 
 
-#: The acceptance rate the warmup aims at (optimal for random-walk proposals in many dimensions).
-TARGET_ACCEPTANCE = 0.234
+def _softmax(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``log Σ_a exp z`` over axis 1 and the softmax itself (scipy's logsumexp costs 15×
+    more at these sizes)."""
+    top = z.max(axis=1, keepdims=True)
+    e = np.exp(z - top)
+    total = e.sum(axis=1, keepdims=True)
+    return (top + np.log(total))[:, 0], e / total
+
+
+SAMPLERS = ("hmc", "mh")
+#: The acceptance rates the warmups aim at: optimal for random-walk proposals in many
+#: dimensions, and Stan's default for HMC.
+TARGET_ACCEPTANCE = {"mh": 0.234, "hmc": 0.8}
+#: HMC's metric windows, as fractions of the warmup.
+WINDOWS = ((0.15, 0.4), (0.4, 0.85))
 
 
 def action_counts(mdp: TabularMDP, demos: Trajectories) -> np.ndarray:
@@ -75,15 +106,17 @@ def action_counts(mdp: TabularMDP, demos: Trajectories) -> np.ndarray:
 
 
 class BayesianIRL(Learner):
-    """Bayesian IRL by Metropolis–Hastings (module docstring).
+    """Bayesian IRL by Markov chain Monte Carlo (module docstring).
 
     Args:
         beta: ``β > 0``, the demonstrator's rationality.
         prior: ``"gaussian"`` or ``"box"``.
         prior_scale: ``σ > 0``.
+        sampler: ``"hmc"`` or ``"mh"``.
         chains: number of chains, ``≥ 2`` (R̂ needs two).
         samples: draws kept per chain after warmup.
         warmup: adaptation draws per chain, discarded.
+        leapfrog_steps: HMC's steps per draw.
         thin: keep every ``thin``-th draw.
         seed: mixed with a hash of the data to seed the chains.
     """
@@ -96,25 +129,34 @@ class BayesianIRL(Learner):
         beta: float = 1.0,
         prior: str = "gaussian",
         prior_scale: float = 1.0,
+        sampler: str = "hmc",
         chains: int = 2,
-        samples: int = 2000,
-        warmup: int = 2000,
+        samples: int = 300,
+        warmup: int = 300,
+        leapfrog_steps: int = 8,
         thin: int = 1,
         seed: int = 0,
     ):
         if prior not in PRIORS:
             raise ValueError(f"learner.prior: must be one of {PRIORS}, got {prior!r}")
+        if sampler not in SAMPLERS:
+            raise ValueError(f"learner.sampler: must be one of {SAMPLERS}, got {sampler!r}")
         for key, value in [("beta", beta), ("prior_scale", prior_scale)]:
             if not value > 0:
                 raise ValueError(f"learner.{key}: must be > 0, got {value}")
         if not chains >= 2:
             raise ValueError(f"learner.chains: R-hat needs at least 2 chains, got {chains}")
-        for key, value in [("samples", samples), ("warmup", warmup), ("thin", thin)]:
+        for key, value in [
+            ("samples", samples),
+            ("warmup", warmup),
+            ("leapfrog_steps", leapfrog_steps),
+            ("thin", thin),
+        ]:
             if not value >= 1:
                 raise ValueError(f"learner.{key}: must be >= 1, got {value}")
-        self.beta, self.prior, self.prior_scale = float(beta), prior, float(prior_scale)
+        self.beta, self.prior, self.prior_scale, self.sampler = float(beta), prior, float(prior_scale), sampler
         self.chains, self.samples, self.warmup, self.thin = int(chains), int(samples), int(warmup), int(thin)
-        self.seed = int(seed)
+        self.leapfrog_steps, self.seed = int(leapfrog_steps), int(seed)
 
     def fit(self, mdp: TabularMDP, mu_hat: np.ndarray, demos: Trajectories | None = None) -> LearnerResult:
         if demos is None:
@@ -126,36 +168,59 @@ class BayesianIRL(Learner):
         mdp = mdp.without_reward()
         mu_hat = check_mu_hats(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
         counts = action_counts(mdp, demos)
-        draws, accepted = self._sample(mdp, counts)
+        draws, accepted = (self._hmc if self.sampler == "hmc" else self._mh)(mdp, counts)
         w = draws.reshape(-1, mdp.n_features).mean(axis=0)
         policy = self.boltzmann_policy(mdp, w)
+        rhat = float(split_rhat(draws).max())
         return LearnerResult(
             weights=w,
             reward=mdp.features @ w,
             policy=policy,
             iterations=self.samples,
             gap=float(np.abs(mu_hat - feature_expectation(mdp, policy)).max()),
-            converged=bool(split_rhat(draws).max() <= 1.01),
+            converged=rhat <= 1.01,
             trace=[],
             seconds=time.perf_counter() - start,
-            metrics={
-                "acceptance": accepted,
-                "rhat": float(split_rhat(draws).max()),
-                "ess": float(effective_sample_size(draws).min()),
-            },
+            metrics={"acceptance": accepted, "rhat": rhat, "ess": float(effective_sample_size(draws).min())},
         )
 
     def boltzmann_policy(self, mdp: TabularMDP, w: np.ndarray) -> np.ndarray:
         """``π^β`` of ``w``, shape ``(T, S, A)``."""
         z = self.beta * optimal_q_values(mdp, (mdp.features @ w)[:, None])[..., 0]  # (T, A, S)
-        return np.exp(z - _log_sum_exp(z)[:, None]).transpose(0, 2, 1)
+        return _softmax(z)[1].transpose(0, 2, 1)
 
     def log_likelihood(self, mdp: TabularMDP, counts: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """``log p(D | w)`` for each row of ``weights`` ``(K, d)``, from the counts ``(T, A, S)``."""
-        z = self.beta * optimal_q_values(mdp, mdp.features @ weights.T)  # (T, A, S, K)
+        return self._likelihood(mdp, counts, weights, gradient=False)[0]
+
+    def log_likelihood_gradient(
+        self, mdp: TabularMDP, counts: np.ndarray, weights: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``log p(D | w)`` and its gradient in ``w`` (module docstring), ``(K,)`` and ``(K, d)``."""
+        value, grad = self._likelihood(mdp, counts, weights, gradient=True)
+        assert grad is not None
+        return value, grad
+
+    def _likelihood(
+        self, mdp: TabularMDP, counts: np.ndarray, weights: np.ndarray, gradient: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        q = optimal_q_values(mdp, mdp.features @ weights.T)  # (T, A, S, K)
+        z = self.beta * q
         visits = counts.sum(axis=1)  # (T, S)
-        chosen = np.tensordot(counts, z, axes=([0, 1, 2], [0, 1, 2]))
-        return chosen - np.tensordot(visits, _log_sum_exp(z), axes=([0, 1], [0, 1]))
+        normaliser, pi = _softmax(z)  # (T, S, K), (T, A, S, K)
+        value = np.tensordot(counts, z, axes=([0, 1, 2], [0, 1, 2])) - np.tensordot(visits, normaliser, axes=2)
+        if not gradient:
+            return value, None
+        T, A, S, K = q.shape
+        c = self.beta * (counts[..., None] - visits[:, None, :, None] * pi)
+        greedy = np.arange(A)[:, None, None] == q.argmax(axis=1)[:, None]  # (T, A, S, K)
+        flow = c[0]
+        grad_r = flow.sum(axis=0)
+        for t in range(1, T):
+            inflow = mdp.discount * (mdp.inflow_by_action @ flow.reshape(A * S, K))  # (S, K)
+            flow = c[t] + greedy[t] * inflow
+            grad_r += flow.sum(axis=0)
+        return value, (mdp.features.T @ grad_r).T
 
     def log_prior(self, weights: np.ndarray) -> np.ndarray:
         """``log p(w)`` up to a constant, for each row of ``weights``."""
@@ -172,42 +237,122 @@ class BayesianIRL(Learner):
         digest = np.frombuffer(hashlib.sha256(counts.tobytes()).digest(), dtype=np.uint32)
         return np.random.default_rng(np.random.SeedSequence([self.seed, *digest.tolist()]))
 
-    def _sample(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, float]:
+    def _keep(self, i: int) -> int | None:
+        """The slot of draw ``i`` among the kept ones, or ``None`` (warmup, or thinned away)."""
+        if i < self.warmup:
+            return None
+        j, r = divmod(i - self.warmup, self.thin)
+        return j if r == self.thin - 1 else None
+
+    def _posterior(self, mdp: TabularMDP, counts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The log posterior of each row of ``w`` ``(K, d)`` and the gradient of the log density
+        the dynamics follow: the likelihood's and the Gaussian prior's (a box has none inside)."""
+        value, grad = self.log_likelihood_gradient(mdp, counts, w)
+        if self.prior == "gaussian":
+            grad = grad - w / self.prior_scale**2
+        return value + self.log_prior(w), grad
+
+    def _laplace(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior mode and a square root ``R`` of ``Σ = H⁻¹`` (``Σ = R Rᵀ``; module docstring)."""
+        d = mdp.n_features
+
+        def negative(w: np.ndarray) -> tuple[float, np.ndarray]:
+            value, grad = self._posterior(mdp, counts, w[None])
+            return -float(value[0]), -grad[0]
+
+        bound = self.prior_scale if self.prior == "box" else None
+        mode = minimize(
+            negative, np.zeros(d), jac=True, method="L-BFGS-B", bounds=[(-bound, bound) if bound else (None, None)] * d
+        ).x
+        h = 1e-4 * self.prior_scale
+        steps = np.concatenate([mode + h * np.eye(d), mode - h * np.eye(d)])
+        grads = np.concatenate(
+            [self._posterior(mdp, counts, steps[i : i + HESSIAN_BATCH])[1] for i in range(0, 2 * d, HESSIAN_BATCH)]
+        )
+        hessian = -(grads[:d] - grads[d:]) / (2 * h)
+        values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
+        floor = (1.0 if self.prior == "gaussian" else 3.0) / self.prior_scale**2
+        return mode, vectors / np.sqrt(np.maximum(values, floor))
+
+    def _start(self, mdp: TabularMDP, counts: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Each chain's start, over-dispersed around the mode, and the metric's root."""
+        mode, root = self._laplace(mdp, counts)
+        start = mode + 2.0 * rng.standard_normal((self.chains, mdp.n_features)) @ root.T
+        if self.prior == "box":
+            start = np.clip(start, -self.prior_scale, self.prior_scale)
+        return start, root
+
+    def _hmc(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, float]:
+        """The kept draws ``(chains, samples, d)`` and the mean acceptance probability after warmup."""
+        rng = self._rng(counts)
+        w, root = self._start(mdp, counts, rng)
+        log_post, grad = self._posterior(mdp, counts, w)
+        log_step = np.full(self.chains, np.log(0.5))
+        kept = np.empty((self.chains, self.samples, mdp.n_features))
+        windows = [(int(a * self.warmup), int(b * self.warmup)) for a, b in WINDOWS]
+        window: list[np.ndarray] = []
+        accepted, adapted = 0.0, 0
+        for i in range(self.warmup + self.samples * self.thin):
+            step = (np.exp(log_step) * rng.uniform(0.9, 1.1, size=self.chains))[:, None]
+            p = rng.standard_normal(w.shape)  # in the whitened coordinates w = R x
+            energy = -log_post + 0.5 * np.sum(p**2, axis=1)
+            x, momentum = w, p + 0.5 * step * (grad @ root)
+            for leap in range(self.leapfrog_steps):
+                x = x + step * (momentum @ root.T)
+                proposed, g = self._posterior(mdp, counts, x)
+                momentum = momentum + (0.5 if leap == self.leapfrog_steps - 1 else 1.0) * step * (g @ root)
+            gain = energy - (-proposed + 0.5 * np.sum(momentum**2, axis=1))
+            probability = np.where(np.isfinite(gain), np.exp(np.minimum(gain, 0.0)), 0.0)
+            accept = rng.random(self.chains) < probability
+            w = np.where(accept[:, None], x, w)
+            log_post, grad = np.where(accept, proposed, log_post), np.where(accept[:, None], g, grad)
+            if i < self.warmup:
+                adapted += 1
+                log_step += (probability - TARGET_ACCEPTANCE["hmc"]) / np.sqrt(adapted)
+                for begin, end in windows:
+                    window += [w] if begin <= i < end else []
+                    if i == end - 1 and len(window) * self.chains > mdp.n_features:
+                        root, adapted = _window_root(np.stack(window, axis=1)), 0
+                    window = [] if i == end - 1 else window
+                continue
+            accepted += float(probability.mean())
+            slot = self._keep(i)
+            if slot is not None:
+                kept[:, slot] = w
+        return kept, accepted / (self.samples * self.thin)
+
+    def _mh(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, float]:
         """The kept draws ``(chains, samples, d)`` and the acceptance rate after warmup."""
         rng = self._rng(counts)
-        d, chains = mdp.n_features, self.chains
-        current: np.ndarray = self._prior_draws(rng, d)
+        current, root = self._start(mdp, counts, rng)
         log_post = self.log_likelihood(mdp, counts, current) + self.log_prior(current)
-        log_scale = np.full(chains, np.log(2.38 / np.sqrt(d)))
-        root: np.ndarray = np.eye(d) * self.prior_scale  # the proposal's covariance is s² · root rootᵀ
-        mean, scatter, seen = np.zeros(d), np.zeros((d, d)), 0
-        kept = np.empty((chains, self.samples, d))
+        log_scale = np.full(self.chains, np.log(2.38 / np.sqrt(mdp.n_features)))
+        kept = np.empty((self.chains, self.samples, mdp.n_features))
         accepted = 0
-        total = self.warmup + self.samples * self.thin
-        for i in range(total):
-            proposal = current + np.exp(log_scale)[:, None] * rng.standard_normal((chains, d)) @ root.T
+        for i in range(self.warmup + self.samples * self.thin):
+            proposal = current + np.exp(log_scale)[:, None] * rng.standard_normal(current.shape) @ root.T
             prior = self.log_prior(proposal)
-            proposed = np.full(chains, -np.inf)
+            proposed = np.full(self.chains, -np.inf)
             finite = np.isfinite(prior)
             if finite.any():
                 proposed[finite] = self.log_likelihood(mdp, counts, proposal[finite]) + prior[finite]
-            accept = np.log(rng.random(chains)) < proposed - log_post
+            accept = np.log(rng.random(self.chains)) < proposed - log_post
             current = np.where(accept[:, None], proposal, current)
             log_post = np.where(accept, proposed, log_post)
             if i < self.warmup:
-                log_scale += (accept - TARGET_ACCEPTANCE) / np.sqrt(i + 1.0)
-                if i >= self.warmup // 4:
-                    for row in current:  # Welford's running mean and scatter, pooled over chains
-                        seen += 1
-                        delta = row - mean
-                        mean += delta / seen
-                        scatter += np.outer(delta, row - mean)
-                    if seen > d and (i + 1) % 50 == 0:
-                        covariance = scatter / (seen - 1) + 1e-10 * self.prior_scale**2 * np.eye(d)
-                        root = np.linalg.cholesky(covariance)
+                log_scale += (accept - TARGET_ACCEPTANCE["mh"]) / np.sqrt(i + 1.0)
                 continue
             accepted += int(accept.sum())
-            j, r = divmod(i - self.warmup, self.thin)
-            if r == self.thin - 1:
-                kept[:, j] = current
-        return kept, accepted / (chains * self.samples * self.thin)
+            slot = self._keep(i)
+            if slot is not None:
+                kept[:, slot] = current
+        return kept, accepted / (self.chains * self.samples * self.thin)
+
+
+def _window_root(draws: np.ndarray) -> np.ndarray:
+    """The Cholesky factor of the metric from a window's draws ``(chains, n, d)``: their
+    within-chain covariance, shrunk towards a small multiple of the identity as Stan does."""
+    centred = (draws - draws.mean(axis=1, keepdims=True)).reshape(-1, draws.shape[2])
+    n, d = centred.shape
+    shrink = 5.0 / (n + 5.0)
+    return np.linalg.cholesky((1 - shrink) * centred.T @ centred / (n - 1) + shrink * 1e-3 * np.eye(d))

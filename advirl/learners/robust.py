@@ -18,13 +18,13 @@ optimality conditions, with ``g = μ̂ − μ(ŵ)``, are ``g ∈ β ∂‖ŵ‖_
 * otherwise ``‖μ(ŵ) − μ̂‖_p = β``: the fitted policy sits on the ball's boundary.
 
 ``β = 0`` is MaxEnt IRL itself, computed by exactly its path. The penalty is not smooth
-at ``ŵ = 0`` and, for ``q ∈ {1, ∞}``, along coordinate planes, so each norm gets a method
-that converges (all keep ``|ŵ_k| ≤ B``):
+at ``ŵ = 0`` and, for ``q ∈ {1, ∞}``, along coordinate planes. The test above settles
+``ŵ = 0`` first, for every norm; elsewhere each norm gets a method that converges (all
+keep ``|ŵ_k| ≤ B``):
 
-* ``p = 2`` (``q = 2``): ``‖ŵ‖_2`` is smooth away from 0. The test above settles ``ŵ = 0``;
-  otherwise L-BFGS-B starts at 0 along ``g(0)``, an ascent direction (its slope is
-  ``‖g(0)‖_2 − β > 0``), and every later iterate has a larger objective than ``ŵ = 0``,
-  so none reaches the kink.
+* ``p = 2`` (``q = 2``): ``‖ŵ‖_2`` is smooth away from 0. L-BFGS-B starts at 0 along
+  ``g(0)``, an ascent direction (its slope is ``‖g(0)‖_2 − β > 0``), and every later
+  iterate has a larger objective than ``ŵ = 0``, so none reaches the kink.
 * ``p = ∞`` (``q = 1``): split variables ``ŵ = a − b`` with ``0 ≤ a, b ≤ B`` make the
   penalty the linear ``β 1ᵀ(a + b)``, and L-BFGS-B solves the smooth box problem.
 * ``p = 1`` (``q = ∞``): ``max_ŵ L_β = max_t h(t)`` with
@@ -36,13 +36,15 @@ that converges (all keep ``|ŵ_k| ≤ B``):
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from scipy.optimize import brentq
 
 from advirl.learners.base import LearnerResult, check_mu_hats
 from advirl.learners.maxent import Answer, Box, MaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import soft_model
+from advirl.planning import SoftModel, soft_model
 
 NORMS = (1.0, 2.0, np.inf)
 
@@ -86,10 +88,33 @@ class RobustMaxEntIRL(MaxEntIRL):
         return self.radius > 0 and self.norm == np.inf
 
     def fit_many(self, mdp: TabularMDP, mu_hats: np.ndarray) -> list[LearnerResult]:
-        if self.radius == 0 or self.norm != 1:
+        """:meth:`MaxEntIRL.fit_many`, after the test of ``ŵ = 0``: a row within ``β`` of the
+        uniform policy's features gets ``ŵ = 0`` at once, the others their norm's method."""
+        if self.radius == 0:
             return super().fit_many(mdp, mu_hats)
         mdp = mdp.without_reward()
-        return [self._fit_linf_penalty(mdp, mu_hat) for mu_hat in check_mu_hats(mdp, mu_hats)]
+        mu_hats = check_mu_hats(mdp, mu_hats)
+        start = time.perf_counter()
+        uniform = soft_model(mdp, np.zeros(mdp.n_features))
+        inside = np.linalg.norm(mu_hats - uniform.features, ord=self.norm, axis=1) <= self.radius
+        at_zero = (time.perf_counter() - start) / len(mu_hats) if len(mu_hats) else 0.0
+        rows = np.flatnonzero(~inside)
+        fits = (
+            [self._fit_linf_penalty(mdp, mu_hat) for mu_hat in mu_hats[rows]]
+            if self.norm == 1
+            else super().fit_many(mdp, mu_hats[rows])
+        )
+        found = dict(zip(rows.tolist(), fits, strict=True))
+        return [found.get(k) or self._uniform(mdp, mu_hat, uniform, at_zero) for k, mu_hat in enumerate(mu_hats)]
+
+    def _uniform(self, mdp: TabularMDP, mu_hat: np.ndarray, uniform: SoftModel, seconds: float) -> LearnerResult:
+        """The fit ``ŵ = 0`` for data within the ball around the uniform policy's features."""
+        w = np.zeros(mdp.n_features)
+        return LearnerResult(
+            weights=w, reward=mdp.features @ w, policy=uniform.policy, iterations=0,
+            gap=float(np.abs(mu_hat - uniform.features).max()), converged=True,
+            trace=[-float(uniform.log_partition)], seconds=seconds,
+        )  # fmt: skip
 
     # p = 2 and p = ∞: MaxEnt's L-BFGS-B path with the penalty in the objective.
 
@@ -159,16 +184,15 @@ class RobustMaxEntIRL(MaxEntIRL):
             fits[t] = fit = self._inner(t).fit(mdp, mu_hat)
             return self._slope(mu_hat - soft_model(mdp, fit.weights).features, fit.weights, t)
 
-        if slope(0.0) <= 0:
-            bound = 0.0
-        elif slope(self.weight_bound) >= 0:
+        # fit_many sent only data outside the ball, where h'(0) = ‖μ̂ − μ(0)‖_1 − β > 0.
+        if slope(self.weight_bound) >= 0:
             bound = self.weight_bound
         else:
             bound = brentq(slope, 0.0, self.weight_bound, xtol=1e-9, rtol=4 * np.finfo(float).eps)
-        if bound > 0 and bound not in fits:
+        if bound not in fits:
             slope(bound)
-        fit = fits.get(bound)
-        w = fit.weights if fit is not None else np.zeros(len(mu_hat))
+        fit = fits[bound]
+        w = fit.weights
         model = soft_model(mdp, w)
         return LearnerResult(
             weights=w,
@@ -177,7 +201,7 @@ class RobustMaxEntIRL(MaxEntIRL):
             iterations=sum(found.iterations for found in fits.values()),
             gap=float(np.abs(mu_hat - model.features).max()),
             converged=self._linf_converged(mu_hat - model.features, w),
-            trace=fit.trace if fit is not None else [],
+            trace=fit.trace,
             seconds=sum(found.seconds for found in fits.values()),
             metrics={"norm_bound": bound},
         )

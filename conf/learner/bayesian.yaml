@@ -1,11 +1,13 @@
 # Bayesian IRL (Ramachandran & Amir 2007): a Boltzmann likelihood of the demonstrated actions
-# under Q* of the reward, sampled by adaptive random-walk Metropolis-Hastings; deploys the posterior mean.
+# under Q* of the reward, sampled from a Laplace start; deploys the posterior-mean reward.
 defaults:
   - schema_bayesian
 
 beta: 1.0            # the demonstrator's rationality
 prior: gaussian      # or box (uniform on [-prior_scale, prior_scale]^d)
 prior_scale: 1.0
+sampler: hmc         # or mh (random-walk Metropolis-Hastings)
 chains: 2
-samples: 2000        # kept per chain, after warmup
-warmup: 2000
+samples: 300         # kept per chain, after warmup
+warmup: 300
+leapfrog_steps: 8
