@@ -39,6 +39,7 @@ nav:
       - Reproducing the thesis: guide/thesis.md
       - Defences: guide/defences.md
       - Black-box adversary: guide/blackbox.md
+      - Learners: guide/learners.md
       - Detection: guide/detection.md
       - Clusters: guide/clusters.md
       - Worlds at scale: guide/scale.md
@@ -50,6 +51,7 @@ nav:
       - Defences: defences/defences.md
       - Black-box adversary, CliffWorld: blackbox/cliffworld/blackbox.md
       - Black-box adversary, Four Rooms: blackbox/fourrooms/blackbox.md
+      - Transfer to other learners: transfer/transfer.md
       - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
       - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
       - Worlds at scale: scale/claims.md

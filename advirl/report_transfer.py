@@ -50,7 +50,7 @@ def cell_table(df: pd.DataFrame) -> pd.DataFrame:
                 for attacker in (a for a in ATTACKERS if a in cell):
                     mean, low, high, n = interval(cell["clean"] - cell[attacker])
                     rows.append(dict(env=env, metric=metric, learner=learner, attacker=attacker, delta=delta,
-                                     epsilon=epsilon, clean=float(cell["clean"].mean()), drop=mean, low=low,
+                                     epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
                                      high=high, seeds=n, span=span))  # fmt: skip
     return pd.DataFrame(rows)
 
@@ -72,7 +72,7 @@ def verdicts(df: pd.DataFrame) -> pd.DataFrame:
             for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
                 row |= _headline(seeds, epsilon, span, f"eps{epsilon:g}_")
             rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows) if rows else pd.DataFrame(columns=["env", "metric", "learner"])  # one attacker: none
 
 
 def _headline(seeds: pd.DataFrame, epsilon: float, span: float, prefix: str) -> dict:
@@ -129,7 +129,7 @@ def _drops(cells: pd.DataFrame, epsilon: float) -> list[str]:
              "| learner | clean | " + " | ".join(f"{ATTACKERS[a]} δ={d:g}" for a, d in keys) + " |",
              "|---" * (len(keys) + 2) + "|"]  # fmt: skip
     for learner, part in cells[cells.epsilon == epsilon].groupby("learner"):
-        by_key = {(r.attacker, r.delta): _fmt((r.drop, r.low, r.high, r.seeds)) for r in part.itertuples()}
+        by_key = {(r.attacker, r.delta): _fmt((r.mean_drop, r.low, r.high, r.seeds)) for r in part.itertuples()}
         lines.append(f"| {learner} | {part.clean.iloc[0]:.2f} | " + " | ".join(by_key.get(k, "") for k in keys) + " |")
     return [*lines, ""]
 
