@@ -226,8 +226,9 @@ def _learn_and_evaluate(
 
     # Theorem 1: the relearned soft policy's return is w*ᵀμ̂ for the estimate μ̂ it was fitted
     # to, when μ̂ is achievable. Without a defence μ̂ = μ̂_mix, and w*ᵀμ̂_mix is the mix's
-    # empirical return (1−δ')·V̂_E + δ'·V̂_adv, with δ' = k/N the realised fraction.
-    prediction = float(mdp.reward_weights @ defended.estimate)
+    # empirical return (1−δ')·V̂_E + δ'·V̂_adv, with δ' = k/N the realised fraction. NaN for a
+    # learner whose relearned features need not match μ̂ (Learner.matches_features).
+    prediction = float(mdp.reward_weights @ defended.estimate) if learner.matches_features else float("nan")
     relearned = defended.relearned_return
     norm = demos.attack.norm
     metrics |= {

@@ -65,7 +65,7 @@ def point_figure(arrays: PointArrays) -> plt.Figure:
         draw_values(ax, grid, v, f"{name} visits", cmap="magma", norm=PowerNorm(0.5, 0.0, top))
     ax = axes[3 + len(visits)]
     ax.plot(np.arange(len(arrays.trace)), arrays.trace)
-    ax.set_title("MaxEnt IRL objective L(ŵ)", fontsize=9)
+    ax.set_title("the learner's trace (objective, distance or log posterior)", fontsize=9)
     ax.set_xlabel("iteration", fontsize=8)
     ax.tick_params(labelsize=7)
     for ax in axes[panels:]:

@@ -487,7 +487,7 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
 
 def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:
     out = []
-    for env, part in df[df.learner_converged == 1].groupby("env"):
+    for env, part in df[(df.learner_converged == 1) & df.theorem1_prediction.notna()].groupby("env"):
         err = (part.return_relearned - part.theorem1_prediction).abs()
         span = world[env]["span"]
         out.append(

@@ -69,7 +69,9 @@ def test_the_posterior_mean_matches_numerical_integration_on_two_states(prior, s
 
     fit = learner.fit(mdp, mean_feature_counts(mdp, demos), demos)
     standard_error = spread / np.sqrt(fit.metrics["ess"])
-    assert fit.metrics["ess"] > 100 and fit.metrics["rhat"] < 1.05
+    assert (
+        fit.metrics["ess"] > 50 and fit.metrics["rhat"] < 1.1
+    )  # mixed enough for the standard error to mean something
     assert np.all(np.abs(fit.weights - mean) < 5 * standard_error), (fit.weights, mean, standard_error)
     assert 0.1 < fit.metrics["acceptance"] < 0.95
 

@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 from advirl.attackers import QCLPAttacker
+from advirl.data import mean_feature_counts
 from advirl.defences import NoDefence, Partition, SpectralFilter, TrimmedMean
 from advirl.envs import cliffworld
 from advirl.errors import LearnerInputError
 from advirl.evaluation import Evaluator, deploy
 from advirl.experiment import run_point
 from advirl.learners import BayesianIRL, MaxEntIRL, ProjectionIRL, RobustMaxEntIRL
-from advirl.planning import policy_return
+from advirl.planning import feature_expectation, policy_return
 
 LEARNERS = {
     "maxent": MaxEntIRL(),
@@ -42,14 +43,31 @@ def test_each_learner_scores_what_it_deploys_and_what_it_relearns(name):
         assert metrics[f"learner_{key}"] == value
     for key, policy in learned.also.items():
         assert metrics[f"return_{key}"] == pytest.approx(policy_return(mdp, policy), abs=1e-12)
-    assert {"maxent": set(), "robust_maxent": set(), "bayesian": {"acceptance", "rhat", "ess"},
-            "projection": {"distance", "policies"}}[name] == set(learned.metrics)  # fmt: skip
+    if name == "bayesian":
+        assert 0 <= metrics["learner_acceptance"] <= 1 and metrics["learner_rhat"] > 0.9 and metrics["learner_ess"] > 0
+    if name == "projection":
+        assert metrics["learner_distance"] == pytest.approx(np.linalg.norm(
+            feature_expectation(mdp, own) - mean_feature_counts(mdp, result.mixed)))  # fmt: skip
+    # Theorem 1's prediction only where the relearned features match the data.
+    assert np.isnan(metrics["theorem1_prediction"]) == (name == "bayesian" or name == "robust_maxent")
+
+
+class Recording(BayesianIRL):
+    """Bayesian IRL that remembers the trajectories each fit was handed."""
+
+    def fit(self, mdp, mu_hat, demos=None):
+        self.seen = [*getattr(self, "seen", []), demos]
+        return super().fit(mdp, mu_hat, demos)
 
 
 def test_bayesian_irl_learns_from_the_trajectories_a_filter_keeps():
-    kept = point(LEARNERS["bayesian"], SpectralFilter(threshold=1.0, max_removed=0.3))
-    assert kept.defended.kept is not None and not kept.defended.kept.all()
-    assert np.isfinite(kept.metrics["return_deployed"])
+    learner = Recording(samples=20, warmup=20)
+    kept = point(learner, SpectralFilter(threshold=1.0, max_removed=0.3))
+    mask = kept.defended.kept
+    assert mask is not None and not mask.all()
+    first = learner.seen[0]  # the point's own fit (the clean reference's come after)
+    np.testing.assert_array_equal(first.states, kept.mixed.states[mask])
+    np.testing.assert_array_equal(first.actions, kept.mixed.actions[mask])
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from advirl.learners import ProjectionIRL
-from advirl.learners.projection import mixture_policy
+from advirl.learners.projection import occupancy_policy
 from advirl.planning import feature_expectation, occupancy, policy_return, soft_value_iteration, value_iteration
 from tests.conftest import random_mdp
 
@@ -32,8 +32,8 @@ def test_the_deployed_mixture_has_the_mixed_occupancy_and_the_tracked_distance()
     rng = np.random.default_rng(0)
     policies = np.stack([value_iteration(mdp, rng.normal(size=mdp.n_states)).policy for _ in range(3)])
     weights = np.array([0.5, 0.3, 0.2])
-    mixed = mixture_policy(mdp, policies, weights)
     expected = sum(w * occupancy(mdp, p)[1] for w, p in zip(weights, policies, strict=True))
+    mixed = occupancy_policy(expected)
     np.testing.assert_allclose(occupancy(mdp, mixed)[1], expected, atol=1e-12)
     np.testing.assert_allclose(mixed.sum(axis=2), 1.0)
     returns = [policy_return(mdp, p) for p in policies]
@@ -43,13 +43,20 @@ def test_the_deployed_mixture_has_the_mixed_occupancy_and_the_tracked_distance()
     fit = ProjectionIRL(tol=0.05).fit(mdp, mu)
     assert np.linalg.norm(feature_expectation(mdp, fit.deployed) - mu) == pytest.approx(fit.metrics["distance"])
     assert fit.policy is fit.deployed and set(fit.also) == {"last_greedy"}
-    np.testing.assert_array_equal(fit.also["last_greedy"], value_iteration(mdp, mdp.features @ fit.weights).policy)
+    # The last greedy policy is optimal for the last w: no policy scores more under it.
+    best = fit.weights @ feature_expectation(mdp, fit.also["last_greedy"])
+    for other in [fit.deployed, *policies]:
+        assert fit.weights @ feature_expectation(mdp, other) <= best + 1e-9
 
 
-def test_data_outside_the_achievable_set_end_unconverged_at_the_cap():
+def test_data_outside_the_achievable_set_end_unconverged_at_their_nearest_achievable_point():
     mdp = random_mdp(1, n_states=4, n_actions=2, horizon=3)
-    fit = ProjectionIRL(tol=1e-3, max_iter=25).fit(mdp, np.full(4, 10.0))  # Σ_s μ_s = 40 ≠ T
-    assert not fit.converged and fit.iterations == 25
+    target = np.full(4, 10.0)  # Σ_s μ_s = 40 ≠ T: no policy comes closer than the shift along 1
+    fit = ProjectionIRL(tol=1e-3, max_iter=25).fit(mdp, target)
+    assert not fit.converged and fit.iterations <= 25
+    # Every achievable μ has Σ_s μ_s = T, so the distance is at least ‖target − its shift onto that plane‖.
+    floor = abs(target.sum() - mdp.horizon) / 2.0  # ‖·‖₂ of a shift along (1, 1, 1, 1)/2
+    assert fit.metrics["distance"] >= floor - 1e-9
 
 
 @pytest.mark.parametrize("settings, message", [({"tol": 0}, "learner.tol"), ({"max_iter": 0}, "learner.max_iter")])

@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 
 from advirl.attackers import RandomAttacker
+from advirl.data import mean_feature_counts, sample_trajectories
+from advirl.envs import cliffworld
 from advirl.learners import MaxEntIRL, RobustMaxEntIRL
 from advirl.learners.robust import dual_norm
 from advirl.planning import feature_expectation, soft_model, soft_value_iteration
@@ -56,18 +58,41 @@ def test_the_fitted_policy_is_the_most_random_policy_within_the_ball(norm, fract
     )
 
 
-def test_the_objective_gradient_matches_central_differences():
-    mdp, mu = world_and_data()
-    learner = RobustMaxEntIRL(radius=0.3, norm=2)
-    w = np.random.default_rng(1).normal(size=mdp.n_features)
+@pytest.mark.parametrize("norm", NORMS)
+@pytest.mark.parametrize("fraction", [0.95, 0.99])
+def test_data_just_outside_the_ball_are_fitted_to_its_boundary_on_cliffworld(norm, fraction):
+    """CliffWorld's visit counts differ by orders of magnitude across states: a start that
+    followed a scaled gradient out of ŵ = 0 would find no ascent for a radius this close."""
+    mdp = cliffworld()
+    demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 200, np.random.default_rng(0))
+    mu = mean_feature_counts(mdp, demos)
+    distance = np.linalg.norm(mu - soft_model(mdp, np.zeros(mdp.n_features)).features, ord=norm)
+    fit = RobustMaxEntIRL(radius=fraction * distance, norm=norm, tol=1e-6).fit(mdp, mu)
+    reached = np.linalg.norm(soft_model(mdp, fit.weights).features - mu, ord=norm)
+    assert fit.converged and np.any(fit.weights) and reached == pytest.approx(fraction * distance, rel=1e-4)
 
-    def objective(w):
-        model = soft_model(mdp, w)
-        return learner._objective(mu, (model.log_partition, model.features), w)
+
+def test_a_box_that_binds_everywhere_ends_the_p1_search_at_the_box():
+    mdp, mu = world_and_data()
+    fit = RobustMaxEntIRL(radius=0.01, norm=1, weight_bound=0.05).fit(mdp, mu)
+    assert fit.metrics["norm_bound"] == 0.05 and np.abs(fit.weights).max() == pytest.approx(0.05) and fit.converged
+
+
+@pytest.mark.parametrize("norm", [2.0, np.inf])
+def test_the_objective_gradient_matches_central_differences(norm):
+    mdp, mu = world_and_data()
+    learner = RobustMaxEntIRL(radius=0.3, norm=norm)
+    rng = np.random.default_rng(1)
+    # In the optimiser's variables: ŵ itself for p = 2, the split (a, b) ≥ 0 for p = ∞.
+    u = rng.normal(size=mdp.n_features) if norm == 2 else rng.uniform(0.1, 1.0, size=2 * mdp.n_features)
+
+    def objective(u):
+        model = soft_model(mdp, learner._lift(u))
+        return learner._objective(mu, (model.log_partition, model.features), u)
 
     h = 1e-6
-    numeric = [(objective(w + h * e)[0] - objective(w - h * e)[0]) / (2 * h) for e in np.eye(len(w))]
-    np.testing.assert_allclose(objective(w)[1], numeric, rtol=1e-6, atol=1e-8)
+    numeric = [(objective(u + h * e)[0] - objective(u - h * e)[0]) / (2 * h) for e in np.eye(len(u))]
+    np.testing.assert_allclose(objective(u)[1], numeric, rtol=1e-6, atol=1e-8)
 
 
 def test_dual_norms():

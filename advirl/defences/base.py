@@ -2,10 +2,11 @@
 
 A defence sits between the mix and the learner. It sees the ``N`` mixed trajectories
 (it is not told which are the adversary's, nor ``δ``) and hands back the feature estimate
-``μ̂_defended`` that MaxEnt IRL is fitted to, the reward learned from it, and, for a
-filter, the trajectories it kept. MaxEnt IRL sees data only through that estimate, so the
-relearned soft policy's return is ``w*ᵀμ̂_defended`` whenever the estimate is achievable
-(Theorem 1 relative to the defended estimate).
+``μ̂_defended`` that the learner is fitted to (with the trajectories it is the mean of, for
+a learner that reads them), the reward learned from it, and, for a filter, the
+trajectories it kept. MaxEnt IRL sees data only through that estimate, so the relearned
+soft policy's return is ``w*ᵀμ̂_defended`` whenever the estimate is achievable (Theorem 1
+relative to the defended estimate).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ class Defended:
             the mean over its groups).
         kept: for a filter, which of the mixed trajectories it kept, else ``None``.
         deployed_policy: a policy the defence deploys itself (a partition's vote), else
-            ``None`` (the evaluator deploys on ``learned.reward``).
+            ``None`` (then the learner's own, ``learned.deployed``, if it has one, else the
+            evaluator's policy of ``learned.reward``).
         vote_margin: for a partition, ``(T, S)``: votes for the winning action minus the runner-up's.
         groups: for a partition, each trajectory's group.
         group_count: for a partition, its number of groups ``k`` (some may be empty).

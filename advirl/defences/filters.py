@@ -11,8 +11,9 @@
   outliers), or ``1.2533·mean|p − median(p)|`` when more than half the projections
   coincide. Clean Gaussian data give ``λ/σ̂² ≈ 1``; a planted cluster far along ``v``
   gives a large ratio until it is gone.
-* :class:`LikelihoodFilter` — fit MaxEnt IRL to all the data, score each trajectory by its
-  log-likelihood ``Σ_t log π̂_t(a_t|s_t)`` under the relearned soft policy, and drop the
+* :class:`LikelihoodFilter` — fit the learner (MaxEnt IRL by default) to all the data,
+  score each trajectory by its log-likelihood ``Σ_t log π̂_t(a_t|s_t)`` under the relearned
+  policy (probabilities floored at ``PROB_FLOOR``), and drop the
   fraction ``f`` whose score is furthest from the median on *either* side: too unlikely, or
   too regular (the value-minimising adversary's near-deterministic trajectories can be
   more likely than the expert's). Then refit on the rest; with ``rounds > 1``, rescore all

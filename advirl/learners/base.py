@@ -69,10 +69,15 @@ class Learner(ABC):
 
     #: The config member's name.
     name: ClassVar[str] = "learner"
-    #: Whether :meth:`fit` needs the demonstrations, not only their feature expectation.
-    needs_demonstrations: ClassVar[bool] = False
     #: Whether :meth:`fit_many` runs its fits as one batch (worth prefitting a sweep's block).
     batches: ClassVar[bool] = False
+
+    @property
+    def matches_features(self) -> bool:
+        """Whether the relearned policy's features equal the data's at the optimum (to the
+        stopping rule), which Theorem 1's prediction ``w*ᵀμ̂`` of its return assumes;
+        ``theorem1_*`` is NaN for a learner that does not."""
+        return False
 
     def __repr__(self) -> str:
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
@@ -108,7 +113,6 @@ class PrefittedLearner(Learner):
     def __init__(self, learner: Learner, mdp: TabularMDP, mu_hats: np.ndarray):
         self.learner = learner
         self.name = learner.name  # type: ignore[misc]  # the instance answers for the member it wraps
-        self.needs_demonstrations = learner.needs_demonstrations  # type: ignore[misc]
         self._world = mdp
         self._fits = {mu.tobytes(): fit for mu, fit in zip(mu_hats, learner.fit_many(mdp, mu_hats), strict=True)}
 
@@ -118,3 +122,7 @@ class PrefittedLearner(Learner):
 
     def fit_many(self, mdp: TabularMDP, mu_hats: np.ndarray) -> list[LearnerResult]:
         return self.learner.fit_many(mdp, mu_hats)
+
+    @property
+    def matches_features(self) -> bool:
+        return self.learner.matches_features

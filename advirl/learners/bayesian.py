@@ -19,16 +19,20 @@ Start and metric. Both samplers start from a Laplace approximation: the posterio
 the negative log posterior there, by central differences of the gradient, its eigenvalues
 floored at the prior's precision (``1/σ²``; ``3/σ²`` for the box), so that ``Σ = H⁻¹`` is
 positive definite and no wider than the prior. Each chain starts from its own draw of
-``N(ŵ_MAP, 4Σ)``, over-dispersed so that R̂ can tell chains that have not mixed.
+the approximation ``N(ŵ_MAP, Σ)`` (clipped into a box prior), so that R̂ can tell chains
+that have not mixed (from twice as far, HMC's step sizes collapsed on Four Rooms).
 
 Samplers (``sampler``), ``chains`` chains whose value iterations run as one batch; during
 ``warmup`` each chain adapts its step size, which is then frozen, so the ``samples`` kept
 from each chain are an exact Markov chain for the posterior:
 
 * ``hmc``, Hamiltonian Monte Carlo with the metric ``Σ`` (momenta ``p ~ N(0, Σ⁻¹)``):
-  ``leapfrog_steps`` leapfrog steps with the gradient of the log posterior, the step size
-  jittered by ±10% and adapted in the warmup by Robbins–Monro towards an acceptance
-  probability of 0.8. Inside the box prior the dynamics follow the likelihood alone and a
+  ``leapfrog_steps`` leapfrog steps with the gradient of the log posterior, each chain's
+  step size jittered by ±10% and tuned in the warmup by dual averaging towards an
+  acceptance probability of 0.8. Two warmup windows (15–40% and 40–85%) may replace the
+  metric by their draws' within-chain covariance (shrunk towards the current metric),
+  when a window holds more draws than coordinates and ``WINDOW_ESS`` effective draws of
+  each. Inside the box prior the dynamics follow the likelihood alone and a
   proposal outside the box is rejected (a leapfrog step is volume-preserving and
   reversible whatever potential it follows, so the MH test keeps the posterior exact).
 * ``mh``, random-walk Metropolis–Hastings, the continuous form of PolicyWalk's walk on a
@@ -43,8 +47,11 @@ weights forward in time like an occupancy: ``F_0 = c_0``,
 
 What it hands back: ``ŵ``, the posterior mean over every chain's kept draws, whose greedy
 (or soft) policy the evaluator deploys; the relearned policy is the model's own,
-``π^β`` of ``ŵ``. Metrics: the acceptance rate after warmup, the largest split-R̂ and the
-smallest effective sample size over the coordinates (:mod:`advirl.learners.mcmc`).
+``π^β`` of ``ŵ``. Metrics: the acceptance rate after warmup (HMC: the mean acceptance
+probability), the largest split-R̂ and the smallest effective sample size over the
+coordinates (:mod:`advirl.learners.mcmc`), and the frozen step size (MH: the proposal's
+scale ``s``); ``converged`` is split-R̂ ≤ 1.01, and the trace is the chains' mean log
+posterior per kept draw.
 
 Randomness: the chains draw from a generator seeded by ``seed`` and a hash of the data,
 so the same data give the same chains in any process, and different data other chains.
@@ -54,7 +61,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize
@@ -87,8 +94,12 @@ SAMPLERS = ("hmc", "mh")
 #: The acceptance rates the warmups aim at: optimal for random-walk proposals in many
 #: dimensions, and Stan's default for HMC.
 TARGET_ACCEPTANCE = {"mh": 0.234, "hmc": 0.8}
-#: HMC's metric windows, as fractions of the warmup.
+#: HMC's metric windows, as fractions of the warmup, and the effective draws of every
+#: coordinate a window needs before its covariance replaces the metric.
 WINDOWS = ((0.15, 0.4), (0.4, 0.85))
+WINDOW_ESS = 20
+#: How far the chains start from the mode, in the Laplace approximation's standard deviations.
+DISPERSION = 1.0
 
 
 def action_counts(mdp: TabularMDP, demos: Trajectories) -> np.ndarray:
@@ -122,7 +133,6 @@ class BayesianIRL(Learner):
     """
 
     name = "bayesian"
-    needs_demonstrations = True
 
     def __init__(
         self,
@@ -168,7 +178,8 @@ class BayesianIRL(Learner):
         mdp = mdp.without_reward()
         mu_hat = check_mu_hats(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
         counts = action_counts(mdp, demos)
-        draws, accepted = (self._hmc if self.sampler == "hmc" else self._mh)(mdp, counts)
+        chains = (self._hmc if self.sampler == "hmc" else self._mh)(mdp, counts)
+        draws = chains.draws
         w = draws.reshape(-1, mdp.n_features).mean(axis=0)
         policy = self.boltzmann_policy(mdp, w)
         rhat = float(split_rhat(draws).max())
@@ -179,9 +190,14 @@ class BayesianIRL(Learner):
             iterations=self.samples,
             gap=float(np.abs(mu_hat - feature_expectation(mdp, policy)).max()),
             converged=rhat <= 1.01,
-            trace=[],
+            trace=chains.trace,
             seconds=time.perf_counter() - start,
-            metrics={"acceptance": accepted, "rhat": rhat, "ess": float(effective_sample_size(draws).min())},
+            metrics={
+                "acceptance": chains.acceptance,
+                "rhat": rhat,
+                "ess": float(effective_sample_size(draws).min()),
+                "step_size": chains.step,
+            },
         )
 
     def boltzmann_policy(self, mdp: TabularMDP, w: np.ndarray) -> np.ndarray:
@@ -275,23 +291,23 @@ class BayesianIRL(Learner):
         return mode, vectors / np.sqrt(np.maximum(values, floor))
 
     def _start(self, mdp: TabularMDP, counts: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Each chain's start, over-dispersed around the mode, and the metric's root."""
+        """Each chain's start, a draw of the Laplace approximation, and the metric's root."""
         mode, root = self._laplace(mdp, counts)
-        start = mode + 2.0 * rng.standard_normal((self.chains, mdp.n_features)) @ root.T
+        start = mode + DISPERSION * rng.standard_normal((self.chains, mdp.n_features)) @ root.T
         if self.prior == "box":
             start = np.clip(start, -self.prior_scale, self.prior_scale)
         return start, root
 
-    def _hmc(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, float]:
-        """The kept draws ``(chains, samples, d)`` and the mean acceptance probability after warmup."""
+    def _hmc(self, mdp: TabularMDP, counts: np.ndarray) -> Chains:
         rng = self._rng(counts)
         w, root = self._start(mdp, counts, rng)
         log_post, grad = self._posterior(mdp, counts, w)
-        log_step = np.full(self.chains, np.log(0.5))
+        tuner = _DualAveraging(np.full(self.chains, np.log(0.5)))
         kept = np.empty((self.chains, self.samples, mdp.n_features))
+        trace: list[float] = []
         windows = [(int(a * self.warmup), int(b * self.warmup)) for a, b in WINDOWS]
         window: list[np.ndarray] = []
-        accepted, adapted = 0.0, 0
+        accepted, log_step = 0.0, tuner.log_step
         for i in range(self.warmup + self.samples * self.thin):
             step = (np.exp(log_step) * rng.uniform(0.9, 1.1, size=self.chains))[:, None]
             p = rng.standard_normal(w.shape)  # in the whitened coordinates w = R x
@@ -307,27 +323,31 @@ class BayesianIRL(Learner):
             w = np.where(accept[:, None], x, w)
             log_post, grad = np.where(accept, proposed, log_post), np.where(accept[:, None], g, grad)
             if i < self.warmup:
-                adapted += 1
-                log_step += (probability - TARGET_ACCEPTANCE["hmc"]) / np.sqrt(adapted)
+                log_step = tuner.update(probability)
                 for begin, end in windows:
                     window += [w] if begin <= i < end else []
-                    if i == end - 1 and len(window) * self.chains > mdp.n_features:
-                        root, adapted = _window_root(np.stack(window, axis=1)), 0
-                    window = [] if i == end - 1 else window
+                    if i == end - 1:
+                        adopted = _window_root(np.stack(window, axis=1), root)
+                        if adopted is not None:
+                            root = adopted
+                            tuner = _DualAveraging(tuner.log_step)
+                        window = []
+                log_step = tuner.averaged if i == self.warmup - 1 else log_step
                 continue
             accepted += float(probability.mean())
             slot = self._keep(i)
             if slot is not None:
                 kept[:, slot] = w
-        return kept, accepted / (self.samples * self.thin)
+                trace.append(float(log_post.mean()))
+        return Chains(kept, accepted / (self.samples * self.thin), trace, float(np.exp(log_step).mean()))
 
-    def _mh(self, mdp: TabularMDP, counts: np.ndarray) -> tuple[np.ndarray, float]:
-        """The kept draws ``(chains, samples, d)`` and the acceptance rate after warmup."""
+    def _mh(self, mdp: TabularMDP, counts: np.ndarray) -> Chains:
         rng = self._rng(counts)
         current, root = self._start(mdp, counts, rng)
         log_post = self.log_likelihood(mdp, counts, current) + self.log_prior(current)
         log_scale = np.full(self.chains, np.log(2.38 / np.sqrt(mdp.n_features)))
         kept = np.empty((self.chains, self.samples, mdp.n_features))
+        trace: list[float] = []
         accepted = 0
         for i in range(self.warmup + self.samples * self.thin):
             proposal = current + np.exp(log_scale)[:, None] * rng.standard_normal(current.shape) @ root.T
@@ -346,13 +366,52 @@ class BayesianIRL(Learner):
             slot = self._keep(i)
             if slot is not None:
                 kept[:, slot] = current
-        return kept, accepted / (self.chains * self.samples * self.thin)
+                trace.append(float(log_post.mean()))
+        return Chains(kept, accepted / (self.chains * self.samples * self.thin), trace, float(np.exp(log_scale).mean()))
 
 
-def _window_root(draws: np.ndarray) -> np.ndarray:
-    """The Cholesky factor of the metric from a window's draws ``(chains, n, d)``: their
-    within-chain covariance, shrunk towards a small multiple of the identity as Stan does."""
-    centred = (draws - draws.mean(axis=1, keepdims=True)).reshape(-1, draws.shape[2])
-    n, d = centred.shape
-    shrink = 5.0 / (n + 5.0)
-    return np.linalg.cholesky((1 - shrink) * centred.T @ centred / (n - 1) + shrink * 1e-3 * np.eye(d))
+class Chains(NamedTuple):
+    """A sampler's answer: the kept draws ``(chains, samples, d)``, the acceptance rate (HMC:
+    the mean acceptance probability) after warmup, the chains' mean log posterior per kept
+    draw, and the frozen step size (MH: the proposal's scale ``s``)."""
+
+    draws: np.ndarray
+    acceptance: float
+    trace: list[float]
+    step: float
+
+
+class _DualAveraging:
+    """Each chain's HMC step size by dual averaging towards the target acceptance
+    probability (Hoffman & Gelman 2014, Algorithm 5, with their constants); the warmup
+    ends on :attr:`averaged`."""
+
+    GAMMA, T0, KAPPA = 0.05, 10.0, 0.75
+
+    def __init__(self, log_step: np.ndarray):
+        self.centre = np.log(10.0) + log_step
+        self.log_step, self.averaged = log_step.copy(), log_step.copy()
+        self.error, self.count = np.zeros_like(log_step), 0
+
+    def update(self, probability: np.ndarray) -> np.ndarray:
+        self.count += 1
+        m = self.count
+        self.error += (TARGET_ACCEPTANCE["hmc"] - probability - self.error) / (m + self.T0)
+        self.log_step = self.centre - np.sqrt(m) / self.GAMMA * self.error
+        weight = m**-self.KAPPA
+        self.averaged = weight * self.log_step + (1 - weight) * self.averaged
+        return self.log_step
+
+
+def _window_root(draws: np.ndarray, root: np.ndarray) -> np.ndarray | None:
+    """The metric's Cholesky factor from a window's draws ``(chains, n, d)``: their
+    within-chain covariance shrunk towards the current metric ``root rootᵀ`` as Stan shrinks
+    towards the identity; ``None`` (keep the current one) unless the window holds more draws
+    than coordinates and at least :data:`WINDOW_ESS` effective draws of every coordinate
+    (chains that have not moved would shrink the metric to their own stillness)."""
+    chains, n, d = draws.shape
+    if chains * n <= d or effective_sample_size(draws).min() < WINDOW_ESS:
+        return None
+    centred = (draws - draws.mean(axis=1, keepdims=True)).reshape(-1, d)
+    shrink = 5.0 / (chains * n + 5.0)
+    return np.linalg.cholesky((1 - shrink) * centred.T @ centred / (chains * n - 1) + shrink * root @ root.T)

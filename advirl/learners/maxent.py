@@ -87,6 +87,10 @@ class MaxEntIRL(Learner):
     name = "maxent"
     batches = True
 
+    @property
+    def matches_features(self) -> bool:
+        return self.l2 == 0
+
     def __init__(
         self,
         optimizer: str = "lbfgs",

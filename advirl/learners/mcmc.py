@@ -40,6 +40,7 @@ def effective_sample_size(samples: np.ndarray) -> np.ndarray:
     within = autocov[:, 0].mean(axis=0) * n / (n - 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = 1.0 - (within - autocov.mean(axis=0)) / pooled  # (n, d)
+    rho[0] = 1.0
     pairs = rho[: 2 * (n // 2)].reshape(n // 2, 2, -1).sum(axis=1)
     positive = np.cumprod(pairs > 0, axis=0).astype(bool)  # up to the first negative pair
     monotone = np.minimum.accumulate(np.where(positive, pairs, np.inf), axis=0)

@@ -17,9 +17,10 @@ Guarantee. When ``μ̂`` is achievable, ``π_i`` maximises ``w_iᵀμ``, so
 ``t_{i+1}² ≤ t_i² − t_i⁴/D²`` with ``D`` the diameter of the achievable set, hence
 ``t_i² ≤ D²/i``: at most ``⌈D²/t²⌉`` iterations to reach ``t`` (the explicit form of the
 paper's Theorem 1 for this method; its ``O(k/((1−γ)²t²) log(k/((1−γ)t)))`` bound covers
-it). Sampled data need not be achievable (CliffWorld's wind): the distance then stops
-falling at the distance from ``μ̂`` to the achievable set, and the fit ends at
-``max_iter``, unconverged.
+it). Sampled data need not be achievable (CliffWorld's wind): the distance then falls towards
+the distance from ``μ̂`` to the achievable set, and the fit ends unconverged, at
+``max_iter`` or where a step no longer moves ``μ̄`` (``α_i = 0``: then ``μ̄`` is that
+nearest achievable point).
 
 What it hands back. The deployed policy is the mixture: one Markov policy with the
 mixture's state–action occupancy at every step, ``π_t(a|s) = Σ_i λ_i x^i_t(s,a) / Σ_i λ_i
@@ -44,12 +45,11 @@ if TYPE_CHECKING:
     from advirl.data import Trajectories
 
 
-def mixture_policy(mdp: TabularMDP, policies: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """The Markov policy ``(T, S, A)`` whose occupancy is ``Σ_i λ_i x^i`` for policies
-    ``(n, T, S, A)`` and weights ``λ`` (uniform where the mixture never is)."""
-    x = sum(weight * occupancy(mdp, policy)[1] for weight, policy in zip(weights, policies, strict=True) if weight > 0)
+def occupancy_policy(x: np.ndarray) -> np.ndarray:
+    """The Markov policy ``(T, S, A)`` of a state–action occupancy ``x`` ``(T, S, A)``:
+    ``x_t(s,a) / Σ_a x_t(s,a)``, uniform where ``x`` never is (eq. 4.6)."""
     visits = x.sum(axis=2, keepdims=True)
-    return np.where(visits > 0, x / np.where(visits > 0, visits, 1.0), 1.0 / mdp.n_actions)
+    return np.where(visits > 0, x / np.where(visits > 0, visits, 1.0), 1.0 / x.shape[2])
 
 
 class ProjectionIRL(Learner):
@@ -61,6 +61,10 @@ class ProjectionIRL(Learner):
     """
 
     name = "projection"
+
+    @property
+    def matches_features(self) -> bool:
+        return True  # to within t: the prediction errs by at most ‖w*‖₂·t
 
     def __init__(self, tol: float = 0.1, max_iter: int = 500):
         if not tol > 0:
@@ -74,20 +78,23 @@ class ProjectionIRL(Learner):
         mdp = mdp.without_reward()
         mu_hat = check_mu_hats(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
         w = np.zeros(mdp.n_features)
-        policies, features = [value_iteration(mdp, mdp.features @ w).policy], []
-        features.append(feature_expectation(mdp, policies[0]))
-        weights, mean = np.ones(1), features[0]
+        last = value_iteration(mdp, mdp.features @ w).policy
+        mean, mixed = feature_expectation(mdp, last), occupancy(mdp, last)[1]  # μ̄ and its occupancy x̄
+        weights = np.ones(1)
         trace = [float(np.linalg.norm(mu_hat - mean))]
         while trace[-1] > self.tol and len(trace) <= self.max_iter:
             w = mu_hat - mean
-            policy = value_iteration(mdp, mdp.features @ w).policy
-            step = feature_expectation(mdp, policy) - mean
+            last = value_iteration(mdp, mdp.features @ w).policy
+            step = feature_expectation(mdp, last) - mean
             alpha = float(np.clip(step @ w / (step @ step), 0.0, 1.0)) if step @ step > 0 else 0.0
-            policies.append(policy)
+            if alpha == 0:
+                # The policy best for w_i gets no closer: μ̄ is already the achievable point
+                # nearest μ̂ (the projection's optimality condition), and no step would move.
+                break
             weights = np.append((1 - alpha) * weights, alpha)
-            mean = mean + alpha * step
+            mean, mixed = mean + alpha * step, (1 - alpha) * mixed + alpha * occupancy(mdp, last)[1]
             trace.append(float(np.linalg.norm(mu_hat - mean)))
-        mixture = mixture_policy(mdp, np.stack(policies), weights)
+        mixture = occupancy_policy(mixed)
         return LearnerResult(
             weights=w,
             reward=mdp.features @ w,
@@ -98,6 +105,6 @@ class ProjectionIRL(Learner):
             trace=trace,
             seconds=time.perf_counter() - start,
             deployed=mixture,
-            also={"last_greedy": policies[-1]},
+            also={"last_greedy": last},
             metrics={"distance": trace[-1], "policies": float(np.count_nonzero(weights))},
         )

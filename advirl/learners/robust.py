@@ -24,7 +24,10 @@ keep ``|ŵ_k| ≤ B``):
 
 * ``p = 2`` (``q = 2``): ``‖ŵ‖_2`` is smooth away from 0. L-BFGS-B starts at 0 along
   ``g(0)``, an ascent direction (its slope is ``‖g(0)‖_2 − β > 0``), and every later
-  iterate has a larger objective than ``ŵ = 0``, so none reaches the kink.
+  iterate has a larger objective than ``ŵ = 0``, so none reaches the kink. This path runs
+  unpreconditioned: scaled variables would take the first step along ``g(0)/σ²``, whose
+  slope ``g·g/σ² − β‖g/σ²‖`` can be negative for a ``β`` just below ``‖g(0)‖_2``, and the
+  fit would stop at 0.
 * ``p = ∞`` (``q = 1``): split variables ``ŵ = a − b`` with ``0 ≤ a, b ≤ B`` make the
   penalty the linear ``β 1ᵀ(a + b)``, and L-BFGS-B solves the smooth box problem.
 * ``p = 1`` (``q = ∞``): ``max_ŵ L_β = max_t h(t)`` with
@@ -84,6 +87,10 @@ class RobustMaxEntIRL(MaxEntIRL):
         self.radius, self.norm = float(radius), _norm(norm)
 
     @property
+    def matches_features(self) -> bool:
+        return self.radius == 0
+
+    @property
     def _split(self) -> bool:
         return self.radius > 0 and self.norm == np.inf
 
@@ -100,7 +107,7 @@ class RobustMaxEntIRL(MaxEntIRL):
         at_zero = (time.perf_counter() - start) / len(mu_hats) if len(mu_hats) else 0.0
         rows = np.flatnonzero(~inside)
         fits = (
-            [self._fit_linf_penalty(mdp, mu_hat) for mu_hat in mu_hats[rows]]
+            [self._fit_linf_penalty(mdp, mu_hat, uniform) for mu_hat in mu_hats[rows]]
             if self.norm == 1
             else super().fit_many(mdp, mu_hats[rows])
         )
@@ -127,13 +134,13 @@ class RobustMaxEntIRL(MaxEntIRL):
     def _box(self, mu_hat: np.ndarray, nonnegative: np.ndarray) -> Box:
         if self.radius == 0:
             return super()._box(mu_hat, nonnegative)
-        # A penalised absent feature has a finite optimum (where μ_k(ŵ) = β), so every
-        # fit starts at ŵ = 0.
+        # The penalty keeps an absent feature's optimum finite, so every fit starts at ŵ = 0;
+        # p = 2 unscaled (module docstring).
         n = len(mu_hat)
-        scale = np.sqrt(np.abs(mu_hat) + 1.0) if self.precondition else np.ones(n)
         if self._split:
+            scale = np.sqrt(np.abs(mu_hat) + 1.0) if self.precondition else np.ones(n)
             return np.zeros(2 * n), np.zeros(2 * n), np.full(2 * n, self.weight_bound), np.tile(scale, 2)
-        return np.zeros(n), np.full(n, -self.weight_bound), np.full(n, self.weight_bound), scale
+        return np.zeros(n), np.full(n, -self.weight_bound), np.full(n, self.weight_bound), np.ones(n)
 
     def _objective(self, mu_hat: np.ndarray, answer: Answer, u: np.ndarray) -> tuple[float, np.ndarray]:
         if self.radius == 0:
@@ -144,6 +151,7 @@ class RobustMaxEntIRL(MaxEntIRL):
         value = w @ mu_hat - log_partition
         if self._split:
             return value - self.radius * u.sum(), np.concatenate([data_gap, -data_gap]) - self.radius
+        assert self.norm == 2  # p = 1 takes its own path (fit_many)
         size = np.linalg.norm(w)
         return value - self.radius * size, data_gap - (self.radius / size * w if size > 0 else 0.0)
 
@@ -156,53 +164,56 @@ class RobustMaxEntIRL(MaxEntIRL):
             if size == 0:
                 return bool(np.linalg.norm(data_gap) <= self.radius + self.tol)
             return super()._converged(data_gap - self.radius * w / size, w)
-        if self.norm == np.inf:
-            u = np.concatenate([np.maximum(w, 0.0), np.maximum(-w, 0.0)])
-            grad = np.concatenate([data_gap, -data_gap]) - self.radius
-            return self._stationary(grad, u, np.zeros(len(u)), np.full(len(u), self.weight_bound))
-        return self._linf_converged(data_gap, w)
+        assert self.norm == np.inf  # p = 1 takes its own path (fit_many)
+        u = np.concatenate([np.maximum(w, 0.0), np.maximum(-w, 0.0)])
+        grad = np.concatenate([data_gap, -data_gap]) - self.radius
+        return self._stationary(grad, u, np.zeros(len(u)), np.full(len(u), self.weight_bound))
 
     # p = 1: the penalty β‖ŵ‖_∞, by the root of h'(t) (module docstring).
 
     def _inner(self, bound: float) -> MaxEntIRL:
-        settings = {k: v for k, v in vars(self).items() if k not in ("radius", "norm")}
-        return MaxEntIRL(**settings | {"weight_bound": bound})
+        """MaxEnt IRL with this learner's settings in the box ``|ŵ_k| ≤ bound``."""
+        return MaxEntIRL(
+            optimizer="lbfgs", tol=self.tol, max_iter=self.max_iter, weight_bound=bound,
+            lbfgs_memory=self.lbfgs_memory, precondition=self.precondition,
+        )  # fmt: skip
 
     def _slope(self, data_gap: np.ndarray, w: np.ndarray, bound: float) -> float:
         """``h'(t) = Σ_k |g_k| − β`` over the coordinates at the box ``|ŵ_k| = t``."""
         at_box = np.abs(w) >= bound - 1e-9
         return float(np.abs(data_gap[at_box]).sum() - self.radius)
 
-    def _fit_linf_penalty(self, mdp: TabularMDP, mu_hat: np.ndarray) -> LearnerResult:
-        fits: dict[float, LearnerResult] = {}
+    def _fit_linf_penalty(self, mdp: TabularMDP, mu_hat: np.ndarray, uniform: SoftModel) -> LearnerResult:
+        fits: dict[float, tuple[LearnerResult, SoftModel]] = {}
 
-        zero = mu_hat - soft_model(mdp, np.zeros(len(mu_hat))).features
+        def fitted(t: float) -> tuple[LearnerResult, SoftModel]:
+            if t not in fits:
+                fit = self._inner(t).fit(mdp, mu_hat)
+                fits[t] = fit, soft_model(mdp, fit.weights)
+            return fits[t]
 
         def slope(t: float) -> float:
             if t == 0:  # every coordinate is at the box
-                return float(np.abs(zero).sum() - self.radius)
-            fits[t] = fit = self._inner(t).fit(mdp, mu_hat)
-            return self._slope(mu_hat - soft_model(mdp, fit.weights).features, fit.weights, t)
+                return float(np.abs(mu_hat - uniform.features).sum() - self.radius)
+            fit, model = fitted(t)
+            return self._slope(mu_hat - model.features, fit.weights, t)
 
         # fit_many sent only data outside the ball, where h'(0) = ‖μ̂ − μ(0)‖_1 − β > 0.
         if slope(self.weight_bound) >= 0:
             bound = self.weight_bound
         else:
             bound = brentq(slope, 0.0, self.weight_bound, xtol=1e-9, rtol=4 * np.finfo(float).eps)
-        if bound not in fits:
-            slope(bound)
-        fit = fits[bound]
+        fit, model = fitted(bound)
         w = fit.weights
-        model = soft_model(mdp, w)
         return LearnerResult(
             weights=w,
             reward=mdp.features @ w,
             policy=model.policy,
-            iterations=sum(found.iterations for found in fits.values()),
+            iterations=sum(found.iterations for found, _ in fits.values()),
             gap=float(np.abs(mu_hat - model.features).max()),
             converged=self._linf_converged(mu_hat - model.features, w),
-            trace=fit.trace,
-            seconds=sum(found.seconds for found in fits.values()),
+            trace=[value - self.radius * bound for value in fit.trace],  # L_β where ‖ŵ‖_∞ = t
+            seconds=sum(found.seconds for found, _ in fits.values()),
             metrics={"norm_bound": bound},
         )
 
