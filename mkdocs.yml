@@ -51,7 +51,8 @@ nav:
       - Defences: defences/defences.md
       - Black-box adversary, CliffWorld: blackbox/cliffworld/blackbox.md
       - Black-box adversary, Four Rooms: blackbox/fourrooms/blackbox.md
-      - Transfer to other learners: transfer/transfer.md
+      - Transfer to other learners, CliffWorld: transfer/cliffworld/transfer.md
+      - Transfer to other learners, Four Rooms: transfer/fourrooms/transfer.md
       - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
       - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
       - Worlds at scale: scale/claims.md

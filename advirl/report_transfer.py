@@ -34,7 +34,7 @@ from advirl.report import ABOUT, ATTACKERS, METRICS, MIN_DROP, PALETTE, _fmt, by
 #: The headline's two cells: (attacker, δ).
 HEADLINE = (("qclp", 0.1), ("random", 0.5))
 #: Diagnostics a learner may log, shown in the fits table where present.
-DIAGNOSTICS = ("learner_rhat", "learner_ess", "learner_acceptance", "learner_distance")
+DIAGNOSTICS = ("learner_rhat", "learner_ess", "learner_acceptance", "learner_step_size", "learner_distance")
 
 
 def cell_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -108,7 +108,7 @@ def figure(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
     grid = sns.relplot(part, x="delta", y=metric, hue="data", style="epsilon", col="learner", kind="line",
                        errorbar=("ci", 95), marker="o", palette=PALETTE, height=2.8, aspect=0.9,
                        col_order=sorted(part.learner.unique()))  # fmt: skip
-    grid.set_axis_labels("δ (share of poisoned demonstrations)", metric)
+    grid.set_axis_labels("δ", metric)
     grid.figure.suptitle(f"{env}: {metric} against δ, per learner (mean and 95% interval over seeds)", y=1.03)
     path = out / f"fig_transfer_{env}_{metric}.png"
     grid.savefig(path, dpi=110, bbox_inches="tight")

@@ -8,7 +8,6 @@ from advirl.attackers import RandomAttacker
 from advirl.data import mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld
 from advirl.learners import MaxEntIRL, RobustMaxEntIRL
-from advirl.learners.robust import dual_norm
 from advirl.planning import feature_expectation, soft_model, soft_value_iteration
 from tests.conftest import random_mdp
 
@@ -93,10 +92,6 @@ def test_the_objective_gradient_matches_central_differences(norm):
     h = 1e-6
     numeric = [(objective(u + h * e)[0] - objective(u - h * e)[0]) / (2 * h) for e in np.eye(len(u))]
     np.testing.assert_allclose(objective(u)[1], numeric, rtol=1e-6, atol=1e-8)
-
-
-def test_dual_norms():
-    assert dual_norm(1.0) == np.inf and dual_norm(np.inf) == 1.0 and dual_norm(2.0) == 2.0
 
 
 @pytest.mark.parametrize(

@@ -105,10 +105,11 @@ DISPERSION = 1.0
 def action_counts(mdp: TabularMDP, demos: Trajectories) -> np.ndarray:
     """``n_t(a, s)``: how often the demonstrations take ``a`` in ``s`` at step ``t``, ``(T, A, S)``."""
     T = demos.horizon
-    if mdp.horizon != T or demos.states.max(initial=0) >= mdp.n_states or demos.actions.max(initial=0) >= mdp.n_actions:
+    top_state, top_action = demos.states.max(initial=0), demos.actions.max(initial=0)
+    if mdp.horizon != T or top_state >= mdp.n_states or top_action >= mdp.n_actions:
         raise ValueError(
-            f"demonstrations: expected horizon {mdp.horizon} with states < {mdp.n_states} and actions < "
-            f"{mdp.n_actions}, got horizon {T}"
+            f"demonstrations: expected horizon {mdp.horizon}, states < {mdp.n_states} and actions < "
+            f"{mdp.n_actions}; got horizon {T}, states up to {top_state} and actions up to {top_action}"
         )
     counts = np.zeros((T, mdp.n_actions, mdp.n_states))
     steps = np.broadcast_to(np.arange(T), demos.actions.shape)

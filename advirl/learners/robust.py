@@ -40,6 +40,7 @@ keep ``|ŵ_k| ≤ B``):
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 from scipy.optimize import brentq
@@ -50,11 +51,6 @@ from advirl.mdp import TabularMDP
 from advirl.planning import SoftModel, soft_model
 
 NORMS = (1.0, 2.0, np.inf)
-
-
-def dual_norm(p: float) -> float:
-    """``q`` with ``1/p + 1/q = 1``."""
-    return np.inf if p == 1 else 1.0 if p == np.inf else p / (p - 1)
 
 
 def _norm(value: float | str) -> float:
@@ -76,7 +72,7 @@ class RobustMaxEntIRL(MaxEntIRL):
 
     name = "robust_maxent"
 
-    def __init__(self, radius: float = 1.0, norm: float | str = 2.0, **options):
+    def __init__(self, radius: float = 1.0, norm: float | str = 2.0, **options: Any):
         if options.get("optimizer", "lbfgs") != "lbfgs":
             raise ValueError("learner.optimizer: robust_maxent runs L-BFGS-B only; use learner.optimizer=lbfgs")
         if options.get("l2", 0.0) != 0:
