@@ -23,6 +23,7 @@ one panel per learner, one line per attacker and ε).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -37,41 +38,44 @@ HEADLINE = (("qclp", 0.1), ("random", 0.5))
 DIAGNOSTICS = ("learner_rhat", "learner_ess", "learner_acceptance", "learner_step_size", "learner_distance")
 
 
-def cell_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Mean drop and its interval for every (world, metric, learner, attacker, δ > 0, ε)."""
-    rows = []
+def _per_learner(df: pd.DataFrame) -> Iterator[tuple[str, str, float, str, pd.DataFrame]]:
+    """``(world, learner, span, metric, by_seed)`` for every world, learner and metric: each
+    learner's points apart, so that its clean return is its own."""
     for (env, learner), part in df.groupby(["env", "learner"]):
         span = world_stats(part)[env]["span"]
         for metric in METRICS:
-            seeds = by_seed(part, metric)
-            for (delta, epsilon), cell in seeds.groupby(level=["delta", "epsilon"]):
-                if delta == 0:
-                    continue
-                for attacker in (a for a in ATTACKERS if a in cell):
-                    mean, low, high, n = interval(cell["clean"] - cell[attacker])
-                    rows.append(dict(env=env, metric=metric, learner=learner, attacker=attacker, delta=delta,
-                                     epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
-                                     high=high, seeds=n, span=span))  # fmt: skip
+            yield env, learner, span, metric, by_seed(part, metric)
+
+
+def cell_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean drop and its interval for every (world, metric, learner, attacker, δ > 0, ε)."""
+    rows = []
+    for env, learner, span, metric, seeds in _per_learner(df):
+        for (delta, epsilon), cell in seeds.groupby(level=["delta", "epsilon"]):
+            if delta == 0:
+                continue
+            for attacker in (a for a in ATTACKERS if a in cell):
+                mean, low, high, n = interval(cell["clean"] - cell[attacker])
+                rows.append(dict(env=env, metric=metric, learner=learner, attacker=attacker, delta=delta,
+                                 epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
+                                 high=high, seeds=n, span=span))  # fmt: skip
     return pd.DataFrame(rows)
 
 
 def verdicts(df: pd.DataFrame) -> pd.DataFrame:
     """Per (world, metric, learner): how many cells say malicious or random hurts more, and the headline per ε."""
     rows = []
-    for (env, learner), part in df.groupby(["env", "learner"]):
-        span = world_stats(part)[env]["span"]
-        for metric in METRICS:
-            seeds = by_seed(part, metric)
-            if not set(ATTACKERS) <= set(seeds):
-                continue
-            poisoned = seeds[seeds.index.get_level_values("delta") > 0]
-            diffs = [interval(c["random"] - c["qclp"]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
-            row = dict(env=env, metric=metric, learner=learner, cells=len(diffs),
-                       malicious_worse=sum(low > 0 for _, low, _, _ in diffs),
-                       random_worse=sum(high < 0 for _, _, high, _ in diffs))  # fmt: skip
-            for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
-                row |= _headline(seeds, epsilon, span, f"eps{epsilon:g}_")
-            rows.append(row)
+    for env, learner, span, metric, seeds in _per_learner(df):
+        if not set(ATTACKERS) <= set(seeds):
+            continue
+        poisoned = seeds[seeds.index.get_level_values("delta") > 0]
+        diffs = [interval(c["random"] - c["qclp"]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
+        row = dict(env=env, metric=metric, learner=learner, cells=len(diffs),
+                   malicious_worse=sum(low > 0 for _, low, _, _ in diffs),
+                   random_worse=sum(high < 0 for _, _, high, _ in diffs))  # fmt: skip
+        for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
+            row |= _headline(seeds, epsilon, span, f"eps{epsilon:g}_")
+        rows.append(row)
     return pd.DataFrame(rows) if rows else pd.DataFrame(columns=["env", "metric", "learner"])  # one attacker: none
 
 
@@ -96,11 +100,8 @@ def _headline(seeds: pd.DataFrame, epsilon: float, span: float, prefix: str) -> 
 def fit_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per (world, learner): share of converged fits, median fit time, and the median diagnostics."""
     columns = ["learner_converged", "learner_seconds", *(c for c in DIAGNOSTICS if c in df)]
-    return (
-        df.groupby(["env", "learner"])[columns]
-        .median()
-        .assign(learner_converged=df.groupby(["env", "learner"]).learner_converged.mean())
-    )
+    grouped = df.groupby(["env", "learner"])
+    return grouped[columns].median().assign(learner_converged=grouped.learner_converged.mean())
 
 
 def figure(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:

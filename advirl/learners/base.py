@@ -79,10 +79,6 @@ class Learner(ABC):
         ``theorem1_*`` is NaN for a learner that does not."""
         return False
 
-    def __repr__(self) -> str:
-        settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
-        return f"{type(self).__name__}({settings})"
-
     @abstractmethod
     def fit(self, mdp: TabularMDP, mu_hat: np.ndarray, demos: Trajectories | None = None) -> LearnerResult:
         """Learn from the feature expectation ``μ̂`` (and ``demos``, the trajectories it is the
