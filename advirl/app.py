@@ -328,6 +328,8 @@ _CLEAN = BoundedCache(8)
 _PREFITTED = BoundedCache(1)  # the current task's fits
 #: What the δ-free part (:func:`advirl.experiment.demonstrations`) depends on.
 DEMOS_KEYS = ("env", "attacker", "epsilon", "n_demos", "seed", "expert")
+#: What it also depends on with an attacker that aims at the learner (a :class:`~advirl.attackers.base.Victim`).
+AIMED_KEYS = ("delta", "learner", "evaluator")
 #: What a clean reference (:func:`advirl.experiment.clean_return`) depends on, with its defence.
 CLEAN_KEYS = ("env", "learner", "evaluator", "n_demos", "seed", "expert")
 
@@ -445,7 +447,7 @@ def compute(
     from memory, or from the disk cache when enabled, if they were computed before. The
     first point of a ``block`` computes the δ-free part of each of the block's seeds and
     fits the learner for all its points in one batch (its ``time_point`` carries both)."""
-    from advirl.experiment import clean_return, demonstrations, prefitted, run_point
+    from advirl.experiment import clean_return, demonstrations, prefitted, run_point, victim_of
 
     def on_disk(function: Any) -> Any:
         if not cfg.cache.enabled:
@@ -454,10 +456,14 @@ def compute(
 
         return cached(function, launch_dir / cfg.cache.dir)
 
-    def demos_at(seed: int) -> tuple[Demonstrations, bool]:
-        """The δ-free part at ``seed`` (all else this point's), and whether it was cached."""
-        args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, seed, cfg.expert.alpha)
-        key = _key(resolved | {"seed": seed}, DEMOS_KEYS)
+    aimed = stages.attacker.depends_on_delta  # its attack is one δ's, for one learner and deployment
+
+    def demos_at(seed: int, delta: float) -> tuple[Demonstrations, bool]:
+        """The δ-free part at ``seed`` (all else this point's; with an attacker that
+        depends on δ, the part at ``delta``), and whether it was cached."""
+        victim = victim_of(stages.attacker, delta, stages.learner, stages.evaluator)
+        args = (stages.mdp, stages.attacker, cfg.epsilon, cfg.n_demos, seed, cfg.expert.alpha, victim)
+        key = _key(resolved | {"seed": seed, "delta": delta}, DEMOS_KEYS + (AIMED_KEYS if aimed else ()))
         hit = key in _DEMOS
 
         def load() -> Demonstrations:
@@ -469,7 +475,7 @@ def compute(
 
         return _DEMOS.get(key, load), hit
 
-    demos, cache_hit = demos_at(cfg.seed)
+    demos, cache_hit = demos_at(cfg.seed, cfg.delta)
 
     def clean(defence: Defence) -> float:
         reference = (stages.mdp, stages.learner, stages.evaluator, demos.expert, cfg.seed, defence)
@@ -478,13 +484,13 @@ def compute(
     learner = stages.learner
     if block:
         points = tuple((cfg.seed if seed is None else seed, delta) for seed, delta in block)
-        _DEMOS.reserve(len({seed for seed, _ in points}) + 1)
+        _DEMOS.reserve(len(set(points) if aimed else {seed for seed, _ in points}) + 1)
         shared = tuple(k for k in (*DEMOS_KEYS, "learner", "defence") if k != "seed")
         learner = _PREFITTED.get(
             _key(resolved, shared) + repr(points),
             lambda: prefitted(
                 stages.mdp, stages.learner, stages.defence,
-                [(demos_at(seed)[0], delta, seed) for seed, delta in points],
+                [(demos_at(seed, delta)[0], delta, seed) for seed, delta in points],
             ),
         )  # fmt: skip
     point = run_point(

@@ -84,6 +84,16 @@ class SplitConf(QCLPConf):
 
 
 @dataclass
+class LearnerAwareConf(OccupancyConf):
+    _target_: str = "advirl.attackers.LearnerAwareAttacker"
+    temperatures: list[float] = field(default_factory=lambda: [0.5, 0.2, 0.1, 0.05, 0.02])
+    steps: int = 4
+    line_search: int = 5
+    starts: int = 6
+    gap_tol: float = 1e-6
+
+
+@dataclass
 class RandomConf(OccupancyConf):
     _target_: str = "advirl.attackers.RandomAttacker"
     mode: str = "max_entropy"
@@ -247,7 +257,13 @@ class Config:
 
 SCHEMAS: dict[str, dict[str, type]] = {
     "env": {"cliffworld": CliffWorldConf, "gridworld": GridWorldConf, "open_grid": OpenGridConf},
-    "attacker": {"qclp": QCLPConf, "split": SplitConf, "random": RandomConf, "none": NoAttackConf},
+    "attacker": {
+        "qclp": QCLPConf,
+        "split": SplitConf,
+        "learner_aware": LearnerAwareConf,
+        "random": RandomConf,
+        "none": NoAttackConf,
+    },
     "defence": {
         "none": NoDefenceConf,
         "trimmed_mean": TrimmedMeanConf,

@@ -12,7 +12,10 @@ for the expert data, the adversary (its data and any random objective), the mixi
 evaluation and the defence (a new stream last: the first four are those of
 ``spawn(4)``, so adding it changed no earlier result). The expert data and the attack
 depend on ``(world, seed, ε, attacker, N, α)`` but not on ``δ``; :func:`demonstrations`
-computes them so a caller may cache it.
+computes them so a caller may cache it. An attacker that aims at the learner
+(:attr:`~advirl.attackers.base.Attacker.depends_on_delta`) also depends on ``δ``, the
+learner and the deployment, which it is handed as a :class:`~advirl.attackers.base.Victim`
+(:func:`victim_of`).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from advirl.planning import expected_visits, policy_return, soft_value_iteration
 
 if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
     from advirl.attackers import Attacker, AttackResult
+    from advirl.attackers.base import Victim
 
 
 @functools.cache
@@ -81,21 +85,38 @@ class Demonstrations:
 
 
 def demonstrations(
-    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0
-) -> Demonstrations:
-    """Sample the expert's demonstrations, run the attack on their features, sample the adversary's."""
+    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0,
+    victim: Victim | None = None,
+) -> Demonstrations:  # fmt: skip
+    """Sample the expert's demonstrations, run the attack on their features, sample the
+    adversary's; ``victim`` for an attacker that aims at the learner (:func:`victim_of`)."""
     with single_threaded_blas():
-        return _demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
+        return _demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha, victim)
+
+
+def victim_of(attacker: Attacker, delta: float, learner: Learner, evaluator: Evaluator) -> Victim | None:
+    """What ``attacker`` is told of the point it attacks: a :class:`~advirl.attackers.base.Victim`
+    if it :attr:`~advirl.attackers.base.Attacker.depends_on_delta`, else ``None`` (its
+    answer then serves every ``δ``)."""
+    if not attacker.depends_on_delta:
+        return None
+    from advirl.attackers.base import Victim
+
+    own = learner.learner if isinstance(learner, PrefittedLearner) else learner
+    return Victim(float(delta), own, evaluator.deploy)
 
 
 def _demonstrations(
-    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float
-) -> Demonstrations:
+    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float,
+    victim: Victim | None,
+) -> Demonstrations:  # fmt: skip
     rngs = streams(seed)
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])
     mu_expert = mean_feature_counts(mdp, expert)
-    attack = attacker.attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, expert=expert, rng=rngs["adversary"])
+    attack = attacker.attack(
+        mdp, mu_expert, epsilon, expert_policy=expert_policy, expert=expert, rng=rngs["adversary"], victim=victim
+    )
     adversary = attack.sample(mdp, n_demos, rngs["adversary"])
     visits = [expected_visits(mdp, policy) for policy in (expert_policy, attack.policy)]
     return Demonstrations(expert_policy, expert, mu_expert, attack, adversary, *visits)
@@ -142,7 +163,8 @@ def run_point(
     check_point(delta, epsilon, n_demos, expert_alpha, seed)
     defence = defence if defence is not None else NoDefence()
     if demos is None:
-        demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha)
+        victim = victim_of(attacker, delta, learner, evaluator)
+        demos = demonstrations(mdp, attacker, epsilon, n_demos, seed, expert_alpha, victim)
     with single_threaded_blas():
         point = _learn_and_evaluate(mdp, learner, evaluator, defence, demos, delta, seed)
         cost = 0.0

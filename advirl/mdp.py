@@ -187,6 +187,12 @@ class TabularMDP:
         object.__setattr__(self, "_features_t_sparse", sp.csr_matrix(phi.T))
         object.__setattr__(self, "_initial_sparse", sp.csr_matrix(p0[None]))
 
+    def __getstate__(self) -> dict:
+        # The reachability mask is a cache filled on first use, not content: without it the
+        # pickle, and so joblib's hash of an MDP argument (the attack cache's key), is the
+        # same before and after a world has been used.
+        return {**self.__dict__, "_reachable": None}
+
     @property
     def n_states(self) -> int:
         return self.transitions.shape[1]

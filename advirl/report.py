@@ -110,6 +110,7 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
             "attacker": raw["tags.attacker"],
             "defence": raw["tags.defence"].fillna("none") if "tags.defence" in raw else "none",
             "learner": raw["tags.learner"].fillna("maxent") if "tags.learner" in raw else "maxent",
+            "deploy": raw["params.evaluator.deploy"].fillna("greedy") if "params.evaluator.deploy" in raw else "greedy",
             "delta": raw["params.delta"].astype(float),
             "epsilon": raw["params.epsilon"].astype(float),
             "seed": raw["params.seed"].astype(int),
@@ -128,10 +129,11 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
 
 
 def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
-    """Within each (world, attacker, defence, learner), only δ, ε and the seed may vary; one code version overall."""
+    """Within each (world, attacker, defence, learner, deployment), only δ, ε and the seed may
+    vary; one code version overall."""
     varying: dict[str, set[str]] = {}
     keys = ["tags.env", "tags.attacker"] + [
-        f"tags.{group}" for group in ("defence", "learner") if f"tags.{group}" in raw
+        column for column in ("tags.defence", "tags.learner", "params.evaluator.deploy") if column in raw
     ]
     for _, part in raw.groupby(keys, dropna=False):
         for column in identity:
@@ -579,9 +581,10 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
     Runs of more than one defence get the defence report instead
     (:func:`advirl.report_defences.defence_report`), runs of more than one adversary's
     knowledge the black-box report (:func:`advirl.report_blackbox.blackbox_report`), runs of
-    more than one learner the transfer report (:func:`advirl.report_transfer.transfer_report`);
-    runs of open grids of several sizes also get the scale study's figure and claim
-    (:mod:`advirl.report_scale`)."""
+    more than one learner the transfer report (:func:`advirl.report_transfer.transfer_report`),
+    runs of the learner-aware attacker its study's report
+    (:func:`advirl.report_learner_aware.learner_aware_report`); runs of open grids of
+    several sizes also get the scale study's figure and claim (:mod:`advirl.report_scale`)."""
     from advirl.report_scale import figure_scale, grid_sizes, scale_claims  # it imports this module
 
     out.mkdir(parents=True, exist_ok=True)
@@ -598,6 +601,15 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
         from advirl.report_transfer import transfer_report
 
         return transfer_report(df, out)
+    if "learner_aware" in set(df.attacker):
+        from advirl.report_learner_aware import learner_aware_report
+
+        return learner_aware_report(df, out)
+    if df.deploy.nunique() > 1:
+        raise MixedRunsError(
+            f"the runs use more than one evaluator.deploy ({sorted(df.deploy.unique())}); report each "
+            "deployment from its own tracking.experiment"
+        )
     cells = cell_table(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)

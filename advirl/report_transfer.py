@@ -74,14 +74,17 @@ def verdicts(df: pd.DataFrame) -> pd.DataFrame:
                    malicious_worse=sum(low > 0 for _, low, _, _ in diffs),
                    random_worse=sum(high < 0 for _, _, high, _ in diffs))  # fmt: skip
         for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
-            row |= _headline(seeds, epsilon, span, f"eps{epsilon:g}_")
+            row |= headline(seeds, epsilon, span, f"eps{epsilon:g}_")
         rows.append(row)
     return pd.DataFrame(rows) if rows else pd.DataFrame(columns=["env", "metric", "learner"])  # one attacker: none
 
 
-def _headline(seeds: pd.DataFrame, epsilon: float, span: float, prefix: str) -> dict:
-    """The headline at one ε: both drops, their paired difference and the verdict."""
-    (mal, mal_delta), (rnd, rnd_delta) = HEADLINE
+def headline(
+    seeds: pd.DataFrame, epsilon: float, span: float, prefix: str, cells: tuple = HEADLINE
+) -> dict:  # fmt: skip
+    """The headline at one ε: the drops of the two ``cells`` ((attacker, δ) each: the
+    malicious one first), their paired difference and the verdict."""
+    (mal, mal_delta), (rnd, rnd_delta) = cells
     deltas = seeds.index.get_level_values("delta")
     if not {mal_delta, rnd_delta} <= set(deltas):
         return {prefix + "verdict": "not measured (needs δ=0.1 and δ=0.5)"}

@@ -13,7 +13,8 @@ dominate a naive sweep, and neither is mathematics:
 * **The δ-free part.** The expert data and the attack depend on everything but δ.
   :func:`group_jobs` puts the jobs that differ only in ``delta`` into one :class:`Task`,
   which one process runs in turn, so the attack is solved once per task and kept in
-  memory (:mod:`advirl.app`).
+  memory (:mod:`advirl.app`). An attacker whose answer depends on δ says so
+  (:func:`depends_on_delta`); its jobs are blocks of one δ, and seeds still share a task.
 
 Each job stays one point and one MLflow run, with its own number and overrides.
 """
@@ -21,7 +22,7 @@ Each job stays one point and one MLflow run, with its own number and overrides.
 from __future__ import annotations
 
 import copy
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -95,13 +96,14 @@ class OverrideSplitter:
 def group_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
     points_per_task: int | None = None, seeds_per_task: int = 5, min_tasks: int = 1,
-    skip: Collection[int] = (),
+    skip: Collection[int] = (), delta_free: Callable[[Signature], bool] = lambda signature: True,
 ) -> list[Task]:  # fmt: skip
     """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
     blocks that differ only in ``seed`` into one task, in the order of their first job;
     fewer blocks a task where that would leave fewer than ``min_tasks`` tasks (idle
     workers). ``points_per_task`` instead caps a task's size, within one block (a cluster
-    may want smaller tasks). Jobs numbered in ``skip`` are left out."""
+    may want smaller tasks). Jobs numbered in ``skip`` are left out. The jobs of a
+    signature that is not ``delta_free`` (its attack depends on δ) are blocks of one δ."""
     if points_per_task is not None and points_per_task < 1:
         raise ValueError(f"points_per_task: must be >= 1 or null, got {points_per_task}")
     if seeds_per_task < 1:
@@ -114,7 +116,8 @@ def group_jobs(
     for i, overrides in enumerate(job_overrides):
         if initial_job_idx + i in skip:
             continue
-        key = (splitter.signature(overrides), without(overrides, BLOCK_KEY))
+        signature = splitter.signature(overrides)
+        key = (signature, without(overrides, BLOCK_KEY) if delta_free(signature) else tuple(overrides))
         blocks.setdefault(key, []).append(Job(initial_job_idx + i, tuple(overrides)))
     if points_per_task is not None:
         return [
@@ -200,6 +203,23 @@ def _lookup(tree: Any, dotted: str) -> Any:
     for part in dotted.split("."):
         tree = tree[int(part)] if isinstance(tree, list) else tree[part]
     return tree
+
+
+def depends_on_delta(cfg: DictConfig) -> bool:
+    """Whether the attacker ``cfg`` selects says its answer depends on δ
+    (:attr:`advirl.attackers.base.Attacker.depends_on_delta`), read from its class after the
+    target check, without building it. ``False`` where that fails: the job then fails on its own."""
+    from hydra.utils import get_object
+
+    from advirl.targets import allowed_packages, check_target
+
+    try:
+        target = str(OmegaConf.select(cfg, "attacker._target_"))
+        if not cfg.get("trusted_targets", False):
+            check_target(target, allowed_packages(list(cfg.get("trusted_packages") or ())))
+        return bool(getattr(get_object(target), "depends_on_delta", False))
+    except Exception:
+        return False
 
 
 def finished_jobs(

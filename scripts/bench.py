@@ -26,6 +26,9 @@
     time ratio member / maxent); each is checked against its own guarantee (robust: the fitted
     features on the ball's boundary or ŵ = 0 inside it; projection: within t; bayesian: finite,
     with its acceptance, split-R̂ and ESS printed, and the random-walk sampler beside HMC).
+(k) learner_aware: the learner-aware attack beside the QCLP on the same expert data, per
+    world, ε and δ, greedy deployment (one BLAS thread, as in a sweep's point); checked:
+    its ``F`` (deployed return at the expected mixture) at or below the QCLP's, within ε.
 (i) scaling: open N×N grids, seconds against T·S·A for soft VI, the learner and the attack
     (with Clarabel on the whole program while it finishes in a minute), the process's peak
     RSS so far, and the log-log figure with each curve's slope, next to the JSON.
@@ -53,7 +56,7 @@ from pathlib import Path
 import cvxpy as cp
 import numpy as np
 
-from advirl.attackers import QCLPAttacker, RandomAttacker
+from advirl.attackers import LearnerAwareAttacker, QCLPAttacker, RandomAttacker, Victim
 from advirl.attackers.kkt import PARDISO_MIN_VARS, pardiso_available
 from advirl.attackers.support import MAX_ROUNDS
 from advirl.data import mean_feature_counts, sample_trajectories
@@ -174,6 +177,33 @@ def bench_learners(worlds, quick: bool) -> list[dict]:
             rows.append(dict(bench="learners", world=mdp.name, learner=name, seconds=seconds, maxent_s=base_t,
                              times_maxent=seconds / base_t, return_deployed=policy_return(mdp, policy), agree=agree,
                              check=check))  # fmt: skip
+    return rows
+
+
+def bench_learner_aware(worlds, epsilons_by_world, deltas, quick: bool) -> list[dict]:
+    from advirl.experiment import single_threaded_blas
+
+    rows = []
+    for mdp in worlds:
+        mu = expert_features(mdp)
+        qclp = QCLPAttacker()
+        # Compile the linear steps' program once, as a sweep worker does (small worlds only).
+        LearnerAwareAttacker().linear_step(mdp, mdp.reward, mu, epsilons_by_world[mdp.name][-1])
+        for eps in epsilons_by_world[mdp.name]:
+            with single_threaded_blas():
+                qclp_t, _ = timed(1 if quick else 3, qclp.attack, mdp, mu, eps)
+            for delta in deltas:
+                victim = Victim(delta, MaxEntIRL(), "greedy")
+                with single_threaded_blas():
+                    seconds, found = timed(1, LearnerAwareAttacker().attack, mdp, mu, eps, victim=victim,
+                                           rng=np.random.default_rng(0))  # fmt: skip
+                f, f_qclp = found.objective, found.diagnostics["attack_expected_deployed_qclp"]
+                feasible = found.distance <= eps * (1 + 1e-6)
+                rows.append(dict(bench="learner_aware", world=mdp.name, epsilon=eps, delta=delta, seconds=seconds,
+                                 qclp_s=qclp_t, times_qclp=seconds / qclp_t, f=f, f_qclp=f_qclp,
+                                 fits=found.diagnostics["attack_fits"], agree=bool(f <= f_qclp and feasible),
+                                 check=f"F {f:.3f} vs the QCLP's {f_qclp:.3f}; distance/epsilon - 1 = "
+                                       f"{found.distance / eps - 1:+.1e}"))  # fmt: skip
     return rows
 
 
@@ -587,6 +617,7 @@ THESIS_EPSILONS = [1.0, 2.5, 5.0, 10.0, 20.0, 30.0]
 BENCHES = (
     "learner",
     "learners",
+    "learner_aware",
     "batch",
     "start",
     "attack",
@@ -618,6 +649,10 @@ def main() -> None:
         rows += bench_learner([cliff] if args.quick else [cliff, rooms], args.quick)
     if "learners" in only:
         rows += bench_learners([cliff] if args.quick else [cliff, rooms], args.quick)
+    if "learner_aware" in only:
+        epsilons = {cliff.name: [1.0, 5.0, 10.0], rooms.name: [1.0, 5.0, 20.0]}
+        worlds = [cliff] if args.quick else [cliff, rooms]
+        rows += bench_learner_aware(worlds, epsilons, [0.1] if args.quick else [0.1, 0.25], args.quick)
     if "batch" in only:
         rows += bench_batch([cliff] if args.quick else [cliff, rooms], args.quick)
     if "start" in only:

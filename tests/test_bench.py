@@ -25,6 +25,7 @@ def test_quick_benchmark_sides_agree(tmp_path):
     assert {r["bench"] for r in rows} == {
         "learner",
         "learners",
+        "learner_aware",
         "batch",
         "start",
         "attack",

@@ -103,3 +103,18 @@ def test_fields_are_read_only():
     mdp = TabularMDP(**_valid())
     with pytest.raises(ValueError):
         mdp.transitions.data[0] = 1.0
+
+
+def test_an_mdps_pickle_and_cache_key_do_not_change_when_it_is_first_used():
+    import pickle
+
+    import joblib
+
+    from advirl.envs import cliffworld
+
+    mdp = cliffworld()
+    key, copied = joblib.hash(mdp), pickle.loads(pickle.dumps(mdp))
+    mask = mdp.reachable()  # fills the lazily computed reachability mask
+    assert joblib.hash(mdp) == key == joblib.hash(cliffworld())  # the attack cache's key
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(mdp)).reachable(), mask)
+    assert copied.fingerprint() == mdp.fingerprint()

@@ -186,6 +186,36 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
     assert not TIMING & set(next(iter(found["one"].values())))
 
 
+@pytest.mark.slow
+def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_block_alone_or_cached(tmp_path):
+    grid = ["attacker=learner_aware", "seed=0,1", "delta=0.1,0.4", "epsilon=5"]
+    advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=2", "tracking.experiment=blocks")
+    advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.points_per_task=1", "cache.enabled=false",
+           "tracking.experiment=alone")  # fmt: skip
+    point = [*FAST, "attacker=learner_aware", "seed=1", "delta=0.4", "epsilon=5"]
+    advirl(tmp_path, *point, "tracking.experiment=cached")  # the first sweep's disk cache holds its attack
+    advirl(tmp_path, *point[:-2], "delta=0.25", "epsilon=5", "tracking.experiment=new_delta")
+
+    def by_point(experiment):
+        return {(r.data.params["seed"], r.data.params["delta"]): r for r in runs(tmp_path, experiment)
+                if "mlflow.parentRunId" in r.data.tags or experiment in ("cached", "new_delta")}  # fmt: skip
+
+    blocks, alone = by_point("blocks"), by_point("alone")
+    assert len(blocks) == 4
+    assert {k: _numbers(r) for k, r in blocks.items()} == {k: _numbers(r) for k, r in alone.items()}
+    for seed in ("0", "1"):  # each delta has its own attack, aimed at its own mixture
+        low, high = blocks[(seed, "0.1")].data.metrics, blocks[(seed, "0.4")].data.metrics
+        assert low["attack_expected_deployed_qclp"] != high["attack_expected_deployed_qclp"]
+        for m in (low, high):
+            assert m["attack_expected_deployed"] <= m["attack_expected_deployed_qclp"]
+    (cached,) = by_point("cached").values()
+    assert cached.data.metrics["cache_hit"] == 1 and _numbers(cached) == _numbers(blocks[("1", "0.4")])
+    (new,) = by_point("new_delta").values()
+    assert new.data.metrics["cache_hit"] == 0  # the attack of another delta is not the cached one
+    resumed = advirl(tmp_path, "--multirun", *FAST, *grid, "tracking.experiment=blocks")
+    assert "4 points (4 already FINISHED) in 0 tasks" in resumed.stdout + resumed.stderr
+
+
 # --- faults: a worker killed, the launcher cancelled, a second sweep at once ---
 
 MORTAL = ["hydra.searchpath=[file://TESTCONF]", "env=mortal", "trusted_packages=[tests]"]

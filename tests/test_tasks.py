@@ -2,6 +2,7 @@
 
 import io
 import itertools
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,7 @@ from omegaconf import OmegaConf, open_dict, read_write
 
 from advirl.app import CONF_DIR
 from advirl.progress import SweepProgress
-from advirl.tasks import Composer, OverrideSplitter, group_jobs
+from advirl.tasks import Composer, Job, OverrideSplitter, depends_on_delta, group_jobs
 
 
 @pytest.fixture(scope="module")
@@ -79,6 +80,37 @@ def test_jobs_that_differ_only_in_delta_and_seed_share_a_task(hydra_env):
         group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=0)
     with pytest.raises(ValueError, match="seeds_per_task"):
         group_jobs(jobs, 0, OverrideSplitter(loader), seeds_per_task=0)
+
+
+def test_an_attack_that_depends_on_delta_makes_blocks_of_one_delta_that_still_share_a_task_by_seed(hydra_env):
+    master, loader = hydra_env
+    jobs = [[f"delta={d}", f"seed={s}", f"attacker={a}"] for a in ("qclp", "learner_aware") for s in range(2)
+            for d in (0, 0.1, 0.2)]  # fmt: skip
+    composer, splitter = Composer(loader, master), OverrideSplitter(loader)
+    tasks = group_jobs(jobs, 0, splitter, delta_free=lambda sig: not depends_on_delta(composer.composed(sig)[0]))
+    by_attacker = {a: [t for t in tasks if f"attacker={a}" in t.jobs[0].overrides] for a in ("qclp", "learner_aware")}
+    # qclp: the six jobs in one task, blocks of three deltas; learner_aware: one delta a task, both seeds in it.
+    assert [len(t.jobs) for t in by_attacker["qclp"]] == [6]
+    assert sorted(len(t.jobs) for t in by_attacker["learner_aware"]) == [2, 2, 2]
+    for task in by_attacker["learner_aware"]:
+        assert len({_rest(j, "seed") for j in task.jobs}) == 1  # one delta, both seeds
+    assert sorted(j.num for t in tasks for j in t.jobs) == list(range(12))
+    assert [len(t.jobs) for t in group_jobs(jobs, 0, splitter)] == [6, 6]  # what the default assumes
+
+
+def test_whether_an_attack_depends_on_delta_is_read_from_its_class_after_the_target_check(hydra_env):
+    master, loader = hydra_env
+    composer = Composer(loader, master)
+
+    def composed(*overrides):
+        return composer.job_config(OverrideSplitter(loader).signature(overrides), Job(0, overrides))[0]
+
+    assert depends_on_delta(composed("attacker=learner_aware")) is True
+    assert depends_on_delta(composed("attacker=qclp")) is False
+    # A target outside the allowed packages is not imported to ask: its job fails on its own.
+    assert "wave" not in sys.modules
+    assert depends_on_delta(composed("attacker=qclp", "attacker._target_=wave.open")) is False
+    assert "wave" not in sys.modules
 
 
 def test_progress_without_a_terminal_prints_a_line_every_five_percent():

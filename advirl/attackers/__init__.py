@@ -1,8 +1,18 @@
 """Attackers: each maps the expert's empirical features and a budget ε to a demonstrator policy."""
 
-from advirl.attackers.base import Attacker, AttackResult
+from advirl.attackers.base import Attacker, AttackResult, Victim
+from advirl.attackers.learner_aware import LearnerAwareAttacker
 from advirl.attackers.none import NoAttacker
 from advirl.attackers.qclp import QCLPAttacker, SplitAttacker
 from advirl.attackers.random import RandomAttacker
 
-__all__ = ["AttackResult", "Attacker", "NoAttacker", "QCLPAttacker", "RandomAttacker", "SplitAttacker"]
+__all__ = [
+    "AttackResult",
+    "Attacker",
+    "LearnerAwareAttacker",
+    "NoAttacker",
+    "QCLPAttacker",
+    "RandomAttacker",
+    "SplitAttacker",
+    "Victim",
+]

@@ -6,7 +6,7 @@ import importlib.util
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -14,6 +14,7 @@ if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its i
     import cvxpy as cp
 
     from advirl.attackers.knowledge import Knowledge
+    from advirl.learners import Learner
 
 from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
@@ -74,6 +75,22 @@ class AttackResult:
             if count > 0
         ]
         return Trajectories.concatenate(*parts)
+
+
+@dataclass(frozen=True)
+class Victim:
+    """What an attacker that aims at the learner is told of the point it attacks, beyond the
+    world and the expert's data (:attr:`Attacker.depends_on_delta`).
+
+    Attributes:
+        delta: the share ``δ`` of the demonstrations its own replace.
+        learner: the victim's learner, as configured.
+        deploy: how the learned reward is deployed (:func:`advirl.evaluation.deploy`).
+    """
+
+    delta: float
+    learner: Learner
+    deploy: str = "greedy"
 
 
 #: What :class:`~advirl.attackers.knowledge.Knowledge` takes besides the level.
@@ -151,6 +168,11 @@ class Attacker(ABC):
 
     name: str = "attacker"
     norm: float = 2.0
+    #: Whether the answer depends on ``δ`` (and on the learner and the deployment: a
+    #: :class:`Victim`). ``False``: one attack serves every ``δ`` of a world, seed and ``ε``,
+    #: which the launcher's blocks and the attack cache rely on; ``True``: :meth:`attack`
+    #: needs ``victim``, and its points are blocks of one ``δ`` (:mod:`advirl.tasks`).
+    depends_on_delta: ClassVar[bool] = False
 
     def __repr__(self) -> str:
         settings = ", ".join(f"{k}={v!r}" for k, v in vars(self).items())
@@ -165,13 +187,16 @@ class Attacker(ABC):
         expert_policy: np.ndarray | None = None,
         expert: Trajectories | None = None,
         rng: np.random.Generator | None = None,
+        victim: Victim | None = None,
     ) -> AttackResult:
         """Return the adversary's policy; ``expert_policy``, the victim's demonstrations
-        ``expert`` and ``rng`` serve attackers that need them (``expert``: an adversary
-        that observes them, :mod:`advirl.attackers.knowledge`).
+        ``expert``, ``rng`` and ``victim`` serve attackers that need them (``expert``: an
+        adversary that observes them, :mod:`advirl.attackers.knowledge`; ``victim``: one
+        that :attr:`depends_on_delta`, which alone reads it).
 
         Raises:
-            ValueError: ``mu_expert`` is not ``d`` finite numbers, or ``ε`` is negative or not finite.
+            ValueError: ``mu_expert`` is not ``d`` finite numbers, ``ε`` is negative or not
+                finite, or ``victim`` is missing where the attacker needs it.
             InfeasibleBudgetError: ``ε`` is below the smallest achievable feature distance.
             SolverError: the solver failed.
         """
@@ -183,6 +208,12 @@ class Attacker(ABC):
         if not (epsilon >= 0 and np.isfinite(epsilon)):
             raise ValueError(f"epsilon: the stealth budget must be a finite number >= 0, got {epsilon}")
         rng = rng if rng is not None else np.random.default_rng(0)
+        if self.depends_on_delta:
+            if victim is None:
+                raise ValueError(
+                    f"attacker {self.name!r} aims at the learner: pass victim=Victim(delta, learner, deploy)"
+                )
+            return self._aimed(mdp, mu, float(epsilon), victim, expert_policy=expert_policy, rng=rng)
         if isinstance(self, OccupancyAttacker) and not self.knowledge.white:
             return self.knowledge.attack(
                 self, mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng
@@ -200,6 +231,19 @@ class Attacker(ABC):
         rng: np.random.Generator,
     ) -> AttackResult:
         """The attack on validated inputs."""
+
+    def _aimed(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        victim: Victim,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        """The attack on validated inputs of an attacker that :attr:`depends_on_delta`, at ``victim``."""
+        raise NotImplementedError(f"{type(self).__name__} depends on delta but implements no _aimed")
 
 
 @dataclass

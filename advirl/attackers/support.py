@@ -121,14 +121,16 @@ def lagrangian_bound(
     z: np.ndarray,
     support: np.ndarray,
     objective: float | None = None,
+    reward: np.ndarray | None = None,
 ) -> tuple[float, np.ndarray]:
     """``L(z)`` of the module docstring, and the columns to price in: the variables the
     minimising policy visits, and its action at every ``(t, s)`` that ``support`` (a
     boolean over variables) already reaches; given the current answer's ``objective``,
     also the near-greedy columns within ``min(NEAR_GREEDY·(objective − L(z)),
     NEAR_GREEDY_CAP·max(1, |objective|))``, that margin divided by 4 until they number
-    at most :data:`MAX_GROWTH` times ``support``'s columns."""
-    state_cost = mdp.reward + mdp.features @ z
+    at most :data:`MAX_GROWTH` times ``support``'s columns. ``reward``: the state reward
+    whose return is minimised, the true one by default."""
+    state_cost = (mdp.reward if reward is None else reward) + mdp.features @ z
     plan = value_iteration(mdp, -state_cost)  # maximising −cost is minimising cost
     dp_min = -float(mdp.initial @ plan.values[0])
     bound = dp_min - float(z @ mu_expert) - epsilon * float(np.linalg.norm(z))
@@ -169,21 +171,26 @@ def solve_on_support(
     epsilon: float,
     solver: str,
     solver_options: dict[str, Any],
+    reward: np.ndarray | None = None,
 ) -> SupportSolution | None:
     """The certified answer of the module docstring, or ``None`` where it was not reached
-    (the smoothed dual failed, a restricted solve failed, or :data:`MAX_ROUNDS` passed)."""
-    span = float(np.ptp(mdp.reward))
+    (the smoothed dual failed, a restricted solve failed, or :data:`MAX_ROUNDS` passed).
+    ``reward``: the state reward whose return is minimised, the true one by default (the
+    learner-aware attack's linear steps minimise others)."""
+    reward = mdp.reward if reward is None else np.asarray(reward, dtype=float)
+    cost = mdp.discounts[poly.t] * reward[poly.s]
+    span = float(np.ptp(reward))
     try:
-        smooth = solve_entropy_dual(mdp, mu_expert, epsilon, -mdp.reward, SMOOTHING * max(span, 1e-12), SMOOTHING_GTOL)
+        smooth = solve_entropy_dual(mdp, mu_expert, epsilon, -reward, SMOOTHING * max(span, 1e-12), SMOOTHING_GTOL)
     except (InfeasibleCertificate, DualNotConverged):
         return None
     keep = poly.from_full(occupancy(mdp, smooth.model.policy)[1]) > SUPPORT_THRESHOLD
     # The smoothed program maximises −return, so its multiplier is −z of this one's.
-    keep |= lagrangian_bound(mdp, poly, mu_expert, epsilon, -smooth.z, keep)[1]
+    keep |= lagrangian_bound(mdp, poly, mu_expert, epsilon, -smooth.z, keep, reward=reward)[1]
     # The price of the slack exceeds any multiplier near the smoothed one: at the optimum e = 0.
     penalty = 100.0 * max(1.0, float(np.linalg.norm(smooth.z)))
     for rounds in range(1, MAX_ROUNDS + 1):
-        solved = _restricted(poly, keep, mu_expert, epsilon, penalty, solver, solver_options)
+        solved = _restricted(poly, cost, keep, mu_expert, epsilon, penalty, solver, solver_options)
         if solved is None:
             return None
         x, z = solved
@@ -192,8 +199,8 @@ def solve_on_support(
         policy = policy_from_occupancy(poly.to_full(x))
         exact = occupancy(mdp, policy)[1]
         on_polytope = poly.from_full(exact)
-        objective = float(poly.cost @ on_polytope)
-        bound, priced = lagrangian_bound(mdp, poly, mu_expert, epsilon, z, x > 0, objective)
+        objective = float(cost @ on_polytope)
+        bound, priced = lagrangian_bound(mdp, poly, mu_expert, epsilon, z, x > 0, objective, reward)
         inside = np.linalg.norm(poly.F @ on_polytope - mu_expert) <= epsilon * (1 + FEASIBILITY_RTOL)
         if inside and objective - bound <= CERTIFIED_RTOL * max(1.0, abs(objective)):
             return SupportSolution(policy, exact, objective, bound, rounds, int(keep.sum()))
@@ -205,6 +212,7 @@ def solve_on_support(
 
 def _restricted(
     poly: FlowPolytope,
+    cost: np.ndarray,
     keep: np.ndarray,
     mu_expert: np.ndarray,
     epsilon: float,
@@ -212,8 +220,8 @@ def _restricted(
     solver: str,
     solver_options: dict[str, Any],
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Step 2: ``(x, z)`` of the restricted elastic program, or ``None`` if the solver
-    did not end optimal."""
+    """Step 2: ``(x, z)`` of the restricted elastic program of ``cost`` per variable, or
+    ``None`` if the solver did not end optimal."""
     import cvxpy as cp
 
     columns = np.flatnonzero(keep)
@@ -224,7 +232,7 @@ def _restricted(
     deviation = cp.Variable(poly.F.shape[0])
     link = deviation == poly.F[:, columns] @ x - mu_expert
     problem = cp.Problem(
-        cp.Minimize(poly.cost[columns] @ x + penalty * slack),
+        cp.Minimize(cost[columns] @ x + penalty * slack),
         [flow[rows] @ x == poly.b[rows], link, cp.norm(deviation, 2) <= epsilon * (1 - BALL_MARGIN) + slack],
     )
     try:

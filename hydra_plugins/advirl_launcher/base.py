@@ -28,6 +28,7 @@ in its MLflow run); multirun callbacks are called.
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
 import contextlib
+import functools
 import logging
 import signal
 import threading
@@ -127,7 +128,7 @@ class TaskLauncher(Launcher):
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from advirl.progress import SweepProgress
         from advirl.sweep import JobRecord, SweepDir
-        from advirl.tasks import Composer, OverrideSplitter, finished_jobs, group_jobs
+        from advirl.tasks import Composer, OverrideSplitter, depends_on_delta, finished_jobs, group_jobs
 
         setup_globals()
         assert self.config is not None and self.hydra_context is not None
@@ -138,15 +139,16 @@ class TaskLauncher(Launcher):
         mirror = SweepDir(sweep_dir)
         parent = mirror.parent()
         splitter = OverrideSplitter(loader)
+        composer = Composer(loader, self.config)
         values: dict[int, Any] = {}
         cancel = Cancel()
         with cancel.on_signals():
             done: dict[int, str] = {}
             if parent is not None and parent.finished:  # a resume: hand out only what is left
-                done = finished_jobs(job_overrides, initial_job_idx, Composer(loader, self.config), splitter, parent)
+                done = finished_jobs(job_overrides, initial_job_idx, composer, splitter, parent)
             tasks = group_jobs(
                 job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task, self.min_tasks(),
-                skip=done,
+                skip=done, delta_free=functools.cache(lambda sig: not depends_on_delta(composer.composed(sig)[0])),
             )  # fmt: skip
             log.info("%s: %d points (%d already FINISHED) in %d tasks, sweep dir %s",
                      type(self).__name__, len(job_overrides), len(done), len(tasks), sweep_dir)  # fmt: skip

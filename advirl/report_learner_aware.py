@@ -1,0 +1,202 @@
+"""The learner-aware study's report, built from the runs of ``+experiment=learner_aware_<world>``.
+
+Every comparison is paired by seed: a seed's points share the expert data, the adversary's
+sampling stream and the mixing subsets, whatever the attacker. A point's *drop* is its
+seed's clean return (δ = 0, the same deployment) minus its own. Per world, deployment
+(``evaluator.deploy``: the rule the learner-aware attack aims at) and metric:
+
+* **the objective**, before sampling: the learner-aware attack's ``F`` (the deployed return
+  of the learner fitted to the expected mixture) against the QCLP's, at every point;
+* **after sampling**: in each (δ > 0, ε) cell, the paired difference of the returns,
+  learner-aware − QCLP; a cell counts for "learner-aware hurts more" when the Student-t
+  95% interval lies below 0, and for "the QCLP hurts more" when it lies above;
+* **the headline under deployment**: per ε, the drop at δ = 0.1 under the learner-aware
+  attack (and under the QCLP) against the drop at δ = 0.5 under the random baseline, by
+  the transfer report's rule (:func:`advirl.report_transfer.headline`);
+* **the cost**: the seconds an attack took, learner-aware against the QCLP, on the same data.
+
+Written to ``out``: ``learner_aware.csv`` (every cell's mean drop with its interval),
+``learner_aware.md`` and ``fig_learner_aware_<deploy>_<metric>.png`` (return against δ, one
+row per world and one panel per ε, one line per attacker).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from advirl.report import METRICS, _fmt, by_seed, interval, world_stats
+from advirl.report_transfer import headline
+
+ATTACKERS = {"learner_aware": "learner-aware", "qclp": "QCLP", "random": "random"}
+COLOURS = {"learner_aware": "tab:purple", "qclp": "tab:red", "random": "tab:blue"}
+#: The headlines: (attacker, δ) of the poisoned cell, against 50% random data.
+HEADLINES = {"learner_aware": (("learner_aware", 0.1), ("random", 0.5)), "qclp": (("qclp", 0.1), ("random", 0.5))}
+#: ``F(learner-aware) ≤ F(QCLP)`` is checked to this absolute tolerance (the two are exact returns).
+OBJECTIVE_ATOL = 1e-9
+
+
+def _parts(df: pd.DataFrame):
+    """``(world, deploy, span, metric, by_seed)`` for every world, deployment and metric."""
+    for (env, deploy), part in df.groupby(["env", "deploy"]):
+        span = world_stats(part)[env]["span"]
+        for metric in METRICS:
+            yield env, deploy, span, metric, by_seed(part, metric)
+
+
+def cell_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean drop and its interval for every (world, deploy, metric, attacker, δ > 0, ε)."""
+    rows = []
+    for env, deploy, span, metric, seeds in _parts(df):
+        for (delta, epsilon), cell in seeds.groupby(level=["delta", "epsilon"]):
+            for attacker in (a for a in ATTACKERS if a in cell and delta > 0):
+                mean, low, high, n = interval(cell["clean"] - cell[attacker])
+                rows.append(dict(env=env, deploy=deploy, metric=metric, attacker=attacker, delta=delta,
+                                 epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
+                                 high=high, seeds=n, span=span))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def objective_lines(df: pd.DataFrame) -> list[str]:
+    """``F(learner-aware)`` against ``F(QCLP)`` at the expected mixture, per world and deployment."""
+    found = df[(df.attacker == "learner_aware") & (df.delta > 0)]
+    lines = ["| world | deploy | points | F(learner-aware) ≤ F(QCLP) | strictly lower | "
+             "mean F(QCLP) − F(learner-aware) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for (env, deploy), part in found.groupby(["env", "deploy"]):
+        gain = part.attack_expected_deployed_qclp - part.attack_expected_deployed
+        lines.append(f"| {env} | {deploy} | {len(part)} | {int((gain >= -OBJECTIVE_ATOL).sum())} | "
+                     f"{int((gain > OBJECTIVE_ATOL).sum())} | {gain.mean():.3f} |")  # fmt: skip
+    return lines
+
+
+def after_sampling(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (world, deploy, metric): the cells where the paired interval of learner-aware −
+    QCLP return lies below or above 0, and the mean of the paired differences."""
+    rows = []
+    for env, deploy, _, metric, seeds in _parts(df):
+        if not {"learner_aware", "qclp"} <= set(seeds):
+            continue
+        poisoned = seeds[seeds.index.get_level_values("delta") > 0]
+        diffs = [interval(c["learner_aware"] - c["qclp"]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
+        rows.append(dict(env=env, deploy=deploy, metric=metric, cells=len(diffs),
+                         aware_worse=sum(high < 0 for _, _, high, _ in diffs),
+                         qclp_worse=sum(low > 0 for _, low, _, _ in diffs),
+                         mean=float(np.mean([m for m, _, _, _ in diffs])) if diffs else float("nan"),
+                         points=_fmt(interval(poisoned["learner_aware"] - poisoned["qclp"]))))  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def headline_lines(df: pd.DataFrame) -> list[str]:
+    lines = ["| world | deploy | metric | ε | 10% learner-aware vs 50% random | 10% QCLP vs 50% random |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for env, deploy, span, metric, seeds in _parts(df):
+        for epsilon in sorted(seeds.index.get_level_values("epsilon").unique()):
+            said = []
+            for attacker, cells in HEADLINES.items():
+                if attacker not in seeds or "random" not in seeds:
+                    said.append("not measured")
+                    continue
+                h = headline(seeds, epsilon, span, "", cells)
+                said.append(h["verdict"] if "malicious" not in h else
+                            f"{h['verdict']}: {h['malicious']:.2f} vs {h['random']:.2f}, "
+                            f"difference {h['difference']}")  # fmt: skip
+            lines.append(f"| {env} | {deploy} | {metric} | {epsilon:g} | {said[0]} | {said[1]} |")
+    return lines
+
+
+def cost_lines(df: pd.DataFrame) -> list[str]:
+    """Seconds an attack took (``attack_solve_time``), per world, deployment and attacker."""
+    lines = ["| world | deploy | attacker | attacks | median s | max s |", "|---|---|---|---|---|---|"]
+    attacks = df[df.attacker.isin(["learner_aware", "qclp"]) & (df.delta > 0)]
+    # The QCLP's attack serves every δ (and deployment) of a seed: one row each.
+    attacks = attacks.drop_duplicates(["env", "attacker", "epsilon", "seed", "deploy", "delta"])
+    for (env, deploy, attacker), part in attacks.groupby(["env", "deploy", "attacker"]):
+        if attacker == "qclp":
+            part = part.drop_duplicates(["epsilon", "seed"])
+        seconds = part.attack_solve_time
+        lines.append(f"| {env} | {deploy} | {attacker} | {len(part)} | {seconds.median():.2f} | {seconds.max():.2f} |")
+    return lines
+
+
+def figure(df: pd.DataFrame, deploy: str, metric: str, out: Path) -> Path:
+    """Return against δ, one row per world and one panel per ε, one line per attacker
+    (mean and 95% interval over seeds), the clean return dashed."""
+    part = df[(df.deploy == deploy) & df.attacker.isin(ATTACKERS)]
+    envs = sorted(part.env.unique())
+    columns = max(part[part.env == env].epsilon.nunique() for env in envs)
+    fig, axes = plt.subplots(len(envs), columns, figsize=(3.2 * columns, 2.8 * len(envs)), squeeze=False,
+                             layout="constrained")  # fmt: skip
+    for row, env in zip(axes, envs, strict=True):
+        world = part[part.env == env]
+        clean = world[world.delta == 0].groupby("seed")[metric].mean().mean()
+        for ax, epsilon in zip(row, sorted(world.epsilon.unique()), strict=False):
+            for attacker, label in ATTACKERS.items():
+                line = world[(world.epsilon == epsilon) & (world.attacker == attacker)]
+                cells = [(d, *interval(g[metric])[:3]) for d, g in line.groupby("delta")]
+                if not cells:
+                    continue
+                d, mean, low, high = np.array(cells).T
+                ax.plot(d, mean, marker="o", ms=3, color=COLOURS[attacker], label=label)
+                ax.fill_between(d, low, high, color=COLOURS[attacker], alpha=0.2, lw=0)
+            ax.axhline(clean, color="k", ls="--", lw=1, label="clean (δ = 0)")
+            ax.set_title(f"{env}, ε = {epsilon:g}", fontsize=9)
+            ax.set_xlabel("δ")
+        row[0].set_ylabel(metric)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"{metric} against δ, deployment {deploy} (mean and 95% interval over seeds)")
+    path = out / f"fig_learner_aware_{deploy}_{metric}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+METHOD = (
+    "A drop is a point's return below its seed's clean (δ = 0) return under the same deployment, "
+    "mean [Student-t 95% interval] over seeds. `deploy` is the evaluator's deployment rule, the "
+    "one the learner-aware attack aims at; `return_relearned` is the MaxEnt soft policy under either."
+)
+
+
+def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
+    sampled = after_sampling(df)
+    lines = ["# The learner-aware attack against the QCLP and random data", "", METHOD, "",
+             "## Its objective, before sampling", "",
+             "`F` is the true return of the policy deployed on the learner's fit to the expected "
+             "mixture (1 − δ) μ̂_E + δ μ(π_A), computed by the attack for its answer and for the "
+             "QCLP's answer it starts from (δ > 0):", "", *objective_lines(df), "",
+             "## After sampling", "",
+             "Per (δ > 0, ε) cell, the paired interval of learner-aware − QCLP return: below 0 "
+             "(learner-aware hurts more) or above 0 (the QCLP hurts more); `all points`: the "
+             "mean paired difference over every poisoned point, with its interval:", "",
+             "| world | deploy | metric | learner-aware hurts more | QCLP hurts more | all points |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for row in sampled.itertuples():
+        lines.append(f"| {row.env} | {row.deploy} | {row.metric} | {row.aware_worse}/{row.cells} | "
+                     f"{row.qclp_worse}/{row.cells} | {row.points} |")  # fmt: skip
+    lines += ["", "## The headline under deployment", "",
+              "Does 10% poisoned data lower the return as much as 50% random data? Drops and their "
+              "paired difference (10% − 50%); *holds* when the poisoned drop is at least 0.9 of the "
+              "random one, *trivially* when the random drop is under 1% of optimal − uniform:", "",
+              *headline_lines(df), "", "## Cost", "", "Seconds an attack took, on the same data:", "",
+              *cost_lines(df), "", "## Drops", "",
+              "| world | deploy | metric | ε | δ | " + " | ".join(ATTACKERS.values()) + " |",
+              "|---" * (5 + len(ATTACKERS)) + "|"]  # fmt: skip
+    for (env, deploy, metric, epsilon, delta), part in cells.groupby(["env", "deploy", "metric", "epsilon", "delta"]):
+        by = {r.attacker: _fmt((r.mean_drop, r.low, r.high, r.seeds)) for r in part.itertuples()}
+        lines.append(f"| {env} | {deploy} | {metric} | {epsilon:g} | {delta:g} | "
+                     + " | ".join(by.get(a, "") for a in ATTACKERS) + " |")  # fmt: skip
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def learner_aware_report(df: pd.DataFrame, out: Path) -> list[Path]:
+    """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their paths."""
+    cells = cell_table(df)
+    cells.to_csv(out / "learner_aware.csv", index=False)
+    paths = [out / "learner_aware.csv", write_markdown(df, cells, out / "learner_aware.md")]
+    for deploy in sorted(df.deploy.unique()):
+        paths += [figure(df, deploy, metric, out) for metric in METRICS]
+    return paths
