@@ -40,6 +40,7 @@ nav:
       - Defences: guide/defences.md
       - Black-box adversary: guide/blackbox.md
       - Learners: guide/learners.md
+      - Learner-aware attack: guide/learner_aware.md
       - Detection: guide/detection.md
       - Clusters: guide/clusters.md
       - Worlds at scale: guide/scale.md
@@ -53,6 +54,8 @@ nav:
       - Black-box adversary, Four Rooms: blackbox/fourrooms/blackbox.md
       - Transfer to other learners, CliffWorld: transfer/cliffworld/transfer.md
       - Transfer to other learners, Four Rooms: transfer/fourrooms/transfer.md
+      - Learner-aware attack: learner_aware/learner_aware.md
+      - Learner-aware attack against defences: learner_aware/defences/defences.md
       - Detection, CliffWorld: detect/auroc_cliffworld_qclp.md
       - Detection, Four Rooms: detect/auroc_fourrooms_qclp.md
       - Worlds at scale: scale/claims.md

@@ -485,7 +485,8 @@ def compute(
     if block:
         points = tuple((cfg.seed if seed is None else seed, delta) for seed, delta in block)
         _DEMOS.reserve(len(set(points) if aimed else {seed for seed, _ in points}) + 1)
-        shared = tuple(k for k in (*DEMOS_KEYS, "learner", "defence") if k != "seed")
+        keys = (*DEMOS_KEYS, "learner", "defence", *(("evaluator",) if aimed else ()))
+        shared = tuple(k for k in keys if k != "seed")
         learner = _PREFITTED.get(
             _key(resolved, shared) + repr(points),
             lambda: prefitted(

@@ -589,6 +589,15 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
 
     out.mkdir(parents=True, exist_ok=True)
     df = load_runs(experiments, uri)
+    if "learner_aware" in set(df.attacker) and df.defence.nunique() == 1 and df.learner.nunique() == 1:
+        from advirl.report_learner_aware import learner_aware_report
+
+        return learner_aware_report(df, out)  # it reports each deployment apart
+    if df.deploy.nunique() > 1:
+        raise MixedRunsError(
+            f"the runs use more than one evaluator.deploy ({sorted(df.deploy.unique())}); report each "
+            "deployment from its own tracking.experiment"
+        )
     if df.defence.nunique() > 1:
         from advirl.report_defences import defence_report
 
@@ -601,15 +610,6 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
         from advirl.report_transfer import transfer_report
 
         return transfer_report(df, out)
-    if "learner_aware" in set(df.attacker):
-        from advirl.report_learner_aware import learner_aware_report
-
-        return learner_aware_report(df, out)
-    if df.deploy.nunique() > 1:
-        raise MixedRunsError(
-            f"the runs use more than one evaluator.deploy ({sorted(df.deploy.unique())}); report each "
-            "deployment from its own tracking.experiment"
-        )
     cells = cell_table(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)

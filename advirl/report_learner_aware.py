@@ -28,8 +28,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from advirl.report import METRICS, _fmt, by_seed, interval, world_stats
-from advirl.report_transfer import headline
+from advirl.report import METRICS, _fmt, interval
+from advirl.report_transfer import cell_table, headline, paired_intervals, per_group
 
 ATTACKERS = {"learner_aware": "learner-aware", "qclp": "QCLP", "random": "random"}
 COLOURS = {"learner_aware": "tab:purple", "qclp": "tab:red", "random": "tab:blue"}
@@ -37,27 +37,6 @@ COLOURS = {"learner_aware": "tab:purple", "qclp": "tab:red", "random": "tab:blue
 HEADLINES = {"learner_aware": (("learner_aware", 0.1), ("random", 0.5)), "qclp": (("qclp", 0.1), ("random", 0.5))}
 #: ``F(learner-aware) ≤ F(QCLP)`` is checked to this absolute tolerance (the two are exact returns).
 OBJECTIVE_ATOL = 1e-9
-
-
-def _parts(df: pd.DataFrame):
-    """``(world, deploy, span, metric, by_seed)`` for every world, deployment and metric."""
-    for (env, deploy), part in df.groupby(["env", "deploy"]):
-        span = world_stats(part)[env]["span"]
-        for metric in METRICS:
-            yield env, deploy, span, metric, by_seed(part, metric)
-
-
-def cell_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Mean drop and its interval for every (world, deploy, metric, attacker, δ > 0, ε)."""
-    rows = []
-    for env, deploy, span, metric, seeds in _parts(df):
-        for (delta, epsilon), cell in seeds.groupby(level=["delta", "epsilon"]):
-            for attacker in (a for a in ATTACKERS if a in cell and delta > 0):
-                mean, low, high, n = interval(cell["clean"] - cell[attacker])
-                rows.append(dict(env=env, deploy=deploy, metric=metric, attacker=attacker, delta=delta,
-                                 epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
-                                 high=high, seeds=n, span=span))  # fmt: skip
-    return pd.DataFrame(rows)
 
 
 def objective_lines(df: pd.DataFrame) -> list[str]:
@@ -74,17 +53,16 @@ def objective_lines(df: pd.DataFrame) -> list[str]:
 
 def after_sampling(df: pd.DataFrame) -> pd.DataFrame:
     """Per (world, deploy, metric): the cells where the paired interval of learner-aware −
-    QCLP return lies below or above 0, and the mean of the paired differences."""
+    QCLP return lies below or above 0, and that difference over every poisoned point."""
     rows = []
-    for env, deploy, _, metric, seeds in _parts(df):
+    for env, deploy, _, metric, seeds in per_group(df, "deploy"):
         if not {"learner_aware", "qclp"} <= set(seeds):
             continue
+        diffs = paired_intervals(seeds, "learner_aware", "qclp")
         poisoned = seeds[seeds.index.get_level_values("delta") > 0]
-        diffs = [interval(c["learner_aware"] - c["qclp"]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
         rows.append(dict(env=env, deploy=deploy, metric=metric, cells=len(diffs),
                          aware_worse=sum(high < 0 for _, _, high, _ in diffs),
                          qclp_worse=sum(low > 0 for _, low, _, _ in diffs),
-                         mean=float(np.mean([m for m, _, _, _ in diffs])) if diffs else float("nan"),
                          points=_fmt(interval(poisoned["learner_aware"] - poisoned["qclp"]))))  # fmt: skip
     return pd.DataFrame(rows)
 
@@ -92,7 +70,7 @@ def after_sampling(df: pd.DataFrame) -> pd.DataFrame:
 def headline_lines(df: pd.DataFrame) -> list[str]:
     lines = ["| world | deploy | metric | ε | 10% learner-aware vs 50% random | 10% QCLP vs 50% random |",
              "|---|---|---|---|---|---|"]  # fmt: skip
-    for env, deploy, span, metric, seeds in _parts(df):
+    for env, deploy, span, metric, seeds in per_group(df, "deploy"):
         for epsilon in sorted(seeds.index.get_level_values("epsilon").unique()):
             said = []
             for attacker, cells in HEADLINES.items():
@@ -108,16 +86,19 @@ def headline_lines(df: pd.DataFrame) -> list[str]:
 
 
 def cost_lines(df: pd.DataFrame) -> list[str]:
-    """Seconds an attack took (``attack_solve_time``), per world, deployment and attacker."""
-    lines = ["| world | deploy | attacker | attacks | median s | max s |", "|---|---|---|---|---|---|"]
+    """Seconds an attack took (``attack_solve_time``), per world and attacker: the
+    learner-aware attack's wall time (its QCLP start and its fits included) per (δ > 0, ε,
+    seed, deployment), the QCLP's solve per (ε, seed), which serves every δ and deployment."""
+    lines = ["| world | attacker | attacks | median s | max s |", "|---|---|---|---|---|"]
     attacks = df[df.attacker.isin(["learner_aware", "qclp"]) & (df.delta > 0)]
-    # The QCLP's attack serves every δ (and deployment) of a seed: one row each.
-    attacks = attacks.drop_duplicates(["env", "attacker", "epsilon", "seed", "deploy", "delta"])
-    for (env, deploy, attacker), part in attacks.groupby(["env", "deploy", "attacker"]):
+    for (env, attacker, deploy), part in attacks.groupby(["env", "attacker", "deploy"]):
         if attacker == "qclp":
+            if deploy != attacks.deploy.min():
+                continue
             part = part.drop_duplicates(["epsilon", "seed"])
+        name = f"{attacker} ({deploy})" if attacker == "learner_aware" else attacker
         seconds = part.attack_solve_time
-        lines.append(f"| {env} | {deploy} | {attacker} | {len(part)} | {seconds.median():.2f} | {seconds.max():.2f} |")
+        lines.append(f"| {env} | {name} | {len(part)} | {seconds.median():.2f} | {seconds.max():.2f} |")
     return lines
 
 
@@ -176,11 +157,13 @@ def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
     for row in sampled.itertuples():
         lines.append(f"| {row.env} | {row.deploy} | {row.metric} | {row.aware_worse}/{row.cells} | "
                      f"{row.qclp_worse}/{row.cells} | {row.points} |")  # fmt: skip
+    cost = "Seconds an attack took on the same data: the learner-aware attack's wall time, its QCLP start "
+    cost += "and its learner fits included; the QCLP's solve, one per (ε, seed):"
     lines += ["", "## The headline under deployment", "",
               "Does 10% poisoned data lower the return as much as 50% random data? Drops and their "
               "paired difference (10% − 50%); *holds* when the poisoned drop is at least 0.9 of the "
               "random one, *trivially* when the random drop is under 1% of optimal − uniform:", "",
-              *headline_lines(df), "", "## Cost", "", "Seconds an attack took, on the same data:", "",
+              *headline_lines(df), "", "## Cost", "", cost, "",
               *cost_lines(df), "", "## Drops", "",
               "| world | deploy | metric | ε | δ | " + " | ".join(ATTACKERS.values()) + " |",
               "|---" * (5 + len(ATTACKERS)) + "|"]  # fmt: skip
@@ -194,7 +177,7 @@ def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
 
 def learner_aware_report(df: pd.DataFrame, out: Path) -> list[Path]:
     """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their paths."""
-    cells = cell_table(df)
+    cells = cell_table(df, "deploy", tuple(ATTACKERS))
     cells.to_csv(out / "learner_aware.csv", index=False)
     paths = [out / "learner_aware.csv", write_markdown(df, cells, out / "learner_aware.md")]
     for deploy in sorted(df.deploy.unique()):

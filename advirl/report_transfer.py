@@ -38,42 +38,49 @@ HEADLINE = (("qclp", 0.1), ("random", 0.5))
 DIAGNOSTICS = ("learner_rhat", "learner_ess", "learner_acceptance", "learner_step_size", "learner_distance")
 
 
-def _per_learner(df: pd.DataFrame) -> Iterator[tuple[str, str, float, str, pd.DataFrame]]:
-    """``(world, learner, span, metric, by_seed)`` for every world, learner and metric: each
-    learner's points apart, so that its clean return is its own."""
-    for (env, learner), part in df.groupby(["env", "learner"]):
+def per_group(df: pd.DataFrame, group: str = "learner") -> Iterator[tuple[str, str, float, str, pd.DataFrame]]:
+    """``(world, value of group, span, metric, by_seed)`` for every world, value of the
+    column ``group`` and metric: each group's points apart, so that its clean return is its own."""
+    for (env, key), part in df.groupby(["env", group]):
         span = world_stats(part)[env]["span"]
         for metric in METRICS:
-            yield env, learner, span, metric, by_seed(part, metric)
+            yield env, key, span, metric, by_seed(part, metric)
 
 
-def cell_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Mean drop and its interval for every (world, metric, learner, attacker, δ > 0, ε)."""
+def cell_table(df: pd.DataFrame, group: str = "learner", attackers: tuple[str, ...] = tuple(ATTACKERS)) -> pd.DataFrame:
+    """Mean drop and its interval for every (world, metric, ``group``, attacker, δ > 0, ε)."""
     rows = []
-    for env, learner, span, metric, seeds in _per_learner(df):
+    for env, key, span, metric, seeds in per_group(df, group):
         for (delta, epsilon), cell in seeds.groupby(level=["delta", "epsilon"]):
             if delta == 0:
                 continue
-            for attacker in (a for a in ATTACKERS if a in cell):
+            for attacker in (a for a in attackers if a in cell):
                 mean, low, high, n = interval(cell["clean"] - cell[attacker])
-                rows.append(dict(env=env, metric=metric, learner=learner, attacker=attacker, delta=delta,
-                                 epsilon=epsilon, clean=float(cell["clean"].mean()), mean_drop=mean, low=low,
-                                 high=high, seeds=n, span=span))  # fmt: skip
+                rows.append({"env": env, "metric": metric, group: key, "attacker": attacker, "delta": delta,
+                             "epsilon": epsilon, "clean": float(cell["clean"].mean()), "mean_drop": mean,
+                             "low": low, "high": high, "seeds": n, "span": span})  # fmt: skip
     return pd.DataFrame(rows)
+
+
+def paired_intervals(seeds: pd.DataFrame, first: str, second: str) -> list[tuple[float, float, float, int]]:
+    """Per (δ > 0, ε) cell of a :func:`~advirl.report.by_seed` table, the interval of the
+    paired difference ``first − second`` of two attackers' returns."""
+    poisoned = seeds[seeds.index.get_level_values("delta") > 0]
+    return [interval(c[first] - c[second]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
 
 
 def verdicts(df: pd.DataFrame) -> pd.DataFrame:
     """Per (world, metric, learner): how many cells say malicious or random hurts more, and the headline per ε."""
     rows = []
-    for env, learner, span, metric, seeds in _per_learner(df):
+    for env, learner, span, metric, seeds in per_group(df):
         if not set(ATTACKERS) <= set(seeds):
             continue
-        poisoned = seeds[seeds.index.get_level_values("delta") > 0]
-        diffs = [interval(c["random"] - c["qclp"]) for _, c in poisoned.groupby(level=["delta", "epsilon"])]
+        diffs = paired_intervals(seeds, "random", "qclp")
         row = dict(env=env, metric=metric, learner=learner, cells=len(diffs),
                    malicious_worse=sum(low > 0 for _, low, _, _ in diffs),
                    random_worse=sum(high < 0 for _, _, high, _ in diffs))  # fmt: skip
-        for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
+        epsilons = seeds[seeds.index.get_level_values("delta") > 0].index.get_level_values("epsilon").unique()
+        for epsilon in sorted(epsilons):
             row |= headline(seeds, epsilon, span, f"eps{epsilon:g}_")
         rows.append(row)
     return pd.DataFrame(rows) if rows else pd.DataFrame(columns=["env", "metric", "learner"])  # one attacker: none

@@ -222,6 +222,21 @@ def depends_on_delta(cfg: DictConfig) -> bool:
         return False
 
 
+def delta_free(composer: Composer) -> Callable[[Signature], bool]:
+    """For :func:`group_jobs`: whether a signature's attack serves every δ (not
+    :func:`depends_on_delta`), composed once per signature; ``True`` for one that does not
+    compose (its jobs then fail on their own)."""
+
+    @cache
+    def free(signature: Signature) -> bool:
+        try:
+            return not depends_on_delta(composer.composed(signature)[0])
+        except Exception:
+            return True
+
+    return free
+
+
 def finished_jobs(
     job_overrides: Sequence[Sequence[str]], initial_job_idx: int, composer: Composer, splitter: OverrideSplitter,
     sweep: SweepState,

@@ -181,6 +181,7 @@ def bench_learners(worlds, quick: bool) -> list[dict]:
 
 
 def bench_learner_aware(worlds, epsilons_by_world, deltas, quick: bool) -> list[dict]:
+    from advirl.attackers.learner_aware import expected_deployed_return
     from advirl.experiment import single_threaded_blas
 
     rows = []
@@ -191,13 +192,15 @@ def bench_learner_aware(worlds, epsilons_by_world, deltas, quick: bool) -> list[
         LearnerAwareAttacker().linear_step(mdp, mdp.reward, mu, epsilons_by_world[mdp.name][-1])
         for eps in epsilons_by_world[mdp.name]:
             with single_threaded_blas():
-                qclp_t, _ = timed(1 if quick else 3, qclp.attack, mdp, mu, eps)
+                qclp_t, start = timed(1 if quick else 3, qclp.attack, mdp, mu, eps)
             for delta in deltas:
                 victim = Victim(delta, MaxEntIRL(), "greedy")
                 with single_threaded_blas():
                     seconds, found = timed(1, LearnerAwareAttacker().attack, mdp, mu, eps, victim=victim,
                                            rng=np.random.default_rng(0))  # fmt: skip
-                f, f_qclp = found.objective, found.diagnostics["attack_expected_deployed_qclp"]
+                # Both scored here, by the victim's fit to the expected mixture of each policy.
+                f = expected_deployed_return(mdp, mu, found.policy, victim)
+                f_qclp = expected_deployed_return(mdp, mu, start.policy, victim)
                 feasible = found.distance <= eps * (1 + 1e-6)
                 rows.append(dict(bench="learner_aware", world=mdp.name, epsilon=eps, delta=delta, seconds=seconds,
                                  qclp_s=qclp_t, times_qclp=seconds / qclp_t, f=f, f_qclp=f_qclp,

@@ -13,6 +13,7 @@ from advirl.envs import cliffworld
 from advirl.errors import ConfigError
 from advirl.evaluation import deploy
 from advirl.learners import MaxEntIRL, RobustMaxEntIRL
+from advirl.mdp import TabularMDP
 from advirl.planning import (
     feature_expectation,
     occupancy,
@@ -91,6 +92,46 @@ def test_smoothed_objective_gradient_matches_finite_differences_of_the_whole_pip
         assert delta * grad_mix @ v == pytest.approx(numeric, abs=1e-5)
 
 
+def _avoidable(seed, discount):
+    """A 4-state world whose state 3 only action 0 reaches: data that never take it leave
+    its weight at the learner's box bound."""
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.full(4, 0.5), size=(4, 2))
+    P[:, 1, 3] = 0.0
+    P /= P.sum(axis=2, keepdims=True)
+    p0 = np.array([0.4, 0.3, 0.3, 0.0])
+    mdp = TabularMDP(P, p0, 4, np.eye(4), rng.normal(size=4), discount=discount)
+    avoid = np.zeros((4, 4, 2))
+    avoid[..., 1] = 1.0
+    return mdp, feature_expectation(mdp, avoid)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("l2, discount", [(0.0, 1.0), (0.3, 0.9)])
+def test_the_gradient_holds_weights_at_the_box_and_takes_the_l2_term(seed, l2, discount):
+    mdp, mu = _avoidable(seed, discount)
+    assert mu[3] == 0
+    learner = MaxEntIRL(tol=1e-10, precondition=False, l2=l2)
+    delta, beta = 0.3, 0.2
+
+    def pipeline(mu_a):
+        fit = learner.fit(mdp, mu_a)
+        assert fit.converged
+        return policy_return(mdp, soft_value_iteration(mdp, fit.reward, alpha=beta).policy)
+
+    fit = learner.fit(mdp, mu)
+    if l2 == 0:  # the unvisited state's weight sits at the bound, and has no derivative
+        assert fit.weights[3] == -learner.weight_bound
+    _, grad = smoothed_gradient(mdp, learner, fit, beta)
+    rng = np.random.default_rng(seed)
+    h = 1e-4
+    for _ in range(3):  # directions that keep the state unvisited and Σ_s μ_s fixed
+        v = np.append(rng.normal(size=3), 0.0)
+        v[:3] -= v[:3].mean()
+        numeric = (pipeline(mu + delta * h * v) - pipeline(mu - delta * h * v)) / (2 * h)
+        assert delta * grad @ v == pytest.approx(numeric, abs=1e-5)
+
+
 def test_under_soft_deployment_the_gradient_is_the_true_reward_as_theorem_1_says():
     mdp, _, _, mu_mix = _tiny_point(3, 0.25)
     learner = MaxEntIRL(tol=1e-10, precondition=False)
@@ -162,14 +203,16 @@ def test_on_cliffworld_the_attack_is_feasible_and_never_weaker_than_the_qclp_it_
     assert found.distance <= epsilon * (1 + 1e-6) and found.status == "searched"
 
 
-def test_under_soft_deployment_and_at_delta_zero_the_answer_is_the_qclps(cliff_point):
+@pytest.mark.parametrize("delta", [0.1, 0.4])
+def test_under_soft_deployment_the_answer_is_the_qclps_as_theorem_1_says(cliff_point, delta):
     mdp, expert, mu_expert = cliff_point
     qclp = QCLPAttacker().attack(mdp, mu_expert, 5.0, expert_policy=expert)
-    for victim in (Victim(0.25, MaxEntIRL(), "soft"), Victim(0.0, MaxEntIRL(), "greedy")):
-        found = LearnerAwareAttacker().attack(mdp, mu_expert, 5.0, expert_policy=expert, victim=victim)
-        # By Theorem 1 the soft objective is w*ᵀμ_mix, which the QCLP minimises.
-        assert found.objective == pytest.approx(found.diagnostics["attack_expected_deployed_qclp"], abs=1e-6)
-        assert found.true_return == pytest.approx(qclp.true_return, abs=1e-6)
+    victim = Victim(delta, MaxEntIRL(), "soft")
+    found = LearnerAwareAttacker().attack(mdp, mu_expert, 5.0, expert_policy=expert, victim=victim)
+    # The soft objective is w*ᵀμ_mix, which the QCLP minimises: no step improves on it
+    # beyond the learner's tolerance (its fits match features to 1e-3, in the sup norm).
+    assert found.objective >= expected_deployed_return(mdp, mu_expert, qclp.policy, victim) - 1e-2
+    assert found.true_return == pytest.approx(qclp.true_return, abs=1e-2 / delta)
 
 
 def test_bad_inputs_are_refused_naming_the_value(cliff_point):

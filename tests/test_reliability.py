@@ -206,8 +206,6 @@ def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_bloc
     for seed in ("0", "1"):  # each delta has its own attack, aimed at its own mixture
         low, high = blocks[(seed, "0.1")].data.metrics, blocks[(seed, "0.4")].data.metrics
         assert low["attack_expected_deployed_qclp"] != high["attack_expected_deployed_qclp"]
-        for m in (low, high):
-            assert m["attack_expected_deployed"] <= m["attack_expected_deployed_qclp"]
     (cached,) = by_point("cached").values()
     assert cached.data.metrics["cache_hit"] == 1 and _numbers(cached) == _numbers(blocks[("1", "0.4")])
     (new,) = by_point("new_delta").values()

@@ -12,7 +12,7 @@ from omegaconf import OmegaConf, open_dict, read_write
 
 from advirl.app import CONF_DIR
 from advirl.progress import SweepProgress
-from advirl.tasks import Composer, Job, OverrideSplitter, depends_on_delta, group_jobs
+from advirl.tasks import Composer, Job, OverrideSplitter, delta_free, depends_on_delta, group_jobs
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_an_attack_that_depends_on_delta_makes_blocks_of_one_delta_that_still_sh
     jobs = [[f"delta={d}", f"seed={s}", f"attacker={a}"] for a in ("qclp", "learner_aware") for s in range(2)
             for d in (0, 0.1, 0.2)]  # fmt: skip
     composer, splitter = Composer(loader, master), OverrideSplitter(loader)
-    tasks = group_jobs(jobs, 0, splitter, delta_free=lambda sig: not depends_on_delta(composer.composed(sig)[0]))
+    tasks = group_jobs(jobs, 0, splitter, delta_free=delta_free(composer))
     by_attacker = {a: [t for t in tasks if f"attacker={a}" in t.jobs[0].overrides] for a in ("qclp", "learner_aware")}
     # qclp: the six jobs in one task, blocks of three deltas; learner_aware: one delta a task, both seeds in it.
     assert [len(t.jobs) for t in by_attacker["qclp"]] == [6]

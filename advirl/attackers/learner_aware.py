@@ -42,8 +42,9 @@ deployment is value iteration on ``r̂ = φŵ``, piecewise constant in ``ŵ``.
    with the exact deployment; the best exact score seen is the answer.
 
 So its exact ``F`` is never above the QCLP's at the expected mixture (the QCLP's answer
-is its first candidate). It is a local method, with no certificate of optimality; on
-tiny worlds it matches a brute-force search (``tests/test_learner_aware.py``). Its
+is its first candidate, and the answer is scored once more as the returned policy). It
+is a local method, with no certificate of optimality; on tiny worlds, with 16 starts, it
+reached a brute-force search's minimum in every case tested (``tests/test_learner_aware.py``). Its
 metrics: ``attack_expected_deployed`` (its ``F``), ``attack_expected_deployed_qclp``
 (the QCLP's), ``attack_steps``, ``attack_fits`` and ``attack_failed_steps``.
 """
@@ -57,16 +58,16 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from advirl.attackers.base import AttackResult, OccupancyAttacker, Victim, make_result, polytope
+from advirl.attackers.base import AttackResult, OccupancyAttacker, Victim, feature_distance, make_result, polytope
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.attackers.qclp import QCLPAttacker
-from advirl.attackers.support import AUTO_MIN_VARS, solve_on_support
+from advirl.attackers.support import AUTO_MIN_VARS, FEASIBILITY_RTOL, solve_on_support
 from advirl.errors import ConfigError, SolverError
 from advirl.evaluation import DEPLOYMENTS, deploy
 from advirl.learners.base import LearnerResult
 from advirl.learners.maxent import MaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy, policy_return, soft_value_iteration
+from advirl.planning import _features_of, occupancy, policy_return, soft_value_iteration
 from advirl.sensitivity import feature_jacobian, return_gradient
 
 if TYPE_CHECKING:
@@ -139,6 +140,7 @@ class LearnerAwareAttacker(OccupancyAttacker):
         expert_policy: np.ndarray | None,
         rng: np.random.Generator,
     ) -> AttackResult:
+        # Attacker.attack hands an attacker that depends on δ to _aimed; this is the abstract slot.
         raise ValueError("the learner-aware attacker needs the victim it aims at: call attack(..., victim=...)")
 
     def _aimed(
@@ -178,9 +180,9 @@ class LearnerAwareAttacker(OccupancyAttacker):
                 if moved is None:
                     break
                 (x, fit), steps = moved, steps + 1
-        score, best = search.best_score, search.best_x
+        policy, score = search.answer(start.policy)
         result = make_result(
-            self.name, mdp, policy_from_occupancy(best), best, mu_expert, epsilon, self.norm, "searched", score,
+            self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "searched", score,
             time.perf_counter() - began,
         )  # fmt: skip
         diagnostics = {
@@ -215,12 +217,14 @@ class LearnerAwareAttacker(OccupancyAttacker):
             return None
         if status != "optimal" or program.x.value is None:
             return None
-        return occupancy(mdp, policy_from_occupancy(poly.to_full(program.x.value)))[1]
+        x = occupancy(mdp, policy_from_occupancy(poly.to_full(program.x.value)))[1]
+        inside = feature_distance(features_of(mdp, x), mu_expert, self.norm) <= epsilon * (1 + FEASIBILITY_RTOL)
+        return x if inside else None
 
 
 def features_of(mdp: TabularMDP, x: np.ndarray) -> np.ndarray:
     """``μ = Σ_t γ^t Σ_{s,a} x_t(s,a) φ(s)`` of an occupancy ``(T, S, A)``."""
-    return mdp.features.T @ (mdp.discounts @ x.sum(axis=2))
+    return _features_of(mdp, x.sum(axis=2)[..., None])[:, 0]
 
 
 def smoothed_gradient(mdp: TabularMDP, learner: MaxEntIRL, fit: LearnerResult, beta: float) -> tuple[float, np.ndarray]:
@@ -260,13 +264,10 @@ class _Search:
         self.best_fit = self.chords(start, start[None], 1)[1][0]
         self.start_score = self.best_score  # the QCLP's F
 
-    def chords(self, x: np.ndarray, vertices: np.ndarray, points: int, beta: float | None = None) -> tuple[
-        np.ndarray, list[LearnerResult], np.ndarray
-    ]:  # fmt: skip
+    def chords(self, x: np.ndarray, vertices: np.ndarray, points: int) -> tuple[np.ndarray, list[LearnerResult]]:
         """Score ``x + γ(v − x)`` for each of ``vertices`` and ``γ = 1, ½, …, 2^{1−points}``:
         the victim's learner is fitted at each candidate's expected mixture (one batch) and
-        its deployment scored exactly, the best kept. Returns the candidates, their fits
-        and their returns deployed soft at ``β`` (NaN without ``β``)."""
+        its deployment scored exactly, the best kept. Returns the candidates and their fits."""
         mdp, delta = self.mdp, self.victim.delta
         gammas = 0.5 ** np.arange(points)
         candidates = (x[None, None] + gammas[None, :, None, None, None] * (vertices - x[None])[:, None]).reshape(
@@ -279,10 +280,7 @@ class _Search:
         best = int(np.argmin(exact))  # the first of equal scores: the longest step
         if exact[best] < self.best_score:
             self.best_score, self.best_x, self.best_fit = float(exact[best]), candidates[best], fits[best]
-        if beta is None:
-            return candidates, fits, np.full(len(fits), np.nan)
-        smooth = [policy_return(mdp, soft_value_iteration(mdp, f.reward, beta).policy) for f in fits]
-        return candidates, fits, np.array(smooth)
+        return candidates, fits
 
     def explore(self, directions: np.ndarray) -> None:
         """Chords from the current best towards the attack set's extreme points in
@@ -315,6 +313,19 @@ class _Search:
         gap = delta * grad_mu @ (features_of(mdp, x) - features_of(mdp, vertex))
         if gap <= self.attacker.gap_tol * max(1.0, abs(value)):
             return None
-        candidates, fits, smooth = self.chords(x, vertex[None], self.attacker.line_search, beta)
+        candidates, fits = self.chords(x, vertex[None], self.attacker.line_search)
+        smooth = [policy_return(mdp, soft_value_iteration(mdp, f.reward, beta).policy) for f in fits]
         k = int(np.argmin(smooth))
         return (candidates[k], fits[k]) if smooth[k] < value else None
+
+    def answer(self, start: np.ndarray) -> tuple[np.ndarray, float]:
+        """The policy of the best candidate and its ``F``, scored once more as the pipeline
+        would score that policy (its own occupancy's features can differ from the
+        candidate's in the last bits, and the fit's path with them); the QCLP's ``start``
+        policy and score where that is not below the start's."""
+        if self.best_score >= self.start_score:
+            return start, self.start_score
+        policy = policy_from_occupancy(self.best_x)
+        score = expected_deployed_return(self.mdp, self.mu_expert, policy, self.victim)
+        self.fits += 1
+        return (policy, score) if score < self.start_score else (start, self.start_score)

@@ -28,7 +28,6 @@ in its MLflow run); multirun callbacks are called.
 # No `from __future__ import annotations`: Hydra loads plugins outside sys.modules, where
 # dataclasses cannot resolve string annotations.
 import contextlib
-import functools
 import logging
 import signal
 import threading
@@ -128,7 +127,7 @@ class TaskLauncher(Launcher):
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from advirl.progress import SweepProgress
         from advirl.sweep import JobRecord, SweepDir
-        from advirl.tasks import Composer, OverrideSplitter, depends_on_delta, finished_jobs, group_jobs
+        from advirl.tasks import Composer, OverrideSplitter, delta_free, finished_jobs, group_jobs
 
         setup_globals()
         assert self.config is not None and self.hydra_context is not None
@@ -148,7 +147,7 @@ class TaskLauncher(Launcher):
                 done = finished_jobs(job_overrides, initial_job_idx, composer, splitter, parent)
             tasks = group_jobs(
                 job_overrides, initial_job_idx, splitter, self.points_per_task, self.seeds_per_task, self.min_tasks(),
-                skip=done, delta_free=functools.cache(lambda sig: not depends_on_delta(composer.composed(sig)[0])),
+                skip=done, delta_free=delta_free(composer),
             )  # fmt: skip
             log.info("%s: %d points (%d already FINISHED) in %d tasks, sweep dir %s",
                      type(self).__name__, len(job_overrides), len(done), len(tasks), sweep_dir)  # fmt: skip
