@@ -45,9 +45,10 @@ VERDICT_RULES = (
     "and **down** likewise below. A defence **helps** against an attacker when at least half "
     "of the (δ > 0, ε) cells are up and none down; it **hurts** when at least half are down "
     "and none up; **mixed** when both occur; otherwise **no clear effect**. An adaptive "
-    "attack (`qclp_tau*`, `split`) **breaks** a defence that helps against the thesis' QCLP "
-    "(`qclp`) when, with that defence on, its return is down against the QCLP's (paired by "
-    "seed, same two conditions) in at least half of the cells."
+    "attack (any attacker but `qclp` and the baselines: `qclp_tau*`, `split`, `learner_aware`) "
+    "**breaks** a defence that helps against the thesis' QCLP (`qclp`) when, with that "
+    "defence on, its return is down against the QCLP's (paired by seed, same two "
+    "conditions) in at least half of the cells."
 )
 #: A difference smaller than this share of (optimal − uniform) is not counted, however tight its interval.
 MIN_EFFECT = MIN_DROP
