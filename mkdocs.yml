@@ -65,5 +65,6 @@ nav:
       - Attackers: reference/attackers.md
       - Learners: reference/learners.md
       - Defences: reference/defences.md
-      - Tracking and sweeps: reference/tracking.md
+      - The app, tracking and sweeps: reference/tracking.md
+      - Reports: reference/reports.md
       - Adapters: reference/adapters.md

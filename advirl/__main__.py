@@ -20,10 +20,10 @@ def nothing_left_running() -> bool:
 
 
 main()  # Hydra exits non-zero itself when a single run or a sweep's set-up fails
-# A sweep's exit status says how its points ended (advirl.callbacks.sweep_exit_status).
+# A sweep's exit status says how its points ended (advirl.sweep.exit_status).
 status = sys.modules["advirl.callbacks"].exit_status if "advirl.callbacks" in sys.modules else 0
 # A sweep's parent holds MLflow, SQLAlchemy, pandas and matplotlib: tearing those modules
-# down takes ~0.6 s and frees nothing the system does not free at exit. Every run is
+# down takes a noticeable part of a second and frees nothing the system does not free at exit. Every run is
 # written by now, so where nothing else needs the interpreter's exit, flush what is
 # buffered and leave at once.
 if nothing_left_running():

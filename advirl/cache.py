@@ -10,7 +10,6 @@ numerical library) starts from an empty cache, and unchanged code finds its entr
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -29,9 +28,3 @@ def cached(function: Callable, cache_dir: str | Path, code: str | None = None) -
 
     folder = Path(cache_dir) / (code or code_fingerprint())
     return joblib.Memory(folder, verbose=0).cache(function)
-
-
-def user_cache() -> Path:
-    """advirl's folder in the user's cache (``$XDG_CACHE_HOME/advirl``, else ``~/.cache/advirl``),
-    for what one machine can share between projects: an empty MLflow store, library links."""
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "advirl"

@@ -1,60 +1,47 @@
-"""Hydra callbacks: the MLflow parent run of a multirun.
+"""Hydra callbacks: the MLflow parent run of a multirun, and the sweeper's errors said in one line.
 
-Hydra instantiates callbacks for single runs too, so MLflow is imported only inside the
-multirun hooks.
+The parent run and the experiment are kept through :class:`advirl.run_store.RunStore`: on a
+SQLite store straight in its tables, so that the launching process imports neither MLflow
+nor SQLAlchemy unless it draws the sweep's report.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
-from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from advirl import tracking
+from advirl.errors import one_line
 from advirl.provenance import code_version
-from advirl.sweep import HOST, OUTCOMES, PID, Heartbeat, SweepDir, SweepState, launcher_alive, launcher_tags
-
-if TYPE_CHECKING:
-    from mlflow.tracking import MlflowClient
+from advirl.run_store import RunStore, StoredRun
+from advirl.sweep import (
+    HOST,
+    OUTCOMES,
+    PID,
+    Heartbeat,
+    SweepDir,
+    SweepState,
+    launcher_alive,
+    launcher_tags,
+)
+from advirl.sweep import exit_status as sweep_exit_status
+from advirl.workers import start_workers, stop_workers
 
 log = logging.getLogger(__name__)
 
-
-#: How a sweep ended, for the process's exit status (``advirl.__main__``, docs/guide/errors.md,
-#: "Exit status"): 0 every point finished or was skipped, 3 some failed, 4 some were lost
-#: (their task died), 128 + the signal when it was cancelled. 1 is any error before or
-#: outside the points (a config error, a launcher that cannot start), as Hydra exits.
-EXIT_FAILED, EXIT_LOST = 3, 4
+#: The exit status of the last sweep this process ran (``advirl.__main__`` exits with it).
 exit_status = 0
 #: The running sweeps' heartbeats, by parent run id.
 _HEARTBEATS: dict[str, Heartbeat] = {}
-
-
-def finished_runs(client: MlflowClient, uri: str, experiment: str) -> dict[str, str]:
-    """``{config hash: run id}`` of the experiment's FINISHED runs: straight from a SQLite store, else the client's."""
-    from advirl.run_store import finished_hashes
-
-    found = finished_hashes(uri, experiment)
-    return found if found is not None else tracking.finished_runs(client, experiment)
-
-
-def start_workers(config: DictConfig) -> None:
-    """Start advirl's local launcher's workers ahead, when it is the sweep's launcher."""
-    from hydra_plugins.advirl_launcher.launcher import start_workers as start
-
-    start(config)
-
-
-def sweep_exit_status(counts: Counter, cancelled: int | None) -> int:
-    if cancelled is not None:
-        return 128 + cancelled
-    return EXIT_LOST if counts.get("lost") else EXIT_FAILED if counts.get("failed") else 0
 
 
 class ParentRun(Callback):
@@ -75,35 +62,40 @@ class ParentRun(Callback):
         # every point then failing on the same cause: a sweep that cannot start stops here.
         try:
             self._start(config)
-        except Exception as err:
+        except BaseException as err:  # a refused sweep exits here too: its workers go first
+            stop_workers()
+            if not isinstance(err, Exception):
+                raise
             print(f"advirl: error: the sweep cannot start: {err}", file=sys.stderr)
             raise SystemExit(1) from err
 
     def _start(self, config: DictConfig) -> None:
-        start_workers(config)  # their imports overlap MLflow's and the parent run's creation
-        from mlflow.tracking import MlflowClient
-
+        start_workers(config)  # their imports overlap the parent run's creation
         launch_dir = Path(config.hydra.runtime.cwd)
         uri = tracking.resolve_uri(config.tracking.uri, launch_dir, create=True)
         tracking.check_reachable(uri, config.tracking.timeout)
-        client = MlflowClient(uri)
+        store = RunStore(uri)
         name = config.tracking.experiment
-        experiment = tracking.experiment_id(client, name, uri)
-        refuse_if_running(client, experiment, name)
+        experiment = store.experiment_id(name)
+        refuse_if_running(store, experiment, name)
         sweep_dir = launch_dir / config.hydra.sweep.dir
         overrides = " ".join(config.hydra.overrides.task)
-        tags = {"advirl.sweep": "true", "sweep_dir": str(sweep_dir), "overrides": overrides,
-                "code_version": code_version()} | launcher_tags()  # fmt: skip
-        run = client.create_run(experiment, run_name=f"sweep {sweep_dir.name}", tags=tags)
+        tags = {
+            "advirl.sweep": "true",
+            "sweep_dir": str(sweep_dir),
+            "overrides": overrides,
+            "code_version": code_version(),
+        } | launcher_tags()
+        run = store.start_run(experiment, f"sweep {sweep_dir.name}", tags)
         # Two sweeps started at the same moment both pass the check above: the later one yields.
-        refuse_if_running(client, experiment, name, started_after=run)
-        finished = finished_runs(client, uri, experiment) if config.tracking.skip_finished else {}
-        state = SweepState(run.info.run_id, experiment, uri, finished)
+        refuse_if_running(store, experiment, name, started_after=run)
+        finished = store.finished(experiment) if config.tracking.skip_finished else {}
+        state = SweepState(run.run_id, experiment, uri, finished)
         SweepDir(sweep_dir).write_parent(state)
         # Until the sweep ends, its report included. Kept out of the callback, which Hydra's
         # joblib launcher pickles for its workers.
         _HEARTBEATS[state.run_id] = Heartbeat(state).start()
-        log.info("MLflow parent run %s in experiment '%s'", run.info.run_id, name)
+        log.info("MLflow parent run %s in experiment '%s'", run.run_id, name)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         global exit_status
@@ -112,23 +104,20 @@ class ParentRun(Callback):
         parent = sweep.parent()
         if parent is None:
             return
-        from mlflow.tracking import MlflowClient
-
         if (heartbeat := _HEARTBEATS.pop(parent.run_id, None)) is not None:
             heartbeat.stop()  # the status below says whether the sweep is done
         counts = sweep.outcomes()
         cancelled = sweep.cancelled()
-        client = MlflowClient(parent.uri)
+        store = RunStore(parent.uri)
         metrics = {f"n_{k}": counts.get(k, 0) for k in OUTCOMES}
         metrics["n_jobs"] = sum(counts.values())
         tags = {"cancelled": signal.Signals(cancelled).name} if cancelled is not None else {}
-        tracking.log_batch(client, parent.run_id, metrics=metrics, tags=tags)
+        store.log(parent.run_id, metrics=metrics, tags=tags)
         done = counts.get("finished", 0) + counts.get("skipped", 0)
         if config.tracking.report and done and cancelled is None:
-            self._report(client, parent, config.tracking.experiment, sweep.root.parent / "report")
+            self._report(store, parent, config.tracking.experiment, sweep.root.parent / "report")
         exit_status = sweep_exit_status(counts, cancelled)
-        status = "FAILED" if exit_status else "FINISHED"
-        tracking.retry_locked(lambda: client.set_terminated(parent.run_id, status=status))
+        store.end_run(parent.run_id, "FAILED" if exit_status else "FINISHED")
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
 
     @staticmethod
@@ -136,56 +125,71 @@ class ParentRun(Callback):
         """Close the sweep's parent run FAILED with ``message`` (a launcher that could not
         run its tasks); nothing if the sweep has no parent yet."""
         parent = SweepDir(Path(config.hydra.runtime.cwd) / config.hydra.sweep.dir).parent()
-        if parent is None:
-            return
-        from mlflow.tracking import MlflowClient
-
-        close_failed(MlflowClient(parent.uri), parent.run_id, message)
+        if parent is not None:
+            RunStore(parent.uri).close_failed(parent.run_id, message)
 
     @staticmethod
-    def _report(client: MlflowClient, parent: SweepState, experiment: str, out: Path) -> None:
+    def _report(store: RunStore, parent: SweepState, experiment: str, out: Path) -> None:
         """Sweep figures and claims, logged to the parent run; a report failure does not fail the sweep."""
-        from advirl.report import build_report  # seaborn and pandas only when a sweep ends
+        from advirl.report import build_report  # lazy: seaborn and pandas only when a sweep ends
 
         try:
             build_report([experiment], parent.uri, out)
-            client.log_artifacts(parent.run_id, str(out), artifact_path="report")
+            store.log_artifacts(parent.run_id, out, "report")
         except Exception as err:  # the runs are safe; say what went wrong and go on
             message = str(err)[:500]
             log.warning("sweep report failed: %s", message)
-            tracking.retry_locked(lambda: client.set_tag(parent.run_id, "report_error", message))
+            store.set_tags(parent.run_id, {"report_error": message})
 
 
-def refuse_if_running(client: MlflowClient, experiment: str, name: str, started_after: Any = None) -> None:
+def refuse_if_running(store: RunStore, experiment: str, name: str, started_after: StoredRun | None = None) -> None:
     """Exit (status 1, one line) if another live sweep runs in the experiment; close FAILED
     the parents whose launcher is gone. With ``started_after`` (this sweep's parent run), only
     a sweep started before it counts, and this one's parent is closed FAILED on the way out."""
-    running = tracking.search_all(client, experiment, "tags.advirl.sweep = 'true' and attributes.status = 'RUNNING'")
-    for other in running:
-        if started_after is not None and other.info.run_id == started_after.info.run_id:
+    ours = (started_after.start_time, started_after.run_id) if started_after is not None else None
+    for other in store.running_sweeps(experiment):
+        if started_after is not None and other.run_id == started_after.run_id:
             continue
-        if not launcher_alive(other.data.tags):  # its tags come with it: create_run writes them at once
-            close_failed(
-                client, other.info.run_id, "its launcher stopped without closing it (killed, or its host went down)"
-            )
+        if not launcher_alive(other.tags):  # its tags come with it: the run is written with them
+            store.close_failed(other.run_id, "its launcher stopped without closing it (killed, or its host went down)")
             continue
-        if started_after is not None:
-            ours = (started_after.info.start_time, started_after.info.run_id)
-            if (other.info.start_time, other.info.run_id) > ours:
-                continue  # it started after this one: it yields
-        tags = other.data.tags
+        if ours is not None and (other.start_time, other.run_id) > ours:
+            continue  # it started after this one: it yields
+        tags = other.tags
         message = (
-            f"sweep {other.info.run_id} (pid {tags.get(PID)} on {tags.get(HOST)}) is running in experiment "
+            f"sweep {other.run_id} (pid {tags.get(PID)} on {tags.get(HOST)}) is running in experiment "
             f"'{name}': two sweeps into one experiment would both run the points they share; wait for it to "
             "end (this command then skips its FINISHED points), or use another tracking.experiment"
         )
         if started_after is not None:
-            close_failed(client, started_after.info.run_id, f"refused: {message}")
+            store.close_failed(started_after.run_id, f"refused: {message}")
         print(f"advirl: error: {message}", file=sys.stderr)
         raise SystemExit(1)
 
 
-def close_failed(client: MlflowClient, run_id: str, error: str) -> None:
-    """End a run FAILED with ``error`` in its ``error`` tag."""
-    tracking.retry_locked(lambda: client.set_tag(run_id, "error", error[:5000]))
-    tracking.retry_locked(lambda: client.set_terminated(run_id, status="FAILED"))
+@contextmanager
+def closing_parent_on_error(config: DictConfig) -> Iterator[None]:
+    """Around the sweeper's set-up and sweep: a launcher's error (a setting it refuses, a
+    cluster that will not take the jobs) closes the sweep's parent run FAILED with its
+    message, which is printed alone, exit status 1 (``HYDRA_FULL_ERROR=1``: the traceback
+    too); a second Ctrl-C, which stops a sweep at once, closes it FAILED too (exit status 130).
+    Hydra calls the multirun-end callback only when the sweep returns, so without this the
+    parent would stay RUNNING."""
+    try:
+        yield
+    except (Exception, KeyboardInterrupt) as err:  # KeyboardInterrupt: a second Ctrl-C, stopping at once
+        if isinstance(err, KeyboardInterrupt):
+            with suppress(Exception):
+                ParentRun.fail(config, "cancelled: stopped at once by a second signal")
+            print("advirl: stopped at once; the sweep's parent run is closed FAILED", file=sys.stderr)
+            raise SystemExit(130) from None
+        message = one_line(err)
+        try:
+            ParentRun.fail(config, f"the launcher failed: {message}")
+        except Exception as closing:  # the store itself is the trouble: say both
+            message += f" (and the sweep's parent run could not be closed: {one_line(closing)})"
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"advirl: error: {message}", file=sys.stderr)
+        print("advirl: set HYDRA_FULL_ERROR=1 for the traceback", file=sys.stderr)
+        raise SystemExit(1) from None

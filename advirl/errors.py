@@ -4,6 +4,8 @@ The app prints these as one line (no traceback) and exits non-zero; set
 ``HYDRA_FULL_ERROR=1`` to see the full traceback.
 """
 
+import sys
+
 
 class AdvirlError(Exception):
     """Base class of advirl's user-facing errors."""
@@ -39,3 +41,13 @@ class LearnerInputError(AdvirlError, ValueError):
 
 class RunNotWrittenError(AdvirlError, RuntimeError):
     """A point's run could not be written to the tracking store."""
+
+
+def one_line(err: BaseException) -> str:
+    """The innermost message of an error, on one line. Hydra's ``InstantiationException``
+    wraps what a stage's constructor raised, which names the value to fix: it is unwrapped."""
+    hydra_errors = sys.modules.get("hydra.errors")  # none can have been raised before Hydra is imported
+    wrapper = hydra_errors.InstantiationException if hydra_errors is not None else ()
+    while isinstance(err, wrapper) and err.__cause__ is not None:
+        err = err.__cause__
+    return " ".join(str(err).split()) or type(err).__name__

@@ -14,7 +14,7 @@ evaluation and the defence (a new stream last: the first four are those of
 depend on ``(world, seed, ε, attacker, N, α)`` but not on ``δ``; :func:`demonstrations`
 computes them so a caller may cache it. An attacker that aims at the learner
 (:attr:`~advirl.attackers.base.Attacker.depends_on_delta`) also depends on ``δ``, the
-learner and the deployment, which it is handed as a :class:`~advirl.attackers.base.Victim`
+learner and the deployment, which it is handed as a :class:`~advirl.attackers.result.Victim`
 (:func:`victim_of`).
 """
 
@@ -24,11 +24,11 @@ import contextlib
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from advirl.attackers import Attacker, AttackResult, Victim
 from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
 from advirl.defences import Defence, Defended, NoDefence, defence_metrics
@@ -37,10 +37,6 @@ from advirl.evaluation import Evaluator, normalised_score
 from advirl.learners import Learner, LearnerResult, PrefittedLearner
 from advirl.mdp import TabularMDP
 from advirl.planning import expected_visits, policy_return, soft_value_iteration
-
-if TYPE_CHECKING:  # the attackers import cvxpy; a point only calls the one it is given
-    from advirl.attackers import Attacker, AttackResult
-    from advirl.attackers.base import Victim
 
 
 @functools.cache
@@ -85,9 +81,14 @@ class Demonstrations:
 
 
 def demonstrations(
-    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float = 1.0,
+    mdp: TabularMDP,
+    attacker: Attacker,
+    epsilon: float,
+    n_demos: int,
+    seed: int,
+    expert_alpha: float = 1.0,
     victim: Victim | None = None,
-) -> Demonstrations:  # fmt: skip
+) -> Demonstrations:
     """Sample the expert's demonstrations, run the attack on their features, sample the
     adversary's; ``victim`` for an attacker that aims at the learner (:func:`victim_of`)."""
     with single_threaded_blas():
@@ -95,21 +96,24 @@ def demonstrations(
 
 
 def victim_of(attacker: Attacker, delta: float, learner: Learner, evaluator: Evaluator) -> Victim | None:
-    """What ``attacker`` is told of the point it attacks: a :class:`~advirl.attackers.base.Victim`
+    """What ``attacker`` is told of the point it attacks: a :class:`~advirl.attackers.result.Victim`
     if it :attr:`~advirl.attackers.base.Attacker.depends_on_delta`, else ``None`` (its
     answer then serves every ``δ``)."""
     if not attacker.depends_on_delta:
         return None
-    from advirl.attackers.base import Victim
-
     own = learner.learner if isinstance(learner, PrefittedLearner) else learner
     return Victim(float(delta), own, evaluator.deploy)
 
 
 def _demonstrations(
-    mdp: TabularMDP, attacker: Attacker, epsilon: float, n_demos: int, seed: int, expert_alpha: float,
+    mdp: TabularMDP,
+    attacker: Attacker,
+    epsilon: float,
+    n_demos: int,
+    seed: int,
+    expert_alpha: float,
     victim: Victim | None,
-) -> Demonstrations:  # fmt: skip
+) -> Demonstrations:
     rngs = streams(seed)
     expert_policy = soft_value_iteration(mdp, alpha=expert_alpha).policy
     expert = sample_trajectories(mdp, expert_policy, n_demos, rngs["expert"])

@@ -65,12 +65,13 @@ def _backward_induction(mdp: TabularMDP, rewards: np.ndarray, backup: Backup, di
     return Plan(policy, values)
 
 
-def _single(plan: Plan) -> Plan:
+def _unbatched(plan: Plan) -> Plan:
     """A batch of one in the public layout: ``π`` of shape ``(T, S, A)``, ``V`` of ``(T+1, S)``."""
     return Plan(np.ascontiguousarray(plan.policy[..., 0].transpose(0, 2, 1)), plan.values[..., 0])
 
 
-def _one(reward: np.ndarray) -> np.ndarray:
+def _batch_of_one(reward: np.ndarray) -> np.ndarray:
+    """A state reward ``(S,)``, or per step ``(T, S)``, as a batch of one ``(…, S, 1)``."""
     return reward[..., None] if reward.ndim == 2 else reward[None, :, None]
 
 
@@ -86,7 +87,7 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
         action = np.argmax(q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best)), axis=0)
         return np.take_along_axis(q, action[None], axis=0)[0], np.arange(q.shape[0])[:, None, None] == action
 
-    return _single(_backward_induction(mdp, _one(_reward(mdp, reward)), greedy, mdp.discount))
+    return _unbatched(_backward_induction(mdp, _batch_of_one(_reward(mdp, reward)), greedy, mdp.discount))
 
 
 def optimal_q_values(mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
@@ -106,7 +107,7 @@ def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alph
     As ``α → 0`` this tends to :func:`value_iteration`. ``Σ_s p0(s) V_0(s)`` is the
     log-partition function ``log Z`` of MaxEnt IRL when ``α = 1``.
     """
-    return _single(_soft_backward_induction(mdp, _one(_reward(mdp, reward)), alpha, mdp.discount))
+    return _unbatched(_soft_backward_induction(mdp, _batch_of_one(_reward(mdp, reward)), alpha, mdp.discount))
 
 
 def _soft_backup(alpha: float) -> Backup:
@@ -159,7 +160,7 @@ def _state_occupancy(mdp: TabularMDP, pi: np.ndarray) -> np.ndarray:
     return D
 
 
-def _internal(pi: np.ndarray) -> np.ndarray:
+def _batched_policy(pi: np.ndarray) -> np.ndarray:
     """A public ``(T, S, A)`` policy as a batch of one, ``(T, A, S, 1)``."""
     return pi.transpose(0, 2, 1)[..., None]
 
@@ -181,7 +182,7 @@ def occupancy(mdp: TabularMDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ``D`` of shape ``(T, S)`` and ``x`` of shape ``(T, S, A)``; each ``D_t`` sums to one.
     """
     pi = check_policy(mdp, policy)
-    D = _state_occupancy(mdp, _internal(pi))[..., 0]
+    D = _state_occupancy(mdp, _batched_policy(pi))[..., 0]
     return D, D[:, :, None] * pi
 
 
@@ -194,23 +195,23 @@ def causal_entropy(mdp: TabularMDP, policy: np.ndarray) -> float:
 
 def expected_visits(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     """Expected visits ``Σ_t D_t(s)`` of each state, undiscounted (a count of steps), shape ``(S,)``."""
-    return _state_occupancy(mdp, _internal(check_policy(mdp, policy)))[..., 0].sum(axis=0)
+    return _state_occupancy(mdp, _batched_policy(check_policy(mdp, policy)))[..., 0].sum(axis=0)
 
 
-def _features_of(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
+def features_of_visits(mdp: TabularMDP, D: np.ndarray) -> np.ndarray:
     """``μ`` of shape ``(d, K)`` from ``D`` of shape ``(T, S, K)``."""
     return mdp.features_t_sparse @ _discounted_visits(mdp, D)
 
 
 def feature_expectation(mdp: TabularMDP, policy: np.ndarray) -> np.ndarray:
     """``μ(π) = Σ_t γ^t Σ_s D_t(s) φ(s)``, shape ``(d,)``."""
-    return _features_of(mdp, _state_occupancy(mdp, _internal(check_policy(mdp, policy))))[:, 0]
+    return features_of_visits(mdp, _state_occupancy(mdp, _batched_policy(check_policy(mdp, policy))))[:, 0]
 
 
 def policy_return(mdp: TabularMDP, policy: np.ndarray, reward: np.ndarray | None = None) -> float:
     """Exact expected return ``E[Σ_t γ^t r(s_t)]`` of ``policy`` (true reward by default)."""
     r = _reward(mdp, reward)
-    D = _state_occupancy(mdp, _internal(check_policy(mdp, policy)))
+    D = _state_occupancy(mdp, _batched_policy(check_policy(mdp, policy)))
     return float(r @ _discounted_visits(mdp, D)[:, 0])
 
 
@@ -248,7 +249,7 @@ class SoftModels:
 def _models(mdp: TabularMDP, plan: Plan) -> SoftModels:
     # The soft policy is normalised by construction: skip the validation on this hot path
     # (the learner checks its final policy, which is where divergence would show).
-    features = _features_of(mdp, _state_occupancy(mdp, plan.policy))
+    features = features_of_visits(mdp, _state_occupancy(mdp, plan.policy))
     return SoftModels((mdp.initial_sparse @ plan.values[0])[0], np.ascontiguousarray(features.T), plan.policy)
 
 
@@ -332,7 +333,7 @@ def _reachable_partitions(
         D[t, reach.states[t]] = mass
         if t < T - 1:
             mass = reach.forward[t] @ (mass * policies[t]).reshape(-1, K)
-    return (mdp.initial_sparse @ values)[0], np.ascontiguousarray(_features_of(mdp, D).T)
+    return (mdp.initial_sparse @ values)[0], np.ascontiguousarray(features_of_visits(mdp, D).T)
 
 
 def entropy_regularised_partition(
@@ -347,7 +348,7 @@ def entropy_regularised_partition(
 def _discounted_rewards(mdp: TabularMDP, state_reward: np.ndarray) -> np.ndarray:
     """The time-indexed reward ``γ^t r(s)`` as a batch of one, ``(T, S, 1)``, for an undiscounted backup."""
     reward = _reward(mdp, state_reward)
-    return _one(mdp.discounts[:, None] * reward[None])
+    return _batch_of_one(mdp.discounts[:, None] * reward[None])
 
 
 def soft_model(mdp: TabularMDP, weights: np.ndarray, *, discount_entropy: bool = True) -> SoftModel:

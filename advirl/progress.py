@@ -54,8 +54,12 @@ class SweepProgress:
             elapsed = time.perf_counter() - self.start
             rate = self.done / elapsed if elapsed > 0 else float("inf")
             eta = (self.total - self.done) / rate if rate > 0 else float("nan")
-            print(f"advirl sweep: {self.done}/{self.total} points ({self.done / self.total:.0%}): {self._status()}; "
-                  f"{rate:.1f} points/s, ETA {eta:.0f} s", file=self.stream, flush=True)  # fmt: skip
+            print(
+                f"advirl sweep: {self.done}/{self.total} points ({self.done / self.total:.0%}): {self._status()}; "
+                f"{rate:.1f} points/s, ETA {eta:.0f} s",
+                file=self.stream,
+                flush=True,
+            )
             self._lines = self.done * LINES // self.total
 
     def close(self) -> str:

@@ -1,15 +1,16 @@
 """Runs on a SQLite store, read and written without MLflow's ORM: a point's run in one
-transaction, a sweep's runs in four queries.
+transaction, a sweep's runs in four queries, and the sweep's parent run and experiment
+without importing MLflow at all.
 
 A point's run is written once, complete, after the point is computed. Through the
 client, one run costs a create, a batch of params, metrics and tags, and a terminate:
-four transactions of SQLAlchemy ORM work, ~45 ms on SQLite. On a SQLite store (a
-``sqlite:`` tracking URI) :class:`RunWriter` instead inserts runs in one transaction of
+four transactions of SQLAlchemy ORM work (docs/performance.md, "Writing runs"). On a SQLite store (a
+``sqlite:`` tracking URI) :class:`RunStore` instead inserts runs in one transaction of
 plain INSERTs into MLflow's own tables (created and migrated by MLflow itself), rows
 exactly as the client writes them: the run, its tags with ``mlflow.runName``, its params,
 and each metric in both ``metrics`` and ``latest_metrics``; and it copies a run's
 artifacts into a local artifact root itself. That path imports neither MLflow nor
-SQLAlchemy (~2.3 s of imports in every sweep worker).
+SQLAlchemy (seconds of imports in every sweep worker).
 
 It does so only on a store whose schema revision (``alembic_version``) is one of
 :data:`VERIFIED_SCHEMAS`, the revisions of the MLflow releases ``tests/test_run_store.py``
@@ -22,8 +23,14 @@ leaves a folder no run names). Any other store (a tracking server, ``http[s]:``,
 database this is not tested on) gets the client's calls, one run at a time, as does an
 artifact root that is not a local folder.
 
+The launching process of a sweep needs the experiment (got or created), the sweeps running
+in it, its parent run (created RUNNING, its tags and counts, then ended) and its artifacts
+(the report): :class:`RunStore` does each with plain SQL on a verified store, as MLflow's
+SQL store does it (``tests/test_run_store.py`` compares them with the client's), so that a
+sweep on SQLite imports neither MLflow nor SQLAlchemy unless it draws its report.
+
 Reading a sweep's runs back through ``mlflow.search_runs`` loads every run as ORM objects
-(~3 ms a run, most of an end-of-sweep report); :func:`search_finished` reads the same
+(most of an end-of-sweep report's time); :func:`search_finished` reads the same
 columns with four plain queries, on the same verified schemas.
 """
 
@@ -40,14 +47,13 @@ import time
 import urllib.parse
 import urllib.request
 import uuid
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from advirl import tracking
-from advirl.adapters.mlflow import upload_artifacts
-from advirl.sweep import SweepState
+from advirl.adapters.mlflow import join_uri, upload_artifacts
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -61,21 +67,28 @@ DATABASES = ("sqlite:",)
 #: MLflow's schema revisions (``alembic_version``) whose tables the direct writer and reader
 #: were checked on, row for row against MLflow's client, with the releases that create them.
 VERIFIED_SCHEMAS = {
-    "1b5f0d9ad7c1": "3.10", "7d34483879f0": "3.12", "da6fb0208061": "3.13", "b7e4c1a90f23": "3.14",
-    "6f8d9c3b2a1e": "3.15", "b7e2c1a4d9f3": "3.16", "dc11669786a5": "3.17", "f4a9b2c7d1e6": "3.18",
-}  # fmt: skip
+    "1b5f0d9ad7c1": "3.10",
+    "7d34483879f0": "3.12",
+    "da6fb0208061": "3.13",
+    "b7e4c1a90f23": "3.14",
+    "6f8d9c3b2a1e": "3.15",
+    "b7e2c1a4d9f3": "3.16",
+    "dc11669786a5": "3.17",
+    "f4a9b2c7d1e6": "3.18",
+}
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class RunRecord:
-    """One finished (or failed) point's run, ready to be written."""
+    """One run, ready to be written: a finished (or failed) point's, or a sweep's parent
+    (``RUNNING``, no end time yet)."""
 
     experiment_id: str
     name: str
     start_ms: int
-    end_ms: int
+    end_ms: int | None
     status: str
     tags: dict[str, str]
     params: dict[str, str]
@@ -132,14 +145,26 @@ def verified(uri: str) -> bool:
         return True
     log.warning(
         "advirl: the store %s has MLflow schema revision %s, not one advirl's direct writer was checked on "
-        "(%s); writing through MLflow's client instead", uri, revision,
+        "(%s); writing through MLflow's client instead",
+        uri,
+        revision,
         ", ".join(f"{k} of MLflow {v}" for k, v in VERIFIED_SCHEMAS.items()),
-    )  # fmt: skip
+    )
     return False
 
 
-class RunWriter:
-    """Writes :class:`RunRecord` s to the store at ``uri`` (module docstring)."""
+@dataclass(frozen=True)
+class StoredRun:
+    """A run as a sweep's launcher reads it back: its id, start time and tags."""
+
+    run_id: str
+    start_time: int
+    tags: dict[str, str]
+
+
+class RunStore:
+    """The runs of the store at ``uri``: :class:`RunRecord` s written, a sweep's parent run
+    and experiment kept (module docstring)."""
 
     def __init__(self, uri: str):
         self.uri = uri
@@ -169,7 +194,7 @@ class RunWriter:
                 self._db.execute("PRAGMA journal_mode=PERSIST")
         return self._db
 
-    @functools.cache  # noqa: B019 (one writer per store and process)
+    @functools.cache  # noqa: B019 (one store object per store and process)
     def _artifact_root(self, experiment_id: str) -> str:
         if not self.direct:
             return self.client.get_experiment(experiment_id).artifact_location
@@ -185,8 +210,6 @@ class RunWriter:
         root = self._artifact_root(record.experiment_id)
         if local_folder(root) is not None:
             return f"{root.rstrip('/')}/{record.run_id}/artifacts"
-        from advirl.adapters.mlflow import join_uri
-
         return join_uri(root, record.run_id, "artifacts")
 
     def write(self, records: list[RunRecord]) -> None:
@@ -266,12 +289,22 @@ class RunWriter:
         for r in records:
             rows["runs"].append(
                 dict(
-                    run_uuid=r.run_id, name=r.name, source_type="UNKNOWN", source_name="", entry_point_name="",
-                    user_id="unknown", status=r.status, start_time=r.start_ms, end_time=r.end_ms,
-                    deleted_time=None, source_version="", lifecycle_stage="active",
-                    artifact_uri=self.artifact_uri(r), experiment_id=int(r.experiment_id),
+                    run_uuid=r.run_id,
+                    name=r.name,
+                    source_type="UNKNOWN",
+                    source_name="",
+                    entry_point_name="",
+                    user_id="unknown",
+                    status=r.status,
+                    start_time=r.start_ms,
+                    end_time=r.end_ms,
+                    deleted_time=None,
+                    source_version="",
+                    lifecycle_stage="active",
+                    artifact_uri=self.artifact_uri(r),
+                    experiment_id=int(r.experiment_id),
                 )
-            )  # fmt: skip
+            )
             tags = r.tags | {"mlflow.runName": r.name}
             rows["tags"] += [dict(key=k, value=str(v), run_uuid=r.run_id) for k, v in tags.items()]
             rows["params"] += [dict(key=k, value=str(v), run_uuid=r.run_id) for k, v in r.params.items()]
@@ -294,9 +327,158 @@ class RunWriter:
         tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics)
         if record.artifacts is not None:
             upload_artifacts(client, record.run_id, run.info.artifact_uri, record.artifacts, self.uri)
-        tracking.retry_locked(
-            lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
+        if record.status != "RUNNING":
+            tracking.retry_locked(
+                lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
+            )
+
+    # --- a sweep's experiment and parent run ---
+
+    def experiment_id(self, name: str) -> str:
+        """The experiment's id, created if missing (tagged :data:`advirl.tracking.EXPERIMENT_KIND`;
+        an experiment made before advirl tagged them gets the tag, unless it has a kind), safe
+        when two processes race to create it."""
+        if not self.direct:
+            return tracking.experiment_id(self.client, name, self.uri)
+        location = tracking.artifact_location(self.uri, name)
+
+        def get_or_create() -> str:
+            with self._connect() as db:
+                found = db.execute("SELECT experiment_id FROM experiments WHERE name = ?", (name,)).fetchone()
+                if found is None:
+                    now = int(time.time() * 1000)
+                    try:
+                        made = db.execute(
+                            "INSERT INTO experiments (name, artifact_location, lifecycle_stage, creation_time, "
+                            "last_update_time) VALUES (?, ?, 'active', ?, ?)",
+                            (name, location, now, now),
+                        )
+                    except sqlite3.IntegrityError:  # another process made it first
+                        db.rollback()
+                        found = db.execute("SELECT experiment_id FROM experiments WHERE name = ?", (name,)).fetchone()
+                    else:
+                        found = (made.lastrowid,)
+                kinds = db.execute(
+                    "SELECT count(*) FROM experiment_tags WHERE experiment_id = ? AND key IN "
+                    f"({', '.join('?' * len(tracking.EXPERIMENT_KIND))})",
+                    (found[0], *tracking.EXPERIMENT_KIND),
+                ).fetchone()[0]
+                if not kinds:
+                    db.executemany(
+                        "INSERT INTO experiment_tags (key, value, experiment_id) VALUES (?, ?, ?)",
+                        [(key, value, found[0]) for key, value in tracking.EXPERIMENT_KIND.items()],
+                    )
+            return str(found[0])
+
+        return tracking.retry_locked(get_or_create)
+
+    def start_run(self, experiment_id: str, name: str, tags: dict[str, str]) -> StoredRun:
+        """A new run, RUNNING from now (a sweep's parent)."""
+        record = RunRecord(experiment_id, name, int(time.time() * 1000), None, "RUNNING", dict(tags), {}, {})
+        self.write([record])
+        return StoredRun(record.run_id, record.start_ms, {**tags, "mlflow.runName": name})
+
+    def running_sweeps(self, experiment_id: str) -> list[StoredRun]:
+        """The experiment's active RUNNING sweep parents (tag ``advirl.sweep = true``), with their tags."""
+        if not self.direct:
+            found = tracking.search_all(
+                self.client, experiment_id, "tags.advirl.sweep = 'true' and attributes.status = 'RUNNING'"
+            )
+            return [StoredRun(r.info.run_id, r.info.start_time, dict(r.data.tags)) for r in found]
+        query = (
+            "SELECT r.run_uuid, r.start_time, t.key, t.value FROM runs r "
+            "JOIN tags s ON s.run_uuid = r.run_uuid AND s.key = 'advirl.sweep' AND s.value = 'true' "
+            "JOIN tags t ON t.run_uuid = r.run_uuid "
+            "WHERE r.experiment_id = ? AND r.status = 'RUNNING' AND r.lifecycle_stage = 'active'"
         )
+        with self._connect() as db:
+            rows = tracking.retry_locked(lambda: db.execute(query, (int(experiment_id),)).fetchall())
+        runs: dict[str, StoredRun] = {}
+        for run_id, start_time, key, value in rows:
+            runs.setdefault(run_id, StoredRun(run_id, start_time, {})).tags[key] = value
+        return list(runs.values())
+
+    def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
+        """Set (or replace) tags of a run."""
+        self.log(run_id, tags=tags)
+
+    def log(
+        self, run_id: str, metrics: Mapping[str, float] | None = None, tags: Mapping[str, str] | None = None
+    ) -> None:
+        """Log metrics (at step 0, now) and set tags of a run, in one write."""
+        if not self.direct:
+            tracking.log_batch(self.client, run_id, metrics=metrics, tags=tags)
+            return
+        now = int(time.time() * 1000)
+        rows = [(key, *_metric_value(value)[::-1], now, run_id) for key, value in (metrics or {}).items()]
+
+        def write() -> None:
+            with self._connect() as db:
+                self._check_active(db, run_id)
+                db.executemany(
+                    "INSERT INTO tags (key, value, run_uuid) VALUES (?, ?, ?) "
+                    "ON CONFLICT (key, run_uuid) DO UPDATE SET value = excluded.value",
+                    [(key, str(value), run_id) for key, value in (tags or {}).items()],
+                )
+                db.executemany(
+                    "INSERT INTO metrics (key, value, is_nan, timestamp, step, run_uuid) VALUES (?, ?, ?, ?, 0, ?)",
+                    rows,
+                )
+                # The latest value of a metric is the one of the largest (step, timestamp, value), as MLflow keeps it.
+                db.executemany(
+                    "INSERT INTO latest_metrics (key, value, is_nan, timestamp, step, run_uuid) "
+                    "VALUES (?, ?, ?, ?, 0, ?) ON CONFLICT (key, run_uuid) DO UPDATE SET value = excluded.value, "
+                    "is_nan = excluded.is_nan, timestamp = excluded.timestamp, step = excluded.step "
+                    "WHERE (excluded.step, excluded.timestamp, excluded.value) >= (step, timestamp, value)",
+                    rows,
+                )
+
+        tracking.retry_locked(write)
+
+    def end_run(self, run_id: str, status: str) -> None:
+        """End a run ``FINISHED`` or ``FAILED``, now."""
+        if not self.direct:
+            tracking.retry_locked(lambda: self.client.set_terminated(run_id, status=status))
+            return
+
+        def write() -> None:
+            with self._connect() as db:
+                self._check_active(db, run_id)
+                db.execute(
+                    "UPDATE runs SET status = ?, end_time = ? WHERE run_uuid = ?",
+                    (status, int(time.time() * 1000), run_id),
+                )
+
+        tracking.retry_locked(write)
+
+    def close_failed(self, run_id: str, error: str) -> None:
+        """End a run FAILED with ``error`` in its ``error`` tag."""
+        self.set_tags(run_id, {"error": error[:5000]})
+        self.end_run(run_id, "FAILED")
+
+    def log_artifacts(self, run_id: str, folder: Path, artifact_path: str) -> None:
+        """Copy a folder's files to the run's artifacts under ``artifact_path``."""
+        if self.direct:
+            with self._connect() as db:
+                found = db.execute("SELECT artifact_uri FROM runs WHERE run_uuid = ?", (run_id,)).fetchone()
+            into = local_folder(found[0]) if found else None
+            if into is not None:
+                shutil.copytree(folder, into / artifact_path, dirs_exist_ok=True)
+                return
+        self.client.log_artifacts(run_id, str(folder), artifact_path=artifact_path)
+
+    def finished(self, experiment_id: str) -> dict[str, str]:
+        """``{config hash: run id}`` of the experiment's active FINISHED runs."""
+        found = finished_hashes(self.uri, experiment_id)
+        return found if found is not None else tracking.finished_runs(self.client, experiment_id)
+
+    @staticmethod
+    def _check_active(db: sqlite3.Connection, run_id: str) -> None:
+        """Raise, as MLflow's store does, unless the run exists and is not deleted."""
+        found = db.execute("SELECT lifecycle_stage FROM runs WHERE run_uuid = ?", (run_id,)).fetchone()
+        if found is None or found[0] != "active":
+            state = "missing" if found is None else found[0]
+            raise ValueError(f"run {run_id}: must be active to be changed, it is {state}")
 
 
 def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
@@ -325,8 +507,11 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
             return pd.DataFrame()
         runs = pd.read_sql(runs_query, connection, params={"names": list(experiments)})
         parts = {}
-        for prefix, table, extra in (("params", "params", ""), ("metrics", "latest_metrics", ", is_nan"),
-                                     ("tags", "tags", "")):  # fmt: skip
+        for prefix, table, extra in (
+            ("params", "params", ""),
+            ("metrics", "latest_metrics", ", is_nan"),
+            ("tags", "tags", ""),
+        ):
             query = sqlalchemy.text(selected.format(extra, table, ids)).bindparams(
                 sqlalchemy.bindparam("names", expanding=True)
             )
@@ -340,8 +525,8 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
     return found.reset_index()
 
 
-def job_runs(uri: str, parent: SweepState, nums: Collection[int]) -> dict[int, tuple[str, str]]:
-    """``{job number: (run id, status)}`` of the sweep's child runs for the jobs ``nums``:
+def job_runs(uri: str, parent_id: str, experiment_id: str, nums: Collection[int]) -> dict[int, tuple[str, str]]:
+    """``{job number: (run id, status)}`` of the child runs of the sweep ``parent_id`` for the jobs ``nums``:
     what a task that died or was cancelled wrote before it ended. Plain queries on a
     verified SQLite store, the client's search elsewhere."""
     wanted = {str(num) for num in nums}
@@ -355,19 +540,19 @@ def job_runs(uri: str, parent: SweepState, nums: Collection[int]) -> dict[int, t
             "WHERE r.lifecycle_stage = 'active' AND r.experiment_id = ?"
         )
         with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri), timeout=60)) as db:
-            rows = db.execute(query, (parent.run_id, int(parent.experiment_id))).fetchall()
+            rows = db.execute(query, (parent_id, int(experiment_id))).fetchall()
     else:
         from mlflow.tracking import MlflowClient
 
-        filter_string = f"tags.mlflow.parentRunId = '{parent.run_id}'"
-        runs = tracking.search_all(MlflowClient(uri), parent.experiment_id, filter_string)
+        filter_string = f"tags.mlflow.parentRunId = '{parent_id}'"
+        runs = tracking.search_all(MlflowClient(uri), experiment_id, filter_string)
         rows = [(r.data.tags.get("hydra_job_num"), r.info.run_id, r.info.status) for r in runs]
     return {int(num): (run_id, status) for num, run_id, status in rows if num in wanted}
 
 
 def finished_hashes(uri: str, experiment_id: str) -> dict[str, str] | None:
     """``{config hash: run id}`` of the experiment's active FINISHED runs, read with one plain
-    query from a verified SQLite store (the client's search takes ~3 ms a run); ``None``
+    query from a verified SQLite store (the client's search loads each run as ORM objects); ``None``
     for any other store."""
     if not verified(uri):
         return None

@@ -80,9 +80,13 @@ class PointArrays:
     def save(self, path: str | Path) -> None:
         """Write the arrays as an ``.npz`` file (loadable without advirl: plain arrays and strings)."""
         arrays: dict[str, np.ndarray] = {
-            "name": np.array(self.name), "layout": np.array(self.grid.layout), "cells": self.grid.cells,
-            "reward": self.reward, "learned_reward": self.learned_reward, "trace": self.trace,
-        }  # fmt: skip
+            "name": np.array(self.name),
+            "layout": np.array(self.grid.layout),
+            "cells": self.grid.cells,
+            "reward": self.reward,
+            "learned_reward": self.learned_reward,
+            "trace": self.trace,
+        }
         arrays |= {f"visits_{k}": v for k, v in self.visits.items()}
         np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
 
@@ -109,10 +113,14 @@ def _palette() -> list[int]:
     from matplotlib import colormaps
 
     steps = np.linspace(0.0, 1.0, LEVELS)
-    colours = np.concatenate([
-        np.array([_hex_rgb(c) for c in KIND_COLOURS.values()]), [[255, 255, 255], [0, 0, 0], [80, 80, 80]],
-        colormaps["coolwarm"](steps, bytes=True)[:, :3], colormaps["magma"](steps, bytes=True)[:, :3],
-    ])  # fmt: skip
+    colours = np.concatenate(
+        [
+            np.array([_hex_rgb(c) for c in KIND_COLOURS.values()]),
+            [[255, 255, 255], [0, 0, 0], [80, 80, 80]],
+            colormaps["coolwarm"](steps, bytes=True)[:, :3],
+            colormaps["magma"](steps, bytes=True)[:, :3],
+        ]
+    )
     return [int(v) for v in colours.astype(np.uint8).ravel()]
 
 
@@ -191,8 +199,9 @@ def compact_picture(arrays: PointArrays) -> Any:
 
     bounds = [max(float(np.abs(v).max()), 1e-12) for v in (arrays.reward, arrays.learned_reward)]
     top = max(float(v.max()) for v in arrays.visits.values())
-    panels = [world] + [heat(v, _COOLWARM, -b, b) for v, b in zip((arrays.reward, arrays.learned_reward), bounds,
-                                                                  strict=True)]  # fmt: skip
+    panels = [world] + [
+        heat(v, _COOLWARM, -b, b) for v, b in zip((arrays.reward, arrays.learned_reward), bounds, strict=True)
+    ]
     panels += [heat(np.sqrt(arrays.visits[k]), _MAGMA, 0.0, np.sqrt(top)) for k in VISITED]
     ranges = [None, (_COOLWARM, -bounds[0], bounds[0]), (_COOLWARM, -bounds[1], bounds[1])] + [(_MAGMA, 0.0, top)] * 3
     canvas = np.full(layout.size, _WHITE, dtype=np.uint8)

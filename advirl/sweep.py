@@ -18,8 +18,14 @@ while the sweep runs (:class:`Heartbeat`). A sweep is *live* while its launcher 
 on its own host, while that process exists; seen from another host, while its heartbeat
 is younger than :data:`STALE_S`. Each sweep reads the FINISHED points once, at its start,
 so two live sweeps into one experiment would both run the points they share: the
-callback refuses to start a second one (:func:`live_sweeps`), and closes FAILED a parent
-whose launcher is gone.
+callback refuses to start a second one (:func:`advirl.callbacks.refuse_if_running`), and
+closes FAILED a parent whose launcher is gone.
+
+**A task that dies** (a killed worker, a cancelled SLURM job) or is cancelled does not hand
+back every outcome: :func:`task_outcomes` looks its points up in the store, so the points
+it finished count as finished, and only the rest are ``lost`` (a run it left RUNNING, on a
+tracking server, is closed FAILED). :func:`exit_status` turns the counts into the
+process's exit status.
 """
 
 from __future__ import annotations
@@ -32,11 +38,13 @@ import socket
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from advirl.errors import one_line
 from advirl.processes import is_running, start_ticks
+from advirl.run_store import RunStore, job_runs
 
 OUTCOMES = ("finished", "failed", "skipped", "lost")
 #: Seconds between two heartbeats of a running sweep's parent run.
@@ -51,9 +59,7 @@ log = logging.getLogger(__name__)
 
 def launcher_tags() -> dict[str, str]:
     """Tags naming this process as a sweep's launcher, with a first heartbeat."""
-    return {
-        HOST: socket.gethostname(), PID: str(os.getpid()), STARTED: str(start_ticks()), BEAT: f"{time.time():.0f}"
-    }  # fmt: skip
+    return {HOST: socket.gethostname(), PID: str(os.getpid()), STARTED: str(start_ticks()), BEAT: f"{time.time():.0f}"}
 
 
 def launcher_alive(tags: Mapping[str, str], now: float | None = None) -> bool:
@@ -85,14 +91,10 @@ class Heartbeat:
         self._thread.join(timeout=5)
 
     def _beat(self) -> None:
-        from mlflow.tracking import MlflowClient
-
-        from advirl import tracking
-
-        client, run_id = MlflowClient(self.parent.uri), self.parent.run_id
+        store, run_id = RunStore(self.parent.uri), self.parent.run_id  # this thread's own connection
         while not self._stop.wait(self.every):
             try:
-                tracking.retry_locked(lambda: client.set_tag(run_id, BEAT, f"{time.time():.0f}"))
+                store.set_tags(run_id, {BEAT: f"{time.time():.0f}"})
             except Exception as err:  # a store that hiccups: the next beat tries again
                 log.debug("heartbeat of run %s failed: %s", run_id, err)
 
@@ -108,13 +110,15 @@ class SweepState:
 
 
 @dataclass(frozen=True)
-class JobRecord:
-    """One job's outcome as the launcher learnt it."""
+class JobOutcome:
+    """How a job ended (one of :data:`OUTCOMES`), as its task or the launcher learnt it: its
+    run, ``return_deployed`` (finished jobs) and the error (failed and lost ones)."""
 
     num: int
     outcome: str
     run_id: str | None = None
     error: str | None = None
+    value: float | None = None
 
     def __post_init__(self) -> None:
         if self.outcome not in OUTCOMES:
@@ -137,7 +141,7 @@ class SweepDir:
         path = self.root / "parent.json"
         return SweepState(**json.loads(path.read_text())) if path.is_file() else None
 
-    def record(self, records: Iterable[JobRecord]) -> None:
+    def record(self, records: Iterable[JobOutcome]) -> None:
         """Write each job's outcome, one file a job: jobs of Hydra's own launchers write
         their own, from their worker processes, so no file is shared between writers."""
         jobs = self.root / "jobs"
@@ -155,10 +159,62 @@ class SweepDir:
         path = self.root / "cancelled"
         return int(path.read_text()) if path.is_file() else None
 
-    def records(self) -> list[JobRecord]:
+    def records(self) -> list[JobOutcome]:
         jobs = self.root / "jobs"
         files = sorted(jobs.glob("*.json")) if jobs.is_dir() else []
-        return [JobRecord(**json.loads(f.read_text())) for f in files]
+        return [JobOutcome(**json.loads(f.read_text())) for f in files]
 
     def outcomes(self) -> Counter:
         return Counter(record.outcome for record in self.records())
+
+
+class TaskNotRun(Exception):
+    """A task the engine never started (the sweep was cancelled first)."""
+
+
+#: How a sweep ended, for the process's exit status (docs/guide/errors.md, "Exit status"): 0
+#: every point finished or was skipped, 3 some failed, 4 some were lost (their task died),
+#: 128 + the signal when it was cancelled. 1 is any error before or outside the points (a
+#: config error, a launcher that cannot start), as Hydra exits.
+EXIT_FAILED, EXIT_LOST = 3, 4
+
+
+def exit_status(counts: Counter, cancelled: int | None) -> int:
+    if cancelled is not None:
+        return 128 + cancelled
+    return EXIT_LOST if counts.get("lost") else EXIT_FAILED if counts.get("failed") else 0
+
+
+def task_outcomes(
+    nums: Sequence[int], results: list[JobOutcome] | BaseException, parent: SweepState | None
+) -> list[JobOutcome]:
+    """The outcomes of a task's jobs ``nums``, from what it returned (or the error that lost
+    it). Jobs it did not account for (it died, or was cancelled) are looked up in the store:
+    a run it wrote is its outcome, a run left RUNNING is closed FAILED, and a job without a
+    run is lost."""
+    if isinstance(results, TaskNotRun):
+        found = {num: JobOutcome(num, "lost", error=f"lost: {results}") for num in nums}
+    elif isinstance(results, BaseException):
+        message = f"lost: its task died ({one_line(results)})"
+        found = {num: JobOutcome(num, "lost", error=message) for num in nums}
+    else:
+        found = {outcome.num: outcome for outcome in results}
+    lost = [num for num, outcome in found.items() if outcome.outcome == "lost"]
+    if lost:
+        log.warning("%d of a task's %d points not accounted for: %s", len(lost), len(found), found[lost[0]].error)
+    if lost and parent is not None:
+        written = job_runs(parent.uri, parent.run_id, parent.experiment_id, lost)
+        for num, (run_id, status) in written.items():
+            if status in ("FINISHED", "FAILED"):
+                outcome = "finished" if status == "FINISHED" else "failed"
+                error = None if status == "FINISHED" else "see its run's error tag"
+                found[num] = JobOutcome(num, outcome, run_id, error)
+            else:
+                close_lost_run(parent.uri, run_id, found[num].error or "lost")
+                found[num] = JobOutcome(num, "lost", run_id, found[num].error)
+    return list(found.values())
+
+
+def close_lost_run(uri: str, run_id: str, error: str) -> None:
+    """Close a run its dead task left RUNNING (only the client's writes leave one), FAILED."""
+    RunStore(uri).close_failed(run_id, f"{error}; the run was left unfinished")

@@ -1,8 +1,8 @@
 """Which ``_target_`` a config may name: classes and functions defined in allowed packages.
 
 Hydra's ``instantiate`` imports and calls whatever a ``_target_`` names, and it finds
-the object by attribute path: ``advirl.app.shutil.copyfile`` is :func:`shutil.copyfile`,
-reached through the ``shutil`` that ``advirl.app`` imported. So a prefix test of the
+the object by attribute path: ``advirl.records.shutil.copyfile`` is :func:`shutil.copyfile`,
+reached through the ``shutil`` that ``advirl.records`` imported. So a prefix test of the
 string is no check. A target is allowed only if
 
 1. its first component is an allowed package (checked on the string, before anything is

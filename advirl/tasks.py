@@ -3,7 +3,7 @@
 A Hydra sweep is a list of jobs, each a list of overrides, one point each. Two costs
 dominate a naive sweep, and neither is mathematics:
 
-* **Composition.** Hydra composes every job from scratch (~70 ms). Jobs that differ only
+* **Composition.** Hydra composes every job from scratch, at a cost that dominates a small point. Jobs that differ only
   in plain values (``delta=0.1``, ``seed=3``, ``env.horizon=20``) differ from each other
   exactly by those overrides, so :class:`Composer` composes once per *signature* (the
   job's other overrides: config-group choices, ``+``/``~`` edits and ``hydra.*`` keys,
@@ -13,7 +13,7 @@ dominate a naive sweep, and neither is mathematics:
 * **The δ-free part.** The expert data and the attack depend on everything but δ.
   :func:`group_jobs` puts the jobs that differ only in ``delta`` into one :class:`Task`,
   which one process runs in turn, so the attack is solved once per task and kept in
-  memory (:mod:`advirl.app`). An attacker whose answer depends on δ says so
+  memory (:class:`advirl.points.PointCache`). An attacker whose answer depends on δ says so
   (:func:`depends_on_delta`); its jobs are blocks of one δ, and seeds still share a task.
 
 Each job stays one point and one MLflow run, with its own number and overrides.
@@ -22,17 +22,29 @@ Each job stays one point and one MLflow run, with its own number and overrides.
 from __future__ import annotations
 
 import copy
+import time
 from collections.abc import Callable, Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override, OverrideType
+from hydra.core.singleton import Singleton
+from hydra.core.utils import setup_globals
+from hydra.utils import get_object
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from advirl.adapters.hydra import CAN_DERIVE, apply_overrides
-from advirl.sweep import SweepState
+from advirl.app import run_job
+from advirl.cancel import TaskCancelled, cancellable
+from advirl.errors import one_line
+from advirl.points import JobContext, PointCache, point_hash
+from advirl.records import RunBatch
+from advirl.sweep import JobOutcome, SweepState
+from advirl.targets import allowed_packages, check_target
+from advirl.tracking import quiet_mlflow
 
 #: The plain key whose values share a block: everything else in a block's jobs is equal.
 BLOCK_KEY = "delta"
@@ -94,10 +106,15 @@ class OverrideSplitter:
 
 
 def group_jobs(
-    job_overrides: Sequence[Sequence[str]], initial_job_idx: int, splitter: OverrideSplitter,
-    points_per_task: int | None = None, seeds_per_task: int = 5, min_tasks: int = 1,
-    skip: Collection[int] = (), delta_free: Callable[[Signature], bool] = lambda signature: True,
-) -> list[Task]:  # fmt: skip
+    job_overrides: Sequence[Sequence[str]],
+    initial_job_idx: int,
+    splitter: OverrideSplitter,
+    points_per_task: int | None = None,
+    seeds_per_task: int = 5,
+    min_tasks: int = 1,
+    skip: Collection[int] = (),
+    delta_free: Callable[[Signature], bool] = lambda signature: True,
+) -> list[Task]:
     """Group jobs that differ only in ``delta`` into blocks, and up to ``seeds_per_task``
     blocks that differ only in ``seed`` into one task, in the order of their first job;
     fewer blocks a task where that would leave fewer than ``min_tasks`` tasks (idle
@@ -209,10 +226,6 @@ def depends_on_delta(cfg: DictConfig) -> bool:
     """Whether the attacker ``cfg`` selects says its answer depends on δ
     (:attr:`advirl.attackers.base.Attacker.depends_on_delta`), read from its class after the
     target check, without building it. ``False`` where that fails: the job then fails on its own."""
-    from hydra.utils import get_object
-
-    from advirl.targets import allowed_packages, check_target
-
     try:
         target = str(OmegaConf.select(cfg, "attacker._target_"))
         if not cfg.get("trusted_targets", False):
@@ -238,14 +251,16 @@ def delta_free(composer: Composer) -> Callable[[Signature], bool]:
 
 
 def finished_jobs(
-    job_overrides: Sequence[Sequence[str]], initial_job_idx: int, composer: Composer, splitter: OverrideSplitter,
+    job_overrides: Sequence[Sequence[str]],
+    initial_job_idx: int,
+    composer: Composer,
+    splitter: OverrideSplitter,
     sweep: SweepState,
-) -> dict[int, str]:  # fmt: skip
+    cache: PointCache,
+) -> dict[int, str]:
     """``{job number: run id}`` of the jobs whose point is FINISHED in the store already
     (``sweep.finished``, by config hash), so that a launcher hands out only the rest. A job
     whose config or world fails to build is left to its task, which records the failure."""
-    from advirl.app import point_hash
-
     found = {}
     for i, overrides in enumerate(job_overrides):
         job = Job(initial_job_idx + i, tuple(overrides))
@@ -253,7 +268,7 @@ def finished_jobs(
             cfg, _ = composer.job_config(splitter.signature(overrides), job)
             if not cfg.tracking.skip_finished:
                 continue
-            run_id = sweep.finished.get(point_hash(cfg))
+            run_id = sweep.finished.get(point_hash(cfg, cache))
         except Exception:  # its task fails it, with the message, as without this check
             continue
         if run_id is not None:
@@ -281,21 +296,42 @@ def _block(task: Task) -> tuple[tuple[int | None, float], ...]:
     return tuple(block)
 
 
-# One composer per sweep in each worker: it keeps the signatures it composed.
-_COMPOSERS: dict[str, Composer] = {}
+@dataclass
+class WorkerState:
+    """What a worker process keeps from one task to the next: the composer of its sweep
+    (which holds the signatures it composed) and its :class:`~advirl.points.PointCache`."""
+
+    sweep_key: str | None = None
+    composer: Composer | None = None
+    points: PointCache = field(default_factory=PointCache)
+
+    def composer_for(self, key: str, config_loader: Any, master_config: DictConfig) -> Composer:
+        if self.composer is None or key != self.sweep_key:
+            self.sweep_key, self.composer = key, Composer(config_loader, master_config)
+        return self.composer
+
+
+#: This process's state as a worker: the one thing a task keeps beyond its return (a loky
+#: worker runs many tasks; a cluster task runs one).
+WORKER = WorkerState()
 
 
 def run_task(
-    task: Task, master_config: DictConfig, config_loader: Any, launch_dir: str, sweep: SweepState | None,
+    task: Task,
+    master_config: DictConfig,
+    config_loader: Any,
+    launch_dir: str,
+    sweep: SweepState | None,
     singleton_state: dict[Any, Any] | None = None,
-) -> list[tuple[int, Any]]:  # fmt: skip
-    """Run a task's jobs in turn in this process; returns ``(job number, JobOutcome)`` pairs.
+    state: WorkerState = WORKER,
+) -> list[JobOutcome]:
+    """Run a task's jobs in turn in this process; returns their outcomes.
 
     Everything a task needs comes in its arguments, and its outcomes go back as its
     return value, so it runs in any process on any host that has the project installed
     (a loky worker, a SLURM array task, a Ray worker). ``launch_dir`` is the launching
     host's: relative paths (a SQLite store, the cache) resolve against it. Its points'
-    runs are written as each block of points ends (a SQLite store: :class:`~advirl.app.RunBatch`),
+    runs are written as each block of points ends (a SQLite store: :class:`~advirl.records.RunBatch`),
     so a task that dies loses the point it was computing and at most the points of its
     block that finished in the second before that point began. A job whose config cannot
     be derived fails, like any other failure, and the task goes on. Cancelled (SIGTERM,
@@ -303,52 +339,39 @@ def run_task(
     done ``lost`` (the one it was in may have written its run: the launcher looks them up
     in the store).
     """
-    import time
-    from pathlib import Path
-
-    from hydra.core.singleton import Singleton
-    from hydra.core.utils import setup_globals
-
-    from advirl.tracking import quiet_mlflow
-
     quiet_mlflow()  # a fresh worker on a cluster node has not imported mlflow yet
-    from advirl.app import JobContext, JobOutcome, RunBatch, one_line, run_job
-    from advirl.cancel import TaskCancelled, cancellable
-
-    results: list[tuple[int, Any]] = []
-    batch = RunBatch()
+    results: list[JobOutcome] = []
+    batch = RunBatch(state.points)
 
     def failed(num: int, error: str) -> None:  # a run that could not be written fails its job
-        for i, (done, _) in enumerate(results):
-            if done == num:
-                results[i] = (num, JobOutcome("failed", error=error))
+        for i, done in enumerate(results):
+            if done.num == num:
+                results[i] = JobOutcome(num, "failed", error=error)
 
     with cancellable():
         try:
             if singleton_state is not None:  # a fresh worker: Hydra's config store and plugins
                 setup_globals()
                 Singleton.set_state(singleton_state)
-            key = sweep.run_id if sweep is not None else launch_dir
-            composer = _COMPOSERS.get(key)
-            if composer is None:
-                _COMPOSERS.clear()
-                composer = _COMPOSERS[key] = Composer(config_loader, master_config)
+            composer = state.composer_for(
+                sweep.run_id if sweep is not None else launch_dir, config_loader, master_config
+            )
             block = _block(task)
             seeds = [_value(job, SEED_KEY) for job in task.jobs]
             for i, job in enumerate(task.jobs):
                 try:
                     cfg, choices = composer.job_config(task.signature, job)
                 except Exception as err:  # a bad override value: this job fails, the others go on
-                    results.append((job.num, JobOutcome("failed", error=one_line(err))))
+                    results.append(JobOutcome(job.num, "failed", error=one_line(err)))
                     continue
                 ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
                 started = time.monotonic()
-                results.append((job.num, run_job(cfg, ctx, batch)))
+                results.append(run_job(cfg, ctx, state.points, batch))
                 if i + 1 == len(task.jobs) or seeds[i + 1] != seeds[i] or batch.due(time.monotonic() - started):
                     batch.flush(failed)  # a block of points ends, or the batch has waited long enough
         except TaskCancelled as cancelled:
             batch.flush(failed)  # the points it finished (later signals are ignored)
-            done = {num for num, _ in results}
-            lost = JobOutcome("lost", error=f"lost: its task was {cancelled}")
-            results += [(job.num, lost) for job in task.jobs if job.num not in done]
+            done = {outcome.num for outcome in results}
+            error = f"lost: its task was {cancelled}"
+            results += [JobOutcome(job.num, "lost", error=error) for job in task.jobs if job.num not in done]
     return results

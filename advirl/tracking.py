@@ -22,6 +22,7 @@ import sqlite3
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 import uuid
 from collections import Counter
@@ -29,8 +30,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from advirl.cache import user_cache
 from advirl.errors import ConfigError
+from advirl.folders import user_cache
 
 if TYPE_CHECKING:
     from mlflow.tracking import MlflowClient
@@ -81,7 +82,7 @@ def empty_store() -> Path:
     """An SQLite database that MLflow has created and migrated, less its Default
     experiment (whose artifact root names the folder it was made in; MLflow adds it back
     on first open). Made once per MLflow version in the user's cache folder: migrating a
-    new database takes MLflow ~1.6 s, copying this one milliseconds."""
+    new database takes MLflow over a second, copying this one milliseconds."""
     from importlib.metadata import version
 
     cache = user_cache()
@@ -115,10 +116,29 @@ def sqlite_file(uri: str) -> Path:
 
 
 def artifact_location(uri: str, experiment: str) -> str | None:
-    """Artifacts of a SQLite store live beside the database; a server chooses its own."""
+    """Artifacts of a SQLite store live beside the database, one folder an experiment; a
+    server chooses its own. The folder's name is the experiment's name percent-encoded
+    (:func:`experiment_folder`), so that no name reaches outside the store's folder."""
     if uri.startswith(SQLITE):
-        return (sqlite_file(uri).parent / experiment).as_uri()
+        root = sqlite_file(uri).parent.resolve()
+        folder = root / experiment_folder(experiment)
+        assert folder.parent == root, folder  # experiment_folder leaves no separator or '..'
+        return folder.as_uri()
     return None
+
+
+def experiment_folder(experiment: str) -> str:
+    """A folder name for an experiment name: every character but letters, digits and ``_-.``
+    percent-encoded (``/`` as ``%2F``), and a leading dot too, so that ``..`` or ``.hidden``
+    stays a plain name inside the store's folder.
+
+    Raises:
+        ConfigError: an empty name.
+    """
+    if not experiment:
+        raise ConfigError("tracking.experiment: the experiment needs a name")
+    folder = urllib.parse.quote(experiment, safe="")
+    return "%2E" + folder[1:] if folder.startswith(".") else folder
 
 
 def check_reachable(uri: str, timeout: float) -> None:

@@ -112,7 +112,9 @@ def bench_learner(worlds, quick: bool) -> list[dict]:
     for mdp in worlds:
         mu = expert_features(mdp)
         fast_t, fast = timed(1 if quick else 5, MaxEntIRL().fit, mdp, mu)
-        ref_t, ref = timed(1, MaxEntIRL(optimizer="gradient", step="adam", lr=0.01, max_iter=100_000).fit, mdp, mu)
+        # Algorithm 1's gradient ascent as the reference; the quick run takes larger steps to the same tolerance.
+        reference = MaxEntIRL(optimizer="gradient", step="adam", lr=0.1 if quick else 0.01, max_iter=100_000)
+        ref_t, ref = timed(1, reference.fit, mdp, mu)
         r_fast, r_ref = policy_return(mdp, fast.policy), policy_return(mdp, ref.policy)
         bound = np.abs(mdp.reward_weights).sum() * (fast.gap + ref.gap)
         rows.append(
@@ -174,9 +176,19 @@ def bench_learners(worlds, quick: bool) -> list[dict]:
             seconds, fit = timed(1, learner.fit, mdp, mu, demos)
             policy = fit.deployed if fit.deployed is not None else deploy(mdp, fit.reward)
             agree, check = _guarantee(learner, mdp, mu, fit)
-            rows.append(dict(bench="learners", world=mdp.name, learner=name, seconds=seconds, maxent_s=base_t,
-                             times_maxent=seconds / base_t, return_deployed=policy_return(mdp, policy), agree=agree,
-                             check=check))  # fmt: skip
+            rows.append(
+                dict(
+                    bench="learners",
+                    world=mdp.name,
+                    learner=name,
+                    seconds=seconds,
+                    maxent_s=base_t,
+                    times_maxent=seconds / base_t,
+                    return_deployed=policy_return(mdp, policy),
+                    agree=agree,
+                    check=check,
+                )
+            )
     return rows
 
 
@@ -196,17 +208,30 @@ def bench_learner_aware(worlds, epsilons_by_world, deltas, quick: bool) -> list[
             for delta in deltas:
                 victim = Victim(delta, MaxEntIRL(), "greedy")
                 with single_threaded_blas():
-                    seconds, found = timed(1, LearnerAwareAttacker().attack, mdp, mu, eps, victim=victim,
-                                           rng=np.random.default_rng(0))  # fmt: skip
+                    seconds, found = timed(
+                        1, LearnerAwareAttacker().attack, mdp, mu, eps, victim=victim, rng=np.random.default_rng(0)
+                    )
                 # Both scored here, by the victim's fit to the expected mixture of each policy.
                 f = expected_deployed_return(mdp, mu, found.policy, victim)
                 f_qclp = expected_deployed_return(mdp, mu, start.policy, victim)
                 feasible = found.distance <= eps * (1 + 1e-6)
-                rows.append(dict(bench="learner_aware", world=mdp.name, epsilon=eps, delta=delta, seconds=seconds,
-                                 qclp_s=qclp_t, times_qclp=seconds / qclp_t, f=f, f_qclp=f_qclp,
-                                 fits=found.diagnostics["attack_fits"], agree=bool(f <= f_qclp and feasible),
-                                 check=f"F {f:.3f} vs the QCLP's {f_qclp:.3f}; distance/epsilon - 1 = "
-                                       f"{found.distance / eps - 1:+.1e}"))  # fmt: skip
+                rows.append(
+                    dict(
+                        bench="learner_aware",
+                        world=mdp.name,
+                        epsilon=eps,
+                        delta=delta,
+                        seconds=seconds,
+                        qclp_s=qclp_t,
+                        times_qclp=seconds / qclp_t,
+                        f=f,
+                        f_qclp=f_qclp,
+                        fits=found.diagnostics["attack_fits"],
+                        agree=bool(f <= f_qclp and feasible),
+                        check=f"F {f:.3f} vs the QCLP's {f_qclp:.3f}; distance/epsilon - 1 = "
+                        f"{found.distance / eps - 1:+.1e}",
+                    )
+                )
     return rows
 
 
@@ -231,13 +256,22 @@ def bench_batch(worlds, quick: bool) -> list[dict]:
         with single_threaded_blas():
             ours_t, together = timed(1 if quick else 3, learner.fit_many, mdp, mus)
             ref_t, alone = timed(1 if quick else 3, one_at_a_time, learner, mdp, mus)
-        same = all(np.array_equal(a.weights, b.weights) and a.iterations == b.iterations
-                   for a, b in zip(together, alone, strict=True))  # fmt: skip
-        rows.append(dict(
-            bench="batch", world=mdp.name, points=len(mus), ours_s_per_point=ours_t / len(mus),
-            reference_s_per_point=ref_t / len(mus), ratio=ref_t / ours_t, agree=same,
-            check=f"weights bit for bit equal: {same}; iterations {[f.iterations for f in together]}",
-        ))  # fmt: skip
+        same = all(
+            np.array_equal(a.weights, b.weights) and a.iterations == b.iterations
+            for a, b in zip(together, alone, strict=True)
+        )
+        rows.append(
+            dict(
+                bench="batch",
+                world=mdp.name,
+                points=len(mus),
+                ours_s_per_point=ours_t / len(mus),
+                reference_s_per_point=ref_t / len(mus),
+                ratio=ref_t / ours_t,
+                agree=same,
+                check=f"weights bit for bit equal: {same}; iterations {[f.iterations for f in together]}",
+            )
+        )
     return rows
 
 
@@ -267,12 +301,20 @@ def bench_start(worlds, quick: bool) -> list[dict]:
                 slack = abs(policy_return(mdp, a.policy) - policy_return(mdp, b.policy)) / bound
                 worst = max(worst, slack if a.converged and b.converged else np.inf)
                 evaluations = [evaluations[0] + a.iterations, evaluations[1] + b.iterations]
-        rows.append(dict(
-            bench="start", world=mdp.name, points=fits, ours_s_per_point=ours_t / fits,
-            reference_s_per_point=ref_t / fits, ratio=ref_t / ours_t, ours_iterations=evaluations[0] / fits,
-            reference_iterations=evaluations[1] / fits, agree=bool(worst <= 1.0),
-            check=f"all converged, |Δ relearned return| at most {worst:.2f} of its bound",
-        ))  # fmt: skip
+        rows.append(
+            dict(
+                bench="start",
+                world=mdp.name,
+                points=fits,
+                ours_s_per_point=ours_t / fits,
+                reference_s_per_point=ref_t / fits,
+                ratio=ref_t / ours_t,
+                ours_iterations=evaluations[0] / fits,
+                reference_iterations=evaluations[1] / fits,
+                agree=bool(worst <= 1.0),
+                check=f"all converged, |Δ relearned return| at most {worst:.2f} of its bound",
+            )
+        )
     return rows
 
 
@@ -280,7 +322,7 @@ def bench_tracking(runs: int) -> list[dict]:
     """Writing a block of runs (45 params, 30 metrics, 3 artifacts each) to SQLite: one
     transaction of the direct writer vs MLflow's client, run by run."""
     from advirl import tracking
-    from advirl.run_store import RunRecord, RunWriter
+    from advirl.run_store import RunRecord, RunStore
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp, "artifacts")
@@ -291,27 +333,43 @@ def bench_tracking(runs: int) -> list[dict]:
         times, seen = {}, {}
         for direct in (True, False):
             uri = tracking.resolve_uri(f"sqlite:///{tmp}/{direct}.db", Path(tmp), create=True)
-            writer = RunWriter(uri)
+            writer = RunStore(uri)
             writer.direct = direct
             experiment = tracking.experiment_id(writer.client, "bench", uri)
             records = [
-                RunRecord(experiment, f"run-{i}", 0, 1, "FINISHED", {"config_hash": str(i)},
-                          {f"p{k}": str(k * i) for k in range(45)}, {f"m{k}": k / (i + 1) for k in range(30)}, folder)
+                RunRecord(
+                    experiment,
+                    f"run-{i}",
+                    0,
+                    1,
+                    "FINISHED",
+                    {"config_hash": str(i)},
+                    {f"p{k}": str(k * i) for k in range(45)},
+                    {f"m{k}": k / (i + 1) for k in range(30)},
+                    folder,
+                )
                 for i in range(runs)
-            ]  # fmt: skip
+            ]
             start = time.perf_counter()
             for block in range(0, runs, 7):
                 writer.write(records[block : block + 7])
             times[direct] = (time.perf_counter() - start) / runs
             found = writer.client.search_runs([experiment], max_results=runs + 1)
-            seen[direct] = sorted((r.info.run_name, sorted(r.data.params.items()), sorted(r.data.metrics.items()))
-                                  for r in found)  # fmt: skip
+            seen[direct] = sorted(
+                (r.info.run_name, sorted(r.data.params.items()), sorted(r.data.metrics.items())) for r in found
+            )
     same = seen[True] == seen[False] and len(seen[True]) == runs
-    return [dict(
-        bench="tracking", runs=runs, ours_s_per_run=times[True], reference_s_per_run=times[False],
-        ratio=times[False] / times[True], agree=same,
-        check=f"{runs} runs each way, the same params and metrics through search_runs: {same}",
-    )]  # fmt: skip
+    return [
+        dict(
+            bench="tracking",
+            runs=runs,
+            ours_s_per_run=times[True],
+            reference_s_per_run=times[False],
+            ratio=times[False] / times[True],
+            agree=same,
+            check=f"{runs} runs each way, the same params and metrics through search_runs: {same}",
+        )
+    ]
 
 
 def bench_attack(mdp: TabularMDP, epsilons, quick: bool) -> list[dict]:
@@ -383,8 +441,12 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
             try:
                 ref = conic.attack(mdp, mu, eps)
             except SolverError as err:
-                row |= dict(reference_s=time.perf_counter() - start, ratio=float("nan"), agree=False,
-                            check=f"the conic reference failed: {err}")  # fmt: skip
+                row |= dict(
+                    reference_s=time.perf_counter() - start,
+                    ratio=float("nan"),
+                    agree=False,
+                    check=f"the conic reference failed: {err}",
+                )
             else:
                 ref_t = time.perf_counter() - start
                 rel = abs(ours.objective - ref.objective) / max(abs(ref.objective), 1e-12)
@@ -394,9 +456,10 @@ def bench_baseline(worlds, epsilons_by_world, quick: bool) -> list[dict]:
     return rows
 
 
-def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
-    """Run a preset grid end to end (the end-of-sweep report included) in ``folder`` (a
-    scratch directory by default), and read the per-point breakdown back from MLflow.
+def bench_sweep(preset: str, folder: Path | None = None, overrides: tuple[str, ...] = ()) -> list[dict]:
+    """Run a preset grid end to end (the end-of-sweep report included, unless ``overrides``
+    turn it off) in ``folder`` (a scratch directory by default), and read the per-point
+    breakdown back from MLflow.
 
     The framework overhead per point is the core-seconds the sweep used per point minus the
     point's own maths (``time_point``, the attack included, counted once per block).
@@ -407,8 +470,12 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
         where = folder or Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}"], cwd=where,
-                              capture_output=True, text=True)  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-m", "advirl", "--multirun", f"+experiment={preset}", *overrides],
+            cwd=where,
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - start
         if proc.returncode != 0:
             raise RuntimeError(proc.stderr[-2000:])
@@ -422,19 +489,25 @@ def bench_sweep(preset: str, folder: Path | None = None) -> list[dict]:
         attacks = jobs.groupby(["params.seed", "params.epsilon", "tags.attacker"])["metrics.attack_solve_time"].first()
         workers = 2
         row = dict(
-            bench="sweep", preset=preset, jobs=len(jobs), wall_s=wall, finished=int((jobs.status == "FINISHED").sum()),
+            bench="sweep",
+            preset=preset,
+            jobs=len(jobs),
+            wall_s=wall,
+            finished=int((jobs.status == "FINISHED").sum()),
             points_per_s=len(jobs) / wall,
             core_s_per_point=workers * wall / len(jobs),
             overhead_s_per_point=(workers * wall - point.sum()) / len(jobs),
-            median_job_s=float(duration.median()), median_point_s=float(point.median()),
-            mean_point_s=float(point.mean()), median_learner_s=float(jobs["metrics.learner_seconds"].median()),
+            median_job_s=float(duration.median()),
+            median_point_s=float(point.median()),
+            mean_point_s=float(point.mean()),
+            median_learner_s=float(jobs["metrics.learner_seconds"].median()),
             median_attack_s=float(jobs["metrics.attack_solve_time"].median()),
             attack_s_per_point=float(attacks.sum()) / len(jobs),
             learner_s_per_point=float(jobs["metrics.learner_seconds"].mean()),
             median_figures_s=float(figures.median()),
             cache_hit_share=float(jobs["metrics.cache_hit"].mean()),
             peak_rss_mb=float(jobs["metrics.peak_rss_mb"].max()),
-        )  # fmt: skip
+        )
         row["agree"] = row["finished"] == row["jobs"]
         row["check"] = f"{row['finished']}/{row['jobs']} jobs FINISHED"
     return [row]
@@ -478,12 +551,19 @@ def bench_scaling(sizes: list[int], epsilon: float = 5.0) -> list[dict]:
         found = solve_on_support(mdp, poly, mu, epsilon, "CLARABEL", {})
         attack_t = time.perf_counter() - start
         row = dict(
-            bench="scaling", world=mdp.name, size=size, T_S_A=mdp.horizon * mdp.n_states * mdp.n_actions,
-            variables=poly.n_vars, soft_vi_s=vi_t, learner_s=learner_t, learner_iterations=fit.iterations,
-            learner_converged=fit.converged, attack_s=attack_t,
+            bench="scaling",
+            world=mdp.name,
+            size=size,
+            T_S_A=mdp.horizon * mdp.n_states * mdp.n_actions,
+            variables=poly.n_vars,
+            soft_vi_s=vi_t,
+            learner_s=learner_t,
+            learner_iterations=fit.iterations,
+            learner_converged=fit.converged,
+            attack_s=attack_t,
             attack_gap=float("nan") if found is None else found.objective - found.lower_bound,
             attack_rounds=0 if found is None else found.rounds,
-        )  # fmt: skip
+        )
         row["peak_rss_gb"] = peak_rss_gb()  # the world, the learner and the attack
         new_peak_rss()
         whole = QCLPAttacker(method="conic", solver_options={"time_limit": WHOLE_PROGRAM_LIMIT_S})
@@ -536,8 +616,14 @@ def scaling_figure(rows: list[dict], path: Path) -> None:
         if key == "attack_s":  # hollow where no certificate came (a sweep would solve the whole program)
             open_ = ok & ~np.isfinite([r["attack_gap"] for r in rows])
             if open_.any():
-                ax.loglog(size[open_], seconds[open_], "o", mfc="white", color=line.get_color(),
-                          label=f"  … hollow: no certificate in {MAX_ROUNDS} rounds")  # fmt: skip
+                ax.loglog(
+                    size[open_],
+                    seconds[open_],
+                    "o",
+                    mfc="white",
+                    color=line.get_color(),
+                    label=f"  … hollow: no certificate in {MAX_ROUNDS} rounds",
+                )
     ax.set_xlabel("T·S·A (occupancy variables before pruning)")
     ax.set_ylabel("seconds")
     ax.set_title("Open N×N grids, T = 2N, ε = 5")
@@ -565,16 +651,30 @@ def bench_cli(repeats: int = 5) -> list[dict]:
                 proc = subprocess.run([sys.executable, "-m", "advirl", *args], cwd=tmp, capture_output=True)
                 times.append(time.perf_counter() - start)
                 codes.add(proc.returncode)
-            rows.append(dict(bench="cli", command=" ".join(args), median_s=statistics.median(times),
-                             agree=codes == {code}, check=f"exit status {sorted(codes)}, expected {code}"))  # fmt: skip
+            rows.append(
+                dict(
+                    bench="cli",
+                    command=" ".join(args),
+                    median_s=statistics.median(times),
+                    agree=codes == {code},
+                    check=f"exit status {sorted(codes)}, expected {code}",
+                )
+            )
         starts = []
         for _ in range(repeats):
             subprocess.run([sys.executable, "-m", "advirl", "figures=false"], cwd=tmp, capture_output=True, check=True)
             mlflow.set_tracking_uri(f"sqlite:///{tmp}/mlruns/mlflow.db")
             last = mlflow.search_runs(experiment_names=["advirl"], max_results=1, order_by=["start_time DESC"])
             starts.append(float(last["metrics.time_startup"].iloc[0]))
-        rows.append(dict(bench="cli", command="figures=false (to first work)", median_s=statistics.median(starts),
-                         agree=True, check="time_startup of the run, from /proc"))  # fmt: skip
+        rows.append(
+            dict(
+                bench="cli",
+                command="figures=false (to first work)",
+                median_s=statistics.median(starts),
+                agree=True,
+                check="time_startup of the run, from /proc",
+            )
+        )
     return rows
 
 
@@ -675,7 +775,9 @@ def main() -> None:
         rows += bench_scaling([4, 6] if args.quick else args.sizes)
     if (args.sweep or args.quick) and "sweep" in only:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
-            rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset)
+            # The quick run checks the sweep, not its report (tests/test_report.py draws that).
+            quick = ("tracking.report=false",) if args.quick else ()
+            rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset, quick)
     print_table(rows)
     out = args.out or ROOT / "docs" / "bench" / ("quick.json" if args.quick else "full.json")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@
 
 ``--writers`` processes write ``--runs`` runs between them, each with 40 params, 20
 metrics and tags, and a ``config.yaml`` artifact: the shape of a sweep point. Each run
-goes through advirl's own writer (:class:`advirl.run_store.RunWriter`, as a sweep's
+goes through advirl's own writer (:class:`advirl.run_store.RunStore`, as a sweep's
 workers write: one transaction of plain inserts on SQLite, MLflow's client against a
 server; ``--client``: MLflow's client on SQLite too, as a plain MLflow script writes), one
 run a call, so that the writers contend as hard as a sweep's can. Then the
@@ -31,10 +31,10 @@ from typing import Any
 
 def _write(uri: str, experiment_id: str, load_id: str, writer: int, runs: int, client: bool) -> dict[str, Any]:
     from advirl import tracking
-    from advirl.run_store import RunRecord, RunWriter
+    from advirl.run_store import RunRecord, RunStore
 
     tracking.quiet_mlflow()
-    out = RunWriter(uri)
+    out = RunStore(uri)
     out.direct = out.direct and not client
     written, errors = [], []
     for i in range(runs):
@@ -42,12 +42,16 @@ def _write(uri: str, experiment_id: str, load_id: str, writer: int, runs: int, c
         (folder / "config.yaml").write_text(f"writer: {writer}\nrun: {i}\n")
         now = int(time.time() * 1000)
         record = RunRecord(
-            experiment_id, f"load-{writer}-{i}", now, now, "FINISHED",
+            experiment_id,
+            f"load-{writer}-{i}",
+            now,
+            now,
+            "FINISHED",
             tags={"load_id": load_id, "point": f"{writer}-{i}"},
             params={f"param_{k}": str(k * i) for k in range(40)},
             metrics={f"metric_{k}": float(k + i) for k in range(20)},
             artifacts=folder,
-        )  # fmt: skip
+        )
         try:
             out.write([record])
             written.append(record.tags["point"])
@@ -78,9 +82,7 @@ def run_load(uri: str, writers: int = 8, runs: int = 400, client: bool = False) 
     written = {point for r in results for point in r["written"]}
     finished = [run for run in stored if run.info.status == "FINISHED"]
     sample = finished[0] if finished else None
-    artifact = sample is not None and any(
-        f.path == "config.yaml" for f in store.list_artifacts(sample.info.run_id)
-    )  # fmt: skip
+    artifact = sample is not None and any(f.path == "config.yaml" for f in store.list_artifacts(sample.info.run_id))
     return {
         "store": uri.split(":")[0],
         "writer": "client" if client or not uri.startswith("sqlite:") else "advirl (one transaction)",

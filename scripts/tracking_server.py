@@ -102,8 +102,15 @@ def write_private(path: Path, text: str) -> None:
 
 
 class Server:
-    def __init__(self, root: Path, port: int, pg_port: int, host: str = "127.0.0.1", auth: bool = False,
-                 allowed_hosts: tuple[str, ...] = ()):  # fmt: skip
+    def __init__(
+        self,
+        root: Path,
+        port: int,
+        pg_port: int,
+        host: str = "127.0.0.1",
+        auth: bool = False,
+        allowed_hosts: tuple[str, ...] = (),
+    ):
         self.root = root.resolve()
         self.pgdata, self.artifacts = self.root / "pgdata", self.root / "artifacts"
         # Passwords, keys and MLflow's user store, in a folder only its owner can enter.
@@ -193,8 +200,22 @@ class Server:
                 scratch.chmod(0o711)
                 for path in (partial, pwfile):
                     shutil.chown(path, "postgres", "postgres")
-            run(as_pg_user([pg_bin("initdb"), "-D", str(partial), "-U", USER, "-E", "UTF8", f"--pwfile={pwfile}",
-                            "--auth-local=scram-sha-256", "--auth-host=scram-sha-256"]))  # fmt: skip
+            run(
+                as_pg_user(
+                    [
+                        pg_bin("initdb"),
+                        "-D",
+                        str(partial),
+                        "-U",
+                        USER,
+                        "-E",
+                        "UTF8",
+                        f"--pwfile={pwfile}",
+                        "--auth-local=scram-sha-256",
+                        "--auth-host=scram-sha-256",
+                    ]
+                )
+            )
         except BaseException:
             shutil.rmtree(partial, ignore_errors=True)
             raise
@@ -218,20 +239,48 @@ class Server:
         password = secrets.token_urlsafe(24)
         # On standard input, not the command line (which other users see in /proc).
         sql = f"SET password_encryption = 'scram-sha-256';\nALTER ROLE {USER} WITH PASSWORD '{password}';\n"
-        psql = [pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", "postgres", "-w",
-                "-v", "ON_ERROR_STOP=1", "-f", "-"]  # fmt: skip
+        psql = [
+            pg_bin("psql"),
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(self.pg_port),
+            "-U",
+            USER,
+            "-d",
+            "postgres",
+            "-w",
+            "-v",
+            "ON_ERROR_STOP=1",
+            "-f",
+            "-",
+        ]
         altered = subprocess.run(psql, input=sql, capture_output=True, text=True)
         if altered.returncode != 0:
             sys.exit(f"tracking-server: could not set the password of role {USER}: {altered.stderr.strip()}")
         self._write_pgpass(password)
-        secured = [" ".join([*line.split()[:-1], "scram-sha-256"]) if line.split()[-1:] == ["trust"] else line
-                   for line in lines]  # fmt: skip
+        secured = [
+            " ".join([*line.split()[:-1], "scram-sha-256"]) if line.split()[-1:] == ["trust"] else line
+            for line in lines
+        ]
         self._hba().write_text("\n".join(secured) + "\n")  # the file keeps its owner (postgres under root)
         run(as_pg_user([pg_bin("pg_ctl"), "reload", "-D", str(self.pgdata)]))
 
     def _psql(self, database: str, sql: str) -> list[str]:
-        return [pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", database, "-w",
-                "-tAc", sql]  # fmt: skip
+        return [
+            pg_bin("psql"),
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(self.pg_port),
+            "-U",
+            USER,
+            "-d",
+            database,
+            "-w",
+            "-tAc",
+            sql,
+        ]
 
     # --- the MLflow server ---
 
@@ -262,15 +311,26 @@ class Server:
     def _auth_config(self) -> None:
         """MLflow's basic-auth settings and the admin user's credentials, made once."""
         if not self.credentials.is_file():
-            write_private(self.credentials, f"MLFLOW_TRACKING_USERNAME={AUTH_USER}\n"
-                                            f"MLFLOW_TRACKING_PASSWORD={secrets.token_urlsafe(24)}\n")  # fmt: skip
+            write_private(
+                self.credentials,
+                f"MLFLOW_TRACKING_USERNAME={AUTH_USER}\nMLFLOW_TRACKING_PASSWORD={secrets.token_urlsafe(24)}\n",
+            )
         password = dict(line.split("=", 1) for line in self.credentials.read_text().split())["MLFLOW_TRACKING_PASSWORD"]
-        write_private(self.auth_ini, "\n".join([
-            "[mlflow]", "default_permission = NO_PERMISSIONS", f"database_uri = sqlite:///{self.secrets / 'auth.db'}",
-            f"admin_username = {AUTH_USER}", f"admin_password = {password}",
-            "authorization_function = mlflow.server.auth:authenticate_request_basic_auth",
-            "auth_cache_ttl_seconds = 60",  # a password hash checked once a minute, not on every request
-        ]) + "\n")  # fmt: skip
+        write_private(
+            self.auth_ini,
+            "\n".join(
+                [
+                    "[mlflow]",
+                    "default_permission = NO_PERMISSIONS",
+                    f"database_uri = sqlite:///{self.secrets / 'auth.db'}",
+                    f"admin_username = {AUTH_USER}",
+                    f"admin_password = {password}",
+                    "authorization_function = mlflow.server.auth:authenticate_request_basic_auth",
+                    "auth_cache_ttl_seconds = 60",  # a password hash checked once a minute, not on every request
+                ]
+            )
+            + "\n",
+        )
 
     def start(self) -> None:
         first = not (self.pgdata / "PG_VERSION").exists()
@@ -290,20 +350,34 @@ class Server:
         self._secure_legacy_cluster()
         exists = run(self._psql("postgres", f"SELECT 1 FROM pg_database WHERE datname = '{DATABASE}'"), env=self.env())
         if exists.stdout.strip() != "1":
-            run([pg_bin("createdb"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-w", DATABASE],
-                env=self.env())  # fmt: skip
+            run(
+                [pg_bin("createdb"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-w", DATABASE],
+                env=self.env(),
+            )
         mlflow = str(Path(sys.executable).with_name("mlflow"))
         if self.server_pid() is None:
             if self.auth:
                 self._auth_config()
             run([mlflow, "db", "upgrade", self.backend], env=self.env())
-            command = [mlflow, "server", "--backend-store-uri", self.backend,
-                       "--artifacts-destination", self.artifacts.as_uri(), "--host", self.host,
-                       "--port", str(self.port), "--allowed-hosts", ",".join(self.allowed_hosts()),
-                       *(["--app-name", "basic-auth"] if self.auth else [])]  # fmt: skip
+            command = [
+                mlflow,
+                "server",
+                "--backend-store-uri",
+                self.backend,
+                "--artifacts-destination",
+                self.artifacts.as_uri(),
+                "--host",
+                self.host,
+                "--port",
+                str(self.port),
+                "--allowed-hosts",
+                ",".join(self.allowed_hosts()),
+                *(["--app-name", "basic-auth"] if self.auth else []),
+            ]
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
-            server = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                      env=self.env())  # fmt: skip
+            server = subprocess.Popen(
+                command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=self.env()
+            )
             self.state.write_text(json.dumps(self._settings(pid=server.pid, started=start_ticks(server.pid))))
             deadline = time.monotonic() + 60
             while not self.healthy():
@@ -316,12 +390,16 @@ class Server:
         else:
             running = self._saved()
             if (running.get("host"), bool(running.get("auth"))) != (self.host, self.auth):
-                say(f"a server is running in {self.root} with --host {running.get('host')} and "
-                    f"{'--auth' if running.get('auth') else 'no --auth'}; stop it to start it otherwise")  # fmt: skip
+                say(
+                    f"a server is running in {self.root} with --host {running.get('host')} and "
+                    f"{'--auth' if running.get('auth') else 'no --auth'}; stop it to start it otherwise"
+                )
                 self.host, self.auth = running.get("host") or "127.0.0.1", bool(running.get("auth"))
         if self.host not in LOCAL_HOSTS and not self.auth:
-            say(f"the server listens on {self.host} without --auth: anyone who reaches port {self.port} "
-                "can read and write every run")  # fmt: skip
+            say(
+                f"the server listens on {self.host} without --auth: anyone who reaches port {self.port} "
+                "can read and write every run"
+            )
         if self.auth:
             say(f"every request needs the credentials in {self.credentials}: set -a; . {self.credentials}; set +a")
         print(f"tracking.uri={self.uri}")
@@ -343,8 +421,10 @@ class Server:
                 if self.server_pid() is None:
                     break
         elif saved.get("pid") is not None and is_running(saved["pid"], None):
-            say(f"{self.state} names pid {saved['pid']}, which is not the server this script started "
-                "(that one has exited, and its PID now belongs to another process): not signalling it")  # fmt: skip
+            say(
+                f"{self.state} names pid {saved['pid']}, which is not the server this script started "
+                "(that one has exited, and its PID now belongs to another process): not signalling it"
+            )
         if not self.root.is_dir():
             print("tracking server: nothing here to stop")
             return
@@ -376,10 +456,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     saved = Server(args.root, 0, 0)._saved()  # the ports and flags of the last start, for those not given
     server = Server(
-        args.root, args.port or saved.get("port", 5000), args.pg_port or saved.get("pg_port", 5433),
-        args.host or saved.get("host") or "127.0.0.1", args.auth or bool(saved.get("auth")),
+        args.root,
+        args.port or saved.get("port", 5000),
+        args.pg_port or saved.get("pg_port", 5433),
+        args.host or saved.get("host") or "127.0.0.1",
+        args.auth or bool(saved.get("auth")),
         tuple(h for h in args.allowed_hosts.split(",") if h),
-    )  # fmt: skip
+    )
     if args.command == "start":
         server.start()
     elif args.command == "stop":

@@ -18,9 +18,13 @@ def leaky(horizon: int = 3) -> TabularMDP:
 
 
 def mortal_cliffworld(
-    seed: int, dies_at: list[int], once: str | None = None, horizon: int = 10, gate: str | None = None,
+    seed: int,
+    dies_at: list[int],
+    once: str | None = None,
+    horizon: int = 10,
+    gate: str | None = None,
     gate_at: list[int] | None = None,
-) -> TabularMDP:  # fmt: skip
+) -> TabularMDP:
     """CliffWorld, but the process that builds it for a seed in ``dies_at`` is SIGKILLed, as
     the OOM killer would: once, if ``once`` names a file (deleted as it dies). With ``gate``,
     the builder first waits until that file exists, for the seeds in ``gate_at`` (all if

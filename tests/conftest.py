@@ -34,3 +34,19 @@ def random_mdp(
 @pytest.fixture(params=[0, 1, 2])
 def small_mdp(request) -> TabularMDP:
     return random_mdp(request.param, discount=[1.0, 0.9, 0.95][request.param])
+
+
+def pytest_collection_modifyitems(items):
+    """Under pytest-xdist (``make test`` runs two workers, ``--dist loadgroup``): the tests of a
+    module that share a module-scoped fixture run on one worker, so that the fixture (a
+    server, a cluster, a built wheel) is made once; every other test goes wherever a worker
+    is free."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        shared = info is not None and any(
+            definition.scope in ("module", "package", "class")
+            for definitions in info.name2fixturedefs.values()
+            for definition in definitions
+        )
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))

@@ -20,7 +20,7 @@ from advirl.adapters import mlflow as mlflow_adapter
 from advirl.app import CONF_DIR
 from advirl.envs import cliffworld
 from advirl.learners import MaxEntIRL
-from hydra_plugins.advirl_launcher import launcher
+from advirl.workers import executor as worker_executor
 
 # --- scipy's setulb ---
 
@@ -118,9 +118,11 @@ def test_composing_every_job_in_full_gives_the_derived_configs(hydra_env):
 
     master, loader = hydra_env
     assert hydra_adapter.CAN_DERIVE  # hydra-core 1.3.8: jobs are derived
-    jobs = [["delta=0.1", "seed=1", "env.rewards={G:5}", "env=grid", "env.layout=fourrooms"],
-            ["delta=0.2", "seed=2", "env.rewards={B:-1}", "env=grid", "env.layout=fourrooms"],
-            ["epsilon=${delta}", "delta=0.3"]]  # fmt: skip
+    jobs = [
+        ["delta=0.1", "seed=1", "env.rewards={G:5}", "env=grid", "env.layout=fourrooms"],
+        ["delta=0.2", "seed=2", "env.rewards={B:-1}", "env=grid", "env.layout=fourrooms"],
+        ["epsilon=${delta}", "delta=0.3"],
+    ]
     derived, full = Composer(loader, master), Composer(loader, master, derive=False)
     for task in group_jobs(jobs, 0, OverrideSplitter(loader), points_per_task=1):
         for job in task.jobs:
@@ -132,9 +134,12 @@ def test_composing_every_job_in_full_gives_the_derived_configs(hydra_env):
 
 @pytest.mark.parametrize(
     "arguments",
-    [["delta=0,0.1,0.25", "seed=range(3)"], ["+experiment=smoke", "epsilon=1,5", "attacker=qclp,random", "seed=4"],
-     ["env.rewards={G:5}", "delta=0.5"]],
-)  # fmt: skip
+    [
+        ["delta=0,0.1,0.25", "seed=range(3)"],
+        ["+experiment=smoke", "epsilon=1,5", "attacker=qclp,random", "seed=4"],
+        ["env.rewards={G:5}", "delta=0.5"],
+    ],
+)
 def test_the_public_sweeper_makes_the_basic_sweepers_jobs(arguments):
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -187,8 +192,15 @@ def test_artifacts_reach_a_run_on_either_path(tmp_path, monkeypatch):
     assert listed[0] == listed[1] == ["config.yaml", "figures"]
 
 
-@pytest.mark.parametrize("root", ["file:///tmp/mlruns/1", "s3://bucket/mlruns/1", "mlflow-artifacts:/1",
-                                  "http://host:5000/api/2.0/mlflow-artifacts/artifacts/1?a=b"])  # fmt: skip
+@pytest.mark.parametrize(
+    "root",
+    [
+        "file:///tmp/mlruns/1",
+        "s3://bucket/mlruns/1",
+        "mlflow-artifacts:/1",
+        "http://host:5000/api/2.0/mlflow-artifacts/artifacts/1?a=b",
+    ],
+)
 def test_the_public_join_names_a_runs_folder_as_mlflow_does(root, monkeypatch):
     expected = mlflow_adapter.join_uri(root, "abc", "artifacts")
     monkeypatch.setitem(sys.modules, "mlflow.utils.uri", None)
@@ -207,7 +219,7 @@ def pool(request, monkeypatch):
 
 
 def test_a_worker_runs_tasks_and_its_death_is_told_on_either_path(pool):
-    executor = launcher._executor(n_workers=2)
+    executor = worker_executor(n_workers=2)
     try:
         pid = executor.submit(os.getpid).result(timeout=60)
         assert pid != os.getpid()

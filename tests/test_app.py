@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from advirl.app import CONF_DIR, build_stages
+from advirl.app import CONF_DIR
+from advirl.stages import build_stages
 
 TINY = ["n_demos=60", "evaluator.n_eval=20", "figures=true"]
 
@@ -51,10 +52,34 @@ def test_every_learner_member_has_a_setting():
     assert sorted(LEARNER_SETTINGS) == members("learner")
 
 
-@pytest.mark.parametrize(
-    "env, attacker, learner, evaluator",
-    list(itertools.product(members("env"), members("attacker"), members("learner"), members("evaluator"))),
-)
+def all_pairs(*groups: list[str]) -> list[tuple[str, ...]]:
+    """Combinations of one member per group: the two largest groups' product, with member
+    ``(i + j) mod n`` of each other group at row ``(i, j)``. Every member of another group then
+    meets every member of the two largest as ``j`` or ``i`` runs through them; two smaller
+    groups meet in full only where their sizes allow (one has a single member, as here):
+    ``test_the_combinations_meet_every_pair_of_members`` checks every pair."""
+    order = sorted(range(len(groups)), key=lambda g: -len(groups[g]))
+    first, second, *others = order
+    rows = []
+    for i, j in itertools.product(range(len(groups[first])), range(len(groups[second]))):
+        picked = {first: groups[first][i], second: groups[second][j]}
+        picked |= {g: groups[g][(i + j) % len(groups[g])] for g in others}
+        rows.append(tuple(picked[g] for g in range(len(groups))))
+    return rows
+
+
+GROUPS = [members("env"), members("attacker"), members("learner"), members("evaluator")]
+
+
+def test_the_combinations_meet_every_pair_of_members():
+    rows = all_pairs(*GROUPS)
+    for a, b in itertools.combinations(range(len(GROUPS)), 2):
+        met = {(row[a], row[b]) for row in rows}
+        assert met == set(itertools.product(GROUPS[a], GROUPS[b])), (a, b)
+    assert len(rows) == max(len(x) * len(y) for x, y in itertools.combinations(GROUPS, 2))
+
+
+@pytest.mark.parametrize("env, attacker, learner, evaluator", all_pairs(*GROUPS))
 def test_every_config_combination_composes_into_stages_with_its_values(env, attacker, learner, evaluator, user_map):
     extra = [f"env.layout={user_map}"] if env == "grid" else []
     cfg = compose_cfg(
@@ -112,7 +137,7 @@ def test_every_defence_composes_into_its_stage_with_its_values(defence):
     ],
 )
 def test_a_bad_defence_setting_names_the_value(override, message):
-    from advirl.app import one_line
+    from advirl.errors import one_line
 
     key = override.split(".")[1].split("=")[0]
     member = {
@@ -128,7 +153,7 @@ def test_a_bad_defence_setting_names_the_value(override, message):
 
 
 def test_the_open_grid_takes_its_horizon_from_its_size_and_names_a_bad_size():
-    from advirl.app import one_line
+    from advirl.errors import one_line
 
     mdp = build_stages(compose_cfg(["env=open_grid", "env.size=5"])).mdp
     assert (mdp.name, mdp.n_states, mdp.horizon) == ("open_grid5", 25, 15)
@@ -227,8 +252,9 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
 @pytest.mark.slow
 def test_multirun_has_one_parent_and_a_child_per_job_and_survives_a_failure(tmp_path):
     # epsilon=0.001 is below epsilon_min: those two jobs fail, the other two finish.
-    proc = advirl(tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2",
-                  check=False)  # fmt: skip
+    proc = advirl(
+        tmp_path, "--multirun", *TINY, "delta=0,0.2", "epsilon=1,0.001", "hydra.launcher.n_jobs=2", check=False
+    )
     assert proc.returncode == 3, proc.stderr[-2000:]  # some points failed (docs/guide/errors.md)
     # Not a terminal: progress lines, then the summary table, and no per-point summaries.
     assert "advirl sweep: 4/4 points (100%): 2 finished, 2 failed, 0 skipped" in proc.stdout
@@ -330,14 +356,16 @@ def test_each_grid_size_sets_an_open_grid_and_a_budget_growing_with_it(option):
 
 def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_path, monkeypatch):
     import advirl.app as app
+    import advirl.records as records
+    from advirl.points import JobContext, PointCache
 
     def broken(*args, **kwargs):
         raise RuntimeError("figure backend exploded")
 
-    monkeypatch.setattr(app, "write_figures", broken)
+    monkeypatch.setattr(records, "write_figures", broken)
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
     cfg = compose_cfg(["n_demos=30", "evaluator.n_eval=5", f"tracking.uri={uri}", "tracking.experiment=broken"])
-    outcome = app.run_job(cfg, app.JobContext(multirun=True, launch_dir=tmp_path))
+    outcome = app.run_job(cfg, JobContext(multirun=True, launch_dir=tmp_path), PointCache())
     assert outcome.outcome == "failed" and "figure backend exploded" in outcome.error
     (run,) = runs(tmp_path, "broken")
     assert run.info.status == "FAILED" and "figure backend exploded" in run.data.tags["error"]
@@ -347,7 +375,7 @@ def test_a_point_whose_figures_fail_is_a_failed_run_that_keeps_its_metrics(tmp_p
 def test_missing_keys_of_the_resolved_config_are_omegaconfs():
     from omegaconf import OmegaConf
 
-    from advirl.app import missing_keys
+    from advirl.stages import missing_keys
 
     for tree in [
         {"env": {"layout": "???", "horizon": 50}, "a": [1, "???", {"b": "???", "c": [["???"]]}], "d": {}},

@@ -133,9 +133,13 @@ def test_a_feature_estimate_alone_is_refused():
 
 @pytest.mark.parametrize(
     "settings, message",
-    [({"chains": 1}, "learner.chains"), ({"prior": "laplace"}, "learner.prior"), ({"beta": 0}, "learner.beta"),
-     ({"samples": 0}, "learner.samples")],
-)  # fmt: skip
+    [
+        ({"chains": 1}, "learner.chains"),
+        ({"prior": "laplace"}, "learner.prior"),
+        ({"beta": 0}, "learner.beta"),
+        ({"samples": 0}, "learner.samples"),
+    ],
+)
 def test_bad_settings_are_refused_by_name(settings, message):
     with pytest.raises(ValueError, match=message):
         BayesianIRL(**settings)

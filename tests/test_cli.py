@@ -10,6 +10,8 @@ import sys
 
 import pytest
 
+from advirl import tracking
+
 #: Imported only once a point is computed or logged, never to answer help or a bad value.
 HEAVY = ("mlflow", "cvxpy", "matplotlib", "seaborn", "pandas", "torch", "joblib")
 
@@ -50,9 +52,21 @@ def test_help_and_bad_input_leave_the_heavy_libraries_unimported(tmp_path, args,
 
 def test_the_import_probe_sees_the_heavy_libraries_of_a_real_run(tmp_path):
     # The same probe on a run that computes and logs a point does see them: the test above can fail.
+    tracking.empty_store()  # made once per machine, by MLflow itself; a run then copies it
     proc, modules, stderr = imported(tmp_path, "n_demos=20", "evaluator.n_eval=5", "figures=false")
     assert proc.returncode == 0, stderr
-    assert {"mlflow", "cvxpy"} <= modules
+    assert {"cvxpy", "joblib"} <= modules
+    # On a SQLite store the run, its experiment included, is written without MLflow or SQLAlchemy.
+    assert not modules & {"mlflow", "sqlalchemy"}, sorted(modules & {"mlflow", "sqlalchemy"})
+
+
+def test_a_sweeps_launcher_on_sqlite_imports_neither_mlflow_nor_sqlalchemy(tmp_path):
+    # Its parent run, the running-sweep check, the counts and the end go straight into the tables.
+    tracking.empty_store()
+    sweep = ["--multirun", "n_demos=20", "evaluator.n_eval=5", "figures=false", "tracking.report=false", "seed=0,1"]
+    proc, modules, stderr = imported(tmp_path, *sweep)
+    assert proc.returncode == 0, stderr
+    assert "2 finished" in proc.stdout and not modules & {"mlflow", "sqlalchemy"}
 
 
 DRIVER = "import sys; from advirl.adapters.hydra import memoise_help; {apply}from advirl.app import main; main()"
@@ -62,8 +76,9 @@ DRIVER = "import sys; from advirl.adapters.hydra import memoise_help; {apply}fro
 def test_the_help_speedup_prints_hydras_own_text(tmp_path, flag):
     def text(apply):
         code = DRIVER.format(apply="memoise_help(sys.argv[1:]); " if apply else "")
-        proc = subprocess.run([sys.executable, "-c", code, flag], cwd=tmp_path, capture_output=True, text=True,
-                              timeout=120, check=True)  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-c", code, flag], cwd=tmp_path, capture_output=True, text=True, timeout=120, check=True
+        )
         return proc.stdout
 
     stock, fast = text(False), text(True)

@@ -64,10 +64,26 @@ def ray_cluster(tracker):
         yield address, env | {k: tracker.env[k] for k in ("MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD")}
 
 
-def sweep(cwd: Path, uri: str, experiment: str, *overrides: str, env: dict[str, str] | None = None,
-          background: bool = False, expect: int = 0) -> subprocess.CompletedProcess | subprocess.Popen:  # fmt: skip
-    cmd = [sys.executable, "-m", "advirl", "--multirun", *overrides, f"tracking.uri={uri}",
-           f"tracking.experiment={experiment}", "tracking.report=false", "hydra.job.chdir=false"]  # fmt: skip
+def sweep(
+    cwd: Path,
+    uri: str,
+    experiment: str,
+    *overrides: str,
+    env: dict[str, str] | None = None,
+    background: bool = False,
+    expect: int = 0,
+) -> subprocess.CompletedProcess | subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "advirl",
+        "--multirun",
+        *overrides,
+        f"tracking.uri={uri}",
+        f"tracking.experiment={experiment}",
+        "tracking.report=false",
+        "hydra.job.chdir=false",
+    ]
     kwargs = dict(cwd=cwd, env=env or os.environ.copy(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     if background:
         return subprocess.Popen(cmd, **kwargs)
@@ -111,8 +127,16 @@ def test_slurm_sweep_into_the_server(server, slurm, tmp_path):
 
 def test_ray_sweep_into_the_server(server, ray_cluster, tmp_path):
     address, env = ray_cluster
-    done = sweep(tmp_path, server, "ray", *GRID, "hydra/launcher=ray", f"hydra.launcher.ray.init.address={address}",
-                 "hydra.launcher.seeds_per_task=1", env=env)  # fmt: skip
+    done = sweep(
+        tmp_path,
+        server,
+        "ray",
+        *GRID,
+        "hydra/launcher=ray",
+        f"hydra.launcher.ray.init.address={address}",
+        "hydra.launcher.seeds_per_task=1",
+        env=env,
+    )
     check_sweep(server, "ray", 40)
     assert "listen on every interface of their nodes" in done.stdout and "token authentication is on" in done.stdout
 
@@ -122,8 +146,7 @@ def _summary(stdout: str) -> dict[str, int]:
     return {line.split()[0]: int(line.split()[1]) for line in table if line.split() and line.split()[1].isdigit()}
 
 
-def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, again, points: int,
-                            cause: str) -> None:  # fmt: skip
+def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, again, points: int, cause: str) -> None:
     """The first sweep ends FAILED (exit 4) with some points lost and the rest FINISHED, the
     same counts in its summary, the parent and the store; the same command then runs just
     the lost ones, in the tasks that had them."""
@@ -173,9 +196,20 @@ def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_po
     # its finished points counted, the rest lost.
     gate = tmp_path / "gate"
     conf = services.ROOT / "tests" / "conf"
-    args = (tmp_path, server, "slurm-cancel", "delta=0,0.5", "seed=range(4)", "hydra/launcher=slurm",
-            "hydra.launcher.seeds_per_task=4", f"hydra.searchpath=[file://{conf}]", "env=mortal",
-            "trusted_packages=[tests]", f"env.gate={gate}", "env.gate_at=[2]")  # fmt: skip
+    args = (
+        tmp_path,
+        server,
+        "slurm-cancel",
+        "delta=0,0.5",
+        "seed=range(4)",
+        "hydra/launcher=slurm",
+        "hydra.launcher.seeds_per_task=4",
+        f"hydra.searchpath=[file://{conf}]",
+        "env=mortal",
+        "trusted_packages=[tests]",
+        f"env.gate={gate}",
+        "env.gate_at=[2]",
+    )
     env = slurm | {"PYTHONPATH": str(services.ROOT)}
     first = sweep(*args, env=env, background=True)
     services.wait_for(lambda: _children(server, "slurm-cancel") >= 4, "seeds 0 and 1 in the store", timeout=180)
@@ -185,8 +219,14 @@ def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_po
     services.wait_for(lambda: job not in _queued_jobs(slurm), "the cancelled task to leave the queue", timeout=30)
     assert time.monotonic() - cancelled < 5, "the task outlived KillWait: SLURM had to SIGKILL it"
     gate.touch()
-    rerun = check_lost_then_resumed(server, "slurm-cancel", first, lambda: sweep(*args, env=env), points=8,
-                                    cause="lost: its task was cancelled (SIGTERM)")  # fmt: skip
+    rerun = check_lost_then_resumed(
+        server,
+        "slurm-cancel",
+        first,
+        lambda: sweep(*args, env=env),
+        points=8,
+        cause="lost: its task was cancelled (SIGTERM)",
+    )
     assert "8 points (4 already FINISHED) in 1 tasks" in rerun.stdout
     # Nothing left to run: no task is submitted at all.
     again = sweep(*args, env=env)
@@ -196,9 +236,19 @@ def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_po
 def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path):
     gate = tmp_path / "gate"  # never opened: each task waits at its first point
     conf = services.ROOT / "tests" / "conf"
-    args = (tmp_path, server, "slurm-sigterm", "delta=0,0.5", "seed=range(4)", "hydra/launcher=slurm",
-            "hydra.launcher.seeds_per_task=1", f"hydra.searchpath=[file://{conf}]", "env=mortal",
-            "trusted_packages=[tests]", f"env.gate={gate}")  # fmt: skip
+    args = (
+        tmp_path,
+        server,
+        "slurm-sigterm",
+        "delta=0,0.5",
+        "seed=range(4)",
+        "hydra/launcher=slurm",
+        "hydra.launcher.seeds_per_task=1",
+        f"hydra.searchpath=[file://{conf}]",
+        "env=mortal",
+        "trusted_packages=[tests]",
+        f"env.gate={gate}",
+    )
     first = sweep(*args, env=slurm | {"PYTHONPATH": str(services.ROOT)}, background=True)
     services.wait_for(lambda: _running_jobs(slurm), "a running SLURM task", timeout=180)
     first.send_signal(signal.SIGTERM)
@@ -212,8 +262,16 @@ def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path
 
 def test_a_killed_ray_worker_loses_its_task_and_a_rerun_runs_it(server, ray_cluster, tmp_path):
     address, env = ray_cluster
-    args = (tmp_path, server, "ray-fault", *SMALL, "hydra/launcher=ray", "hydra.launcher.seeds_per_task=1",
-            f"hydra.launcher.ray.init.address={address}", "hydra.launcher.ray.remote.num_cpus=2")  # fmt: skip
+    args = (
+        tmp_path,
+        server,
+        "ray-fault",
+        *SMALL,
+        "hydra/launcher=ray",
+        "hydra.launcher.seeds_per_task=1",
+        f"hydra.launcher.ray.init.address={address}",
+        "hydra.launcher.ray.remote.num_cpus=2",
+    )
     first = sweep(*args, background=True, env=env)
 
     def worker() -> int | None:  # Ray titles a worker running a task after the task
@@ -221,16 +279,18 @@ def test_a_killed_ray_worker_loses_its_task_and_a_rerun_runs_it(server, ray_clus
         return int(out.stdout.split()[0]) if out.stdout.split() else None
 
     os.kill(services.wait_for(worker, "a Ray worker running a task", timeout=120, every=0.05), signal.SIGKILL)
-    check_lost_then_resumed(server, "ray-fault", first, lambda: sweep(*args, env=env), points=8,
-                            cause="lost: its task died")  # fmt: skip
+    check_lost_then_resumed(
+        server, "ray-fault", first, lambda: sweep(*args, env=env), points=8, cause="lost: its task died"
+    )
 
 
 def test_a_ray_driver_without_the_token_is_refused(ray_cluster):
     address, env = ray_cluster
     bare = {k: v for k, v in env.items() if not k.startswith("RAY_AUTH")}
     script = f"import ray; ray.init(address={address!r}); print('connected', flush=True)"
-    driver = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True, env=bare)  # fmt: skip
+    driver = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=bare
+    )
     # Ray ≤ 2.60: the GCS refuses each try (InvalidAuthToken), the driver retrying for ~20 s;
     # Ray 2.61 learns from the GCS that the cluster wants a token and raises at once.
     try:
@@ -246,8 +306,16 @@ def test_a_ray_driver_without_the_token_is_refused(ray_cluster):
 
 
 def test_a_slurm_launcher_error_closes_the_parent_failed_in_one_line(server, slurm, tmp_path):
-    done = sweep(tmp_path, server, "slurm-error", "seed=0,1", "hydra/launcher=slurm", "hydra.launcher.partition=gpu",
-                 env=slurm, expect=1)  # fmt: skip
+    done = sweep(
+        tmp_path,
+        server,
+        "slurm-error",
+        "seed=0,1",
+        "hydra/launcher=slurm",
+        "hydra.launcher.partition=gpu",
+        env=slurm,
+        expect=1,
+    )
     assert "Traceback" not in done.stdout
     assert len([line for line in done.stdout.splitlines() if line.startswith("advirl: error:")]) == 1
     _, (parent,), children = parents_and_children(server, "slurm-error")
@@ -260,8 +328,20 @@ def test_the_stores_ask_for_their_passwords(tracker):
     for secret in ("pgpass", "credentials", "auth.ini", "flask_secret"):
         assert (tracker.root / "secrets" / secret).stat().st_mode & 0o777 == 0o600
     # PostgreSQL over TCP: refused without the password, to a local user without the file too.
-    psql = ["psql", "-h", "127.0.0.1", "-p", str(tracker.pg_port), "-U", "advirl", "-d", "mlflow", "-w",
-            "-tAc", "SELECT 1"]  # fmt: skip
+    psql = [
+        "psql",
+        "-h",
+        "127.0.0.1",
+        "-p",
+        str(tracker.pg_port),
+        "-U",
+        "advirl",
+        "-d",
+        "mlflow",
+        "-w",
+        "-tAc",
+        "SELECT 1",
+    ]
     bare = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
     refused = subprocess.run(psql, capture_output=True, text=True, env=bare)
     assert refused.returncode != 0 and "password" in refused.stderr
@@ -301,8 +381,9 @@ def test_eight_writers_lose_and_duplicate_no_run(server, tmp_path):
 def test_a_first_start_postgres_cannot_reach_fails_at_once_and_leaves_nothing_half_made(tracker, tmp_path):
     # pytest's tmp_path is 0700 and root's: the postgres user cannot enter it.
     root = tmp_path / "tracking"
-    started = subprocess.run([*services.SERVER_SCRIPT, "start", "--root", str(root)], capture_output=True,
-                             text=True, timeout=60)  # fmt: skip
+    started = subprocess.run(
+        [*services.SERVER_SCRIPT, "start", "--root", str(root)], capture_output=True, text=True, timeout=60
+    )
     assert started.returncode != 0 and "the postgres user cannot enter" in started.stderr, started.stderr
     assert "chmod o+x" in started.stderr and "Traceback" not in started.stderr
     assert not (root / "pgdata").exists() and not (root / "pgdata.partial").exists()

@@ -138,9 +138,17 @@ CLEAN_COST_BOUND = 0.02
 def test_filters_cost_little_on_clean_data(cliff_demos, defence):
     mdp, demos = cliff_demos
     point = run_point(
-        mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=10), delta=0.0, epsilon=100.0, n_demos=500, seed=0,
-        defence=defence, demos=demos,
-    )  # fmt: skip
+        mdp,
+        QCLPAttacker(),
+        MaxEntIRL(),
+        Evaluator(n_eval=10),
+        delta=0.0,
+        epsilon=100.0,
+        n_demos=500,
+        seed=0,
+        defence=defence,
+        demos=demos,
+    )
     span = point.metrics["return_optimal"] - point.metrics["return_uniform"]
     assert abs(point.metrics["defence_clean_cost"]) <= CLEAN_COST_BOUND * span
     assert np.isnan(point.metrics["filter_recall"])  # no adversary to recall at delta = 0
@@ -165,9 +173,17 @@ def test_theorem1_holds_relative_to_the_defended_estimate(defence):
     attacker = QCLPAttacker()
     demos = demonstrations(mdp, attacker, 2.0, 300, seed=1)
     point = run_point(
-        mdp, attacker, MaxEntIRL(), Evaluator(n_eval=10), delta=0.25, epsilon=2.0, n_demos=300, seed=1,
-        defence=defence, demos=demos,
-    )  # fmt: skip
+        mdp,
+        attacker,
+        MaxEntIRL(),
+        Evaluator(n_eval=10),
+        delta=0.25,
+        epsilon=2.0,
+        n_demos=300,
+        seed=1,
+        defence=defence,
+        demos=demos,
+    )
     m = point.metrics
     assert abs(m["theorem1_error"]) <= np.abs(mdp.reward_weights).sum() * point.learned.gap + 1e-9
     assert m["theorem1_prediction"] == pytest.approx(mdp.reward_weights @ point.defended.estimate)
@@ -183,9 +199,17 @@ def test_the_clean_cost_is_the_same_seed_at_delta_zero():
 
     def deployed(delta, defence):
         return run_point(
-            mdp, attacker, learner, evaluator, delta=delta, epsilon=2.0, n_demos=300, seed=3, defence=defence,
+            mdp,
+            attacker,
+            learner,
+            evaluator,
+            delta=delta,
+            epsilon=2.0,
+            n_demos=300,
+            seed=3,
+            defence=defence,
             demos=demos,
-        ).metrics  # fmt: skip
+        ).metrics
 
     expected = deployed(0.0, TrimmedMean())["return_deployed"] - deployed(0.0, NoDefence())["return_deployed"]
     assert deployed(0.25, TrimmedMean())["defence_clean_cost"] == pytest.approx(expected, abs=1e-12)

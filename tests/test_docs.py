@@ -1,4 +1,5 @@
-"""Every `python -m advirl …` command in the README and the docs composes as written."""
+"""Every `python -m advirl …` command in the README and the docs composes as written, and every
+`python -m advirl.report …` command parses."""
 
 import importlib.util
 import re
@@ -11,6 +12,7 @@ from omegaconf import OmegaConf
 
 from advirl.adapters.hydra import PublicSweeper
 from advirl.app import CONF_DIR
+from advirl.report.__main__ import parser as report_parser
 
 REPO = Path(__file__).resolve().parents[1]
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
@@ -38,11 +40,14 @@ def _commands() -> list[tuple[str, str]]:
     return found
 
 
-COMMANDS = _commands()
+ALL = _commands()
+COMMANDS = [(where, c) for where, c in ALL if c.split()[2] == "advirl"]
+REPORTS = [(where, c) for where, c in ALL if c.split()[2] == "advirl.report"]
 
 
 def test_the_docs_hold_the_commands_to_check():
-    assert len(COMMANDS) >= 20
+    assert len(COMMANDS) >= 20 and len(REPORTS) >= 5
+    assert len(COMMANDS) + len(REPORTS) == len(ALL)  # no other module's command slips through
     assert any("--multirun" in c for _, c in COMMANDS) and any("hydra/launcher=slurm" in c for _, c in COMMANDS)
 
 
@@ -64,3 +69,9 @@ def test_a_documented_command_composes(where, command):
         key = override.partition("=")[0]
         if re.fullmatch(r"[a-z_][\w.]*", key) and not key.startswith("hydra"):
             assert OmegaConf.select(cfg, key) is not None, (where, override)
+
+
+@pytest.mark.parametrize("where, command", REPORTS, ids=[where for where, _ in REPORTS])
+def test_a_documented_report_command_parses(where, command):
+    args = report_parser().parse_args(shlex.split(command)[3:])
+    assert args.experiment, where

@@ -40,8 +40,9 @@ def test_the_programs_size_chooses_the_kkt_solver_unless_the_options_do(monkeypa
     monkeypatch.setattr(kkt, "pardiso_available", lambda: available)
     large = kkt.PARDISO_MIN_VARS
     assert kkt.clarabel_options("CLARABEL", {"max_iter": 50}, large - 1) == {
-        "direct_solve_method": "qdldl", "max_iter": 50,
-    }  # fmt: skip
+        "direct_solve_method": "qdldl",
+        "max_iter": 50,
+    }
     assert kkt.clarabel_options("CLARABEL", {}, large) == {"direct_solve_method": expected}
     assert kkt.clarabel_options("CLARABEL", {"direct_solve_method": "faer"}, large) == {"direct_solve_method": "faer"}
     assert kkt.clarabel_options("SCS", {"eps": 1e-6}, large) == {"eps": 1e-6}

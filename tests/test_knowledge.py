@@ -212,8 +212,16 @@ def test_a_point_logs_the_violation_and_the_estimates_and_the_cache_tells_the_se
     for attacker in (QCLPAttacker(knowledge="black"), QCLPAttacker(knowledge="black", n_observed=10)):
         assert not memo.check_call_in_cache(attacker=attacker, **args)
         memo(attacker=attacker, **args)
-    point = run_point(mdp, QCLPAttacker(knowledge="black", n_observed=10), MaxEntIRL(), Evaluator(),
-                      delta=0.2, epsilon=1.0, n_demos=100, seed=0)  # fmt: skip
+    point = run_point(
+        mdp,
+        QCLPAttacker(knowledge="black", n_observed=10),
+        MaxEntIRL(),
+        Evaluator(),
+        delta=0.2,
+        epsilon=1.0,
+        n_demos=100,
+        seed=0,
+    )
     m = point.metrics
     true_distance = np.linalg.norm(feature_expectation(mdp, point.demos.attack.policy) - point.demos.mu_expert)
     assert m["attack_budget_violation"] == pytest.approx(max(0.0, true_distance - 1.0), abs=1e-12)

@@ -25,14 +25,19 @@ def test_the_slurm_launcher_takes_its_settings_and_hands_them_to_submitit():
     if shutil.which("srun") is None:  # submitit's SlurmExecutor refuses to start without it
         pytest.skip("srun is not installed (.ci/run installs slurm-wlm)")
     cfg = launcher(
-        "hydra/launcher=slurm", "hydra.launcher.partition=cpu", "hydra.launcher.timeout_min=30",
-        "hydra.launcher.cpus_per_task=2", "hydra.launcher.mem_gb=3", "hydra.launcher.array_parallelism=7",
-        "hydra.launcher.seeds_per_task=2", "hydra.sweep.dir=/tmp/advirl-test-sweep",
-    )  # fmt: skip
+        "hydra/launcher=slurm",
+        "hydra.launcher.partition=cpu",
+        "hydra.launcher.timeout_min=30",
+        "hydra.launcher.cpus_per_task=2",
+        "hydra.launcher.mem_gb=3",
+        "hydra.launcher.array_parallelism=7",
+        "hydra.launcher.seeds_per_task=2",
+        "hydra.sweep.dir=/tmp/advirl-test-sweep",
+    )
     assert cfg._target_.endswith("cluster.SlurmLauncher")
     made = instantiate(cfg)
-    assert (made.seeds_per_task, made.points_per_task, made.workers()) == (2, None, 7)
-    parameters = made._executor()._executor.parameters  # what sbatch is given
+    assert (made.seeds_per_task, made.points_per_task, made.engine.workers()) == (2, None, 7)
+    parameters = made.engine._executor()._executor.parameters  # what sbatch is given
     assert parameters["partition"] == "cpu" and parameters["time"] == 30 and parameters["cpus_per_task"] == 2
     assert parameters["mem"] == "3GB" and parameters["array_parallelism"] == 7
 
@@ -44,12 +49,13 @@ def test_submitit_local_and_ray_are_advirls_task_launchers_not_the_plugins():
             instantiate(local)
     else:  # hydra-submitit-launcher registers its own submitit_local (one job a point); ours wins
         assert local._target_.endswith("cluster.SubmititLocalLauncher")
-    cfg = launcher("hydra/launcher=ray", "hydra.launcher.ray.init.address=ray://head:10001",
-                   "hydra.launcher.ray.remote.num_cpus=2")  # fmt: skip
+    cfg = launcher(
+        "hydra/launcher=ray", "hydra.launcher.ray.init.address=ray://head:10001", "hydra.launcher.ray.remote.num_cpus=2"
+    )
     assert cfg._target_.endswith("cluster.RayLauncher")
     made = instantiate(cfg)
-    assert made.init == {"address": "ray://head:10001"}
-    assert made.remote == {"num_cpus": 2, "max_retries": 0}  # a dead worker's task is not run twice
+    assert made.engine.init == {"address": "ray://head:10001"}
+    assert made.engine.remote == {"num_cpus": 2, "max_retries": 0}  # a dead worker's task is not run twice
 
 
 def test_a_dashboard_url_as_the_ray_address_is_refused_with_the_fix():
@@ -59,10 +65,13 @@ def test_a_dashboard_url_as_the_ray_address_is_refused_with_the_fix():
 
 
 @pytest.mark.parametrize("name", ["advirl", "slurm", "submitit_local", "ray"])
-@pytest.mark.parametrize("setting, value, message", [
-    ("seeds_per_task", 0, "seeds_per_task: must be >= 1"),
-    ("points_per_task", 0, "points_per_task: must be >= 1 or null"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "setting, value, message",
+    [
+        ("seeds_per_task", 0, "seeds_per_task: must be >= 1"),
+        ("points_per_task", 0, "points_per_task: must be >= 1 or null"),
+    ],
+)
 def test_a_bad_task_setting_names_itself(name, setting, value, message):
     if name in ("slurm", "submitit_local"):
         pytest.importorskip("submitit")

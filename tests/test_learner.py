@@ -213,8 +213,11 @@ def test_fit_many_is_bit_for_bit_each_fit_alone(make, optimizer):
         alone = learner.fit(mdp, mu_hat)
         assert np.array_equal(fit.weights, alone.weights) and np.array_equal(fit.policy, alone.policy)
         assert (fit.iterations, fit.gap, fit.converged, fit.trace) == (
-            alone.iterations, alone.gap, alone.converged, alone.trace
-        )  # fmt: skip
+            alone.iterations,
+            alone.gap,
+            alone.converged,
+            alone.trace,
+        )
 
 
 def test_fit_many_raises_the_error_of_a_failing_fit_and_a_prefitted_learner_falls_back():
@@ -261,8 +264,15 @@ def test_stepped_lbfgsb_makes_scipys_iterates_bit_for_bit(n, bound, max_iter):
         return float(0.5 * w @ H @ w - b @ w + np.exp(0.3 * w).sum()), H @ w - b + 0.3 * np.exp(0.3 * w)
 
     seen = []
-    ref = minimize(f, np.zeros(n), jac=True, method="L-BFGS-B", bounds=[(-bound, bound)] * n, callback=seen.append,
-                   options=dict(maxiter=max_iter, maxfun=120, ftol=0.0, gtol=0.0, maxcor=20))  # fmt: skip
+    ref = minimize(
+        f,
+        np.zeros(n),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(-bound, bound)] * n,
+        callback=seen.append,
+        options=dict(maxiter=max_iter, maxfun=120, ftol=0.0, gtol=0.0, maxcor=20),
+    )
     steps = lbfgsb_steps(np.zeros(n), np.full(n, -bound), np.full(n, bound), 20, max_iter, 120)
     iterates, evaluations, request = [], 0, next(steps)
     with pytest.raises(StopIteration) as done:

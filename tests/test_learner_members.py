@@ -24,9 +24,16 @@ LEARNERS = {
 
 def point(learner, defence=None):
     return run_point(
-        cliffworld(), QCLPAttacker(), learner, Evaluator(n_eval=10), delta=0.2, epsilon=2.0, n_demos=60, seed=1,
+        cliffworld(),
+        QCLPAttacker(),
+        learner,
+        Evaluator(n_eval=10),
+        delta=0.2,
+        epsilon=2.0,
+        n_demos=60,
+        seed=1,
         defence=defence,
-    )  # fmt: skip
+    )
 
 
 @pytest.mark.parametrize("name", LEARNERS)
@@ -46,8 +53,9 @@ def test_each_learner_scores_what_it_deploys_and_what_it_relearns(name):
     if name == "bayesian":
         assert 0 <= metrics["learner_acceptance"] <= 1 and metrics["learner_rhat"] > 0.9 and metrics["learner_ess"] > 0
     if name == "projection":
-        assert metrics["learner_distance"] == pytest.approx(np.linalg.norm(
-            feature_expectation(mdp, own) - mean_feature_counts(mdp, result.mixed)))  # fmt: skip
+        assert metrics["learner_distance"] == pytest.approx(
+            np.linalg.norm(feature_expectation(mdp, own) - mean_feature_counts(mdp, result.mixed))
+        )
     # Theorem 1's prediction only where the relearned features match the data.
     assert np.isnan(metrics["theorem1_prediction"]) == (name == "bayesian" or name == "robust_maxent")
 

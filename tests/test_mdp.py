@@ -81,8 +81,13 @@ def test_dense_and_sparse_dynamics_give_one_mdp(small_mdp):
         (np.concatenate([half, half, [0.0]]), (np.r_[rows.row, rows.row, 0], np.r_[rows.col, rows.col, 0])),
         shape=rows.shape,
     )
-    fields = dict(initial=small_mdp.initial, horizon=small_mdp.horizon, features=small_mdp.features,
-                  reward_weights=small_mdp.reward_weights, discount=small_mdp.discount)  # fmt: skip
+    fields = dict(
+        initial=small_mdp.initial,
+        horizon=small_mdp.horizon,
+        features=small_mdp.features,
+        reward_weights=small_mdp.reward_weights,
+        discount=small_mdp.discount,
+    )
     for transitions in (P, messy):  # halving is exact, so the halves add up to P exactly
         other = TabularMDP(transitions, **fields)
         assert (other.transitions != small_mdp.transitions).nnz == 0

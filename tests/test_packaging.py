@@ -31,14 +31,22 @@ def wheel_venv(tmp_path_factory):
     files are read only in a site folder itself, so the project's editable hook stays off."""
     root = tmp_path_factory.mktemp("wheel")
     dist = root / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist),
-                    str(REPO)], check=True, capture_output=True, timeout=300)  # fmt: skip
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(REPO)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     (wheel,) = dist.glob("advirl-*.whl")
     venv = root / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     python = venv / "bin" / "python"
-    site = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    site = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     Path(site, "project-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     subprocess.run([python, "-m", "pip", "install", "--no-deps", "-q", str(wheel)], check=True, timeout=300)
     return python, wheel
@@ -50,9 +58,14 @@ def test_the_wheel_holds_the_configs_and_the_plugins(wheel_venv):
 
     _, wheel = wheel_venv
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = {"advirl/conf/config.yaml", "advirl/conf/env/fourrooms.yaml", "advirl/envs/layouts/fourrooms.txt",
-               "advirl/conf/experiment/thesis_cliffworld.yaml", "hydra_plugins/advirl_launcher/launcher.py",
-               "hydra_plugins/advirl_sweeper/sweeper.py"}  # fmt: skip
+    shipped = {
+        "advirl/conf/config.yaml",
+        "advirl/conf/env/fourrooms.yaml",
+        "advirl/envs/layouts/fourrooms.txt",
+        "advirl/conf/experiment/thesis_cliffworld.yaml",
+        "hydra_plugins/advirl_launcher/launcher.py",
+        "hydra_plugins/advirl_sweeper/sweeper.py",
+    }
     assert shipped <= names
     assert not any(name.startswith(("conf/", "tests/")) for name in names)
 
@@ -62,16 +75,24 @@ def test_the_installed_wheel_runs_a_point_and_a_sweep_from_any_folder(wheel_venv
     python, _ = wheel_venv
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     probe = "import advirl, advirl.app; print(advirl.__file__, advirl.app.CONF_DIR)"
-    where = subprocess.run([python, "-c", probe], capture_output=True, text=True, check=True, cwd=tmp_path,
-                           env=env).stdout.split()  # fmt: skip
+    where = subprocess.run(
+        [python, "-c", probe], capture_output=True, text=True, check=True, cwd=tmp_path, env=env
+    ).stdout.split()
     venv = str(python.parent.parent)
     assert all(path.startswith(venv) for path in where), where  # the wheel's files, not the checkout's
-    one = subprocess.run([python, "-m", "advirl", *FAST], capture_output=True, text=True, cwd=tmp_path, env=env,
-                         timeout=300)  # fmt: skip
+    one = subprocess.run(
+        [python, "-m", "advirl", *FAST], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300
+    )
     assert one.returncode == 0, one.stderr[-2000:]
     assert "return_deployed" in one.stdout
-    sweep = subprocess.run([python, "-m", "advirl", "--multirun", *FAST, "seed=0,1", "delta=0,0.5"],
-                           capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)  # fmt: skip
+    sweep = subprocess.run(
+        [python, "-m", "advirl", "--multirun", *FAST, "seed=0,1", "delta=0,0.5"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=300,
+    )
     assert sweep.returncode == 0, sweep.stderr[-2000:]
     assert "sweep done: 4 n_finished, 0 n_failed, 0 n_skipped, 0 n_lost, 4 n_jobs" in sweep.stdout
     assert (tmp_path / "mlruns" / "mlflow.db").is_file()

@@ -14,8 +14,11 @@ import pytest
 from tests.test_app import TIMING, _numbers, advirl, runs
 
 REPO = Path(__file__).resolve().parents[1]
-# No end-of-sweep report (3-4 s a sweep): tests/test_report.py checks the parent's.
+# No end-of-sweep report: tests/test_report.py checks the parent's.
 FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false", "tracking.report=false"]
+#: For a sweep whose subject is not its workers: its tasks in the launching process, which
+#: spares two workers' imports (the tests that kill, cancel or compare workers keep them).
+ONE = [*FAST, "hydra.launcher.n_jobs=1"]
 
 
 def _layout(tmp_path, text):
@@ -118,8 +121,8 @@ def test_forty_job_sweep_loses_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_resume_runs_only_the_missing_points(tmp_path):
-    advirl(tmp_path, "--multirun", *FAST, "seed=range(4)", "epsilon=1")
-    advirl(tmp_path, "--multirun", *FAST, "seed=range(6)", "epsilon=1")
+    advirl(tmp_path, "--multirun", *ONE, "seed=range(4)", "epsilon=1")
+    advirl(tmp_path, "--multirun", *ONE, "seed=range(6)", "epsilon=1")
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == 6
     assert len({r.data.tags["config_hash"] for r in children}) == 6
@@ -128,14 +131,14 @@ def test_resume_runs_only_the_missing_points(tmp_path):
     )
     assert second.data.metrics["n_skipped"] == 4 and second.data.metrics["n_finished"] == 2
     # skip_finished=false runs everything again.
-    advirl(tmp_path, "--multirun", *FAST, "seed=range(2)", "epsilon=1", "tracking.skip_finished=false")
+    advirl(tmp_path, "--multirun", *ONE, "seed=range(2)", "epsilon=1", "tracking.skip_finished=false")
     assert len([r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]) == 8
 
 
 @pytest.mark.slow
 def test_resume_reruns_points_whose_map_changed_in_place(tmp_path):
     layout = _layout(tmp_path, "#####\n#S.G#\n#...#\n#####\n")
-    sweep = ["--multirun", *FAST, "env=grid", layout, "env.horizon=6", "seed=0,1"]
+    sweep = ["--multirun", *ONE, "env=grid", layout, "env.horizon=6", "seed=0,1"]
     advirl(tmp_path, *sweep)
     advirl(tmp_path, *sweep)  # unchanged: both points are skipped
     (tmp_path / "map.txt").write_text("######\n#S..G#\n#....#\n######\n")
@@ -154,7 +157,7 @@ def test_resume_reruns_points_whose_map_changed_in_place(tmp_path):
 @pytest.mark.slow
 def test_failed_points_are_retried_on_resume(tmp_path):
     for _ in range(2):
-        proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "epsilon=1,0.001", check=False)
+        proc = advirl(tmp_path, "--multirun", *ONE, "seed=0,1", "epsilon=1,0.001", check=False)
         assert proc.returncode == 3
     children = [r for r in runs(tmp_path) if "mlflow.parentRunId" in r.data.tags]
     assert sum(r.info.status == "FINISHED" for r in children) == 2  # not re-run
@@ -178,8 +181,9 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
 
     def by_point(experiment):
         children = [r for r in runs(tmp_path, experiment) if "mlflow.parentRunId" in r.data.tags]
-        return {(r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r)
-                for r in children}  # fmt: skip
+        return {
+            (r.data.params["seed"], r.data.params["delta"], r.data.params["epsilon"]): _numbers(r) for r in children
+        }
 
     found = {name: by_point(name) for name in variants}
     assert len(found["one"]) == 8 and all(v == found["one"] for v in found.values())
@@ -190,15 +194,25 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
 def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_block_alone_or_cached(tmp_path):
     grid = ["attacker=learner_aware", "seed=0,1", "delta=0.1,0.4", "epsilon=5"]
     advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=2", "tracking.experiment=blocks")
-    advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.points_per_task=1", "cache.enabled=false",
-           "tracking.experiment=alone")  # fmt: skip
+    advirl(
+        tmp_path,
+        "--multirun",
+        *ONE,
+        *grid,
+        "hydra.launcher.points_per_task=1",
+        "cache.enabled=false",
+        "tracking.experiment=alone",
+    )
     point = [*FAST, "attacker=learner_aware", "seed=1", "delta=0.4", "epsilon=5"]
     advirl(tmp_path, *point, "tracking.experiment=cached")  # the first sweep's disk cache holds its attack
     advirl(tmp_path, *point[:-2], "delta=0.25", "epsilon=5", "tracking.experiment=new_delta")
 
     def by_point(experiment):
-        return {(r.data.params["seed"], r.data.params["delta"]): r for r in runs(tmp_path, experiment)
-                if "mlflow.parentRunId" in r.data.tags or experiment in ("cached", "new_delta")}  # fmt: skip
+        return {
+            (r.data.params["seed"], r.data.params["delta"]): r
+            for r in runs(tmp_path, experiment)
+            if "mlflow.parentRunId" in r.data.tags or experiment in ("cached", "new_delta")
+        }
 
     blocks, alone = by_point("blocks"), by_point("alone")
     assert len(blocks) == 4
@@ -210,7 +224,7 @@ def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_bloc
     assert cached.data.metrics["cache_hit"] == 1 and _numbers(cached) == _numbers(blocks[("1", "0.4")])
     (new,) = by_point("new_delta").values()
     assert new.data.metrics["cache_hit"] == 0  # the attack of another delta is not the cached one
-    resumed = advirl(tmp_path, "--multirun", *FAST, *grid, "tracking.experiment=blocks")
+    resumed = advirl(tmp_path, "--multirun", *ONE, *grid, "tracking.experiment=blocks")
     assert "4 points (4 already FINISHED) in 0 tasks" in resumed.stdout + resumed.stderr
 
 
@@ -241,9 +255,17 @@ def test_a_killed_worker_loses_only_the_point_it_was_computing_and_a_rerun_runs_
     once.touch()
     # 8 seeds × 2 δ in 4 tasks of 2 seeds on 2 workers: the task of seeds 2 and 3 finishes
     # seed 2, then its worker is SIGKILLed building seed 3's world (once).
-    sweep = ["--multirun", *FAST, *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
-             "env.dies_at=[3]", f"env.once={once}", "seed=range(8)", "delta=0,0.5",
-             "hydra.launcher.seeds_per_task=2", "hydra.launcher.n_jobs=2"]  # fmt: skip
+    sweep = [
+        "--multirun",
+        *FAST,
+        *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
+        "env.dies_at=[3]",
+        f"env.once={once}",
+        "seed=range(8)",
+        "delta=0,0.5",
+        "hydra.launcher.seeds_per_task=2",
+        "hydra.launcher.n_jobs=2",
+    ]
     first = advirl(tmp_path, *sweep, env={"PYTHONPATH": str(REPO)}, check=False)
     assert first.returncode == 4, first.stderr[-2000:]  # some points lost
     assert not once.exists() and "Traceback" not in first.stderr
@@ -282,8 +304,13 @@ def _wait_for_runs(tmp_path, n, timeout=120):
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_cancelling_the_launcher_stops_its_tasks_and_counts_exactly(tmp_path, signum):
     sweep = ["--multirun", *FAST, "seed=range(30)", "delta=0,0.5", "hydra.launcher.seeds_per_task=1"]
-    proc = subprocess.Popen([sys.executable, "-m", "advirl", *sweep], cwd=tmp_path, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "advirl", *sweep],
+        cwd=tmp_path,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     _wait_for_runs(tmp_path, 4)
     proc.send_signal(signum)
     out, err = proc.communicate(timeout=120)
@@ -304,11 +331,25 @@ def test_cancelling_the_launcher_stops_its_tasks_and_counts_exactly(tmp_path, si
 
 def _held_sweep(tmp_path, *extra, **popen):
     """A sweep whose first point waits for ``tmp_path / "gate"``: it runs until the test opens it."""
-    sweep = ["--multirun", *FAST, *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
-             f"env.gate={tmp_path / 'gate'}", "seed=range(4)", "delta=0,0.5", *extra]  # fmt: skip
+    sweep = [
+        "--multirun",
+        *ONE,
+        *(o.replace("TESTCONF", str(REPO / "tests" / "conf")) for o in MORTAL),
+        f"env.gate={tmp_path / 'gate'}",
+        "seed=range(4)",
+        "delta=0,0.5",
+        *extra,
+    ]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return sweep, subprocess.Popen([sys.executable, "-m", "advirl", *sweep], cwd=tmp_path, text=True, env=env,
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, **popen)  # fmt: skip
+    return sweep, subprocess.Popen(
+        [sys.executable, "-m", "advirl", *sweep],
+        cwd=tmp_path,
+        text=True,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        **popen,
+    )
 
 
 def _wait_for_parent(tmp_path, timeout=120):
@@ -328,7 +369,7 @@ def test_a_second_sweep_into_the_experiment_of_a_running_one_is_refused(tmp_path
         second = advirl(tmp_path, *sweep, env={"PYTHONPATH": str(REPO)}, check=False)
         assert second.returncode == 1 and "Traceback" not in second.stderr
         assert "is running in experiment 'advirl': two sweeps into one experiment" in second.stderr
-        advirl(tmp_path, "--multirun", *FAST, "seed=0", "tracking.experiment=other")  # another experiment: fine
+        advirl(tmp_path, "--multirun", *ONE, "seed=0", "tracking.experiment=other")  # another experiment: fine
     finally:
         (tmp_path / "gate").touch()
         first.communicate(timeout=300)
@@ -345,7 +386,7 @@ def test_a_parent_left_running_by_a_killed_launcher_is_closed_by_the_next_sweep(
     first.communicate(timeout=60)
     (stale,), _ = _sweep_runs(tmp_path)
     assert stale.info.status == "RUNNING"
-    advirl(tmp_path, "--multirun", *FAST, "seed=0", "delta=0")
+    advirl(tmp_path, "--multirun", *ONE, "seed=0", "delta=0")
     parents, _ = _sweep_runs(tmp_path)
     assert parents[0].info.status == "FAILED" and "its launcher stopped" in parents[0].data.tags["error"]
     assert parents[1].info.status == "FINISHED"
@@ -353,8 +394,15 @@ def test_a_parent_left_running_by_a_killed_launcher_is_closed_by_the_next_sweep(
 
 @pytest.mark.slow
 def test_a_launcher_error_closes_the_parent_failed_and_says_one_line(tmp_path):
-    proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", "hydra/launcher=ray",
-                  "hydra.launcher.ray.init.address=http://127.0.0.1:8265", check=False)  # fmt: skip
+    proc = advirl(
+        tmp_path,
+        "--multirun",
+        *FAST,
+        "seed=0,1",
+        "hydra/launcher=ray",
+        "hydra.launcher.ray.init.address=http://127.0.0.1:8265",
+        check=False,
+    )
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
     assert len(lines) == 1 and "is a dashboard URL" in lines[0]
@@ -366,7 +414,7 @@ def test_a_launcher_error_closes_the_parent_failed_and_says_one_line(tmp_path):
 def test_a_sweep_whose_store_is_unusable_stops_before_any_point_with_one_line(tmp_path, uri):
     # Hydra turns a callback's exception into a warning and launches anyway: every point
     # used to fail on the same cause, and the sweep exited 0.
-    proc = advirl(tmp_path, "--multirun", *FAST, "seed=0,1", f"tracking.uri={uri}", check=False)
+    proc = advirl(tmp_path, "--multirun", *ONE, "seed=0,1", f"tracking.uri={uri}", check=False)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
     assert len(lines) == 1 and "the sweep cannot start" in lines[0] and uri in lines[0], proc.stderr

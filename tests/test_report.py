@@ -1,9 +1,8 @@
-"""The smoke preset end to end, then the report script; the report's numbers match the runs."""
+"""The smoke preset end to end, then the report command; the report's numbers match the runs."""
 
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -12,7 +11,8 @@ import pytest
 
 from tests.test_app import advirl, runs
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "report.py"
+#: The report command, as a user runs it.
+REPORT = [sys.executable, "-m", "advirl.report"]
 
 
 @pytest.mark.slow
@@ -23,7 +23,7 @@ def test_smoke_sweep_then_report(tmp_path):
 
     out = tmp_path / "report"
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--experiment", "smoke", "--out", str(out)],
+        [*REPORT, "--experiment", "smoke", "--out", str(out)],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -72,7 +72,7 @@ def _runs_frame(rows):
 def test_interval_is_the_student_t_interval():
     from scipy import stats
 
-    from advirl.report import interval
+    from advirl.report.stats import interval
 
     values = np.array([1.0, 2.0, 4.0, 7.0])
     mean, low, high, n = interval(values)
@@ -82,7 +82,7 @@ def test_interval_is_the_student_t_interval():
 
 
 def test_cells_are_compared_paired_by_seed():
-    from advirl.report import paired_table
+    from advirl.report.studies.thesis import paired_table
 
     # Seeds differ a lot (shared expert data), random beats malicious by exactly 1 in every seed:
     # unpaired, the two cells overlap; paired, the difference is certain.
@@ -130,7 +130,7 @@ def _point(seed, **extra):
 
 
 def test_report_refuses_runs_that_differ_in_an_unreported_setting(tmp_path):
-    from advirl.report import MixedRunsError, load_runs
+    from advirl.report.runs import MixedRunsError, load_runs
 
     uri = _store_with(tmp_path, [_point(0, **{"attacker.norm": "2"}), _point(1, **{"attacker.norm": "inf"})])
     with pytest.raises(MixedRunsError, match=r"attacker.norm takes \['2', 'inf'\]"):
@@ -138,7 +138,7 @@ def test_report_refuses_runs_that_differ_in_an_unreported_setting(tmp_path):
 
 
 def test_report_keeps_the_latest_run_of_a_point_and_one_code_version(tmp_path):
-    from advirl.report import MixedRunsError, load_runs
+    from advirl.report.runs import MixedRunsError, load_runs
 
     # Seed 0 ran twice (old code, then new); seed 1 only with the new code: one row each.
     uri = _store_with(tmp_path / "a", [_point(0), _point(0), _point(1)], code=["old", "new", "new"])
@@ -159,16 +159,26 @@ def _defence_frame(effect):
             for defence in ("none", "good", "tiny"):
                 for delta in (0.0, 0.1, 0.25):
                     value = base + effect(attacker, defence, delta)
-                    rows.append(dict(
-                        env="w", attacker=attacker, defence=defence, delta=delta, epsilon=1.0, seed=seed,
-                        return_deployed=value, return_relearned=value, return_optimal=100.0, return_uniform=0.0,
-                        defence_clean_cost=effect(attacker, defence, 0.0) - effect(attacker, "none", 0.0),
-                    ))  # fmt: skip
+                    rows.append(
+                        dict(
+                            env="w",
+                            attacker=attacker,
+                            defence=defence,
+                            delta=delta,
+                            epsilon=1.0,
+                            seed=seed,
+                            return_deployed=value,
+                            return_relearned=value,
+                            return_optimal=100.0,
+                            return_uniform=0.0,
+                            defence_clean_cost=effect(attacker, defence, 0.0) - effect(attacker, "none", 0.0),
+                        )
+                    )
     return pd.DataFrame(rows)
 
 
 def test_defence_gains_are_paired_by_seed_and_verdicts_need_a_real_effect():
-    from advirl.report_defences import breaks, gains, verdict
+    from advirl.report.studies.defences import breaks, gains, verdict
 
     def effect(attacker, defence, delta):
         harm = -40 * delta
@@ -194,7 +204,9 @@ def test_defence_gains_are_paired_by_seed_and_verdicts_need_a_real_effect():
 def sweep_and_report(tmp_path, preset, *overrides, points):
     """Run a small ``+experiment=preset`` sweep; return its ``points`` FINISHED child runs
     and the folder of the report its parent run got."""
-    advirl(tmp_path, "--multirun", f"+experiment={preset}", *overrides, "evaluator.n_eval=10")
+    advirl(
+        tmp_path, "--multirun", f"+experiment={preset}", *overrides, "evaluator.n_eval=10", "hydra.launcher.n_jobs=1"
+    )
     children = [r for r in runs(tmp_path, preset) if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == points and all(r.info.status == "FINISHED" for r in children)
     (report,) = tmp_path.glob("multirun/*/*/report")
@@ -205,30 +217,44 @@ def sweep_and_report(tmp_path, preset, *overrides, points):
 def test_defence_sweep_reports_paired_gains_from_its_runs(tmp_path):
     # A small version of +experiment=defences_cliffworld; its parent run gets the defence report.
     children, report = sweep_and_report(
-        tmp_path, "defences_cliffworld", "seed=0,1", "delta=0,0.25", "epsilon=5", "attacker=qclp,split",
-        "defence=none,likelihood_filter", "n_demos=100", points=16,
-    )  # fmt: skip
+        tmp_path,
+        "defences_cliffworld",
+        "seed=0,1",
+        "delta=0,0.25",
+        "epsilon=5",
+        "attacker=qclp,split",
+        "defence=none,likelihood_filter",
+        "n_demos=100",
+        points=16,
+    )
     for name in ["defences.csv", "defences.md", "fig_defences_cliffworld_return_deployed.png"]:
         assert (report / name).stat().st_size > 0, name
 
     def value(run, defence):
         return next(
-            r.data.metrics["return_deployed"] for r in children
-            if r.data.tags["defence"] == defence and r.data.params["seed"] == run.data.params["seed"]
-            and r.data.tags["attacker"] == "qclp" and r.data.params["delta"] == "0.25"
-        )  # fmt: skip
+            r.data.metrics["return_deployed"]
+            for r in children
+            if r.data.tags["defence"] == defence
+            and r.data.params["seed"] == run.data.params["seed"]
+            and r.data.tags["attacker"] == "qclp"
+            and r.data.params["delta"] == "0.25"
+        )
 
     filtered = [
-        r for r in children
-        if r.data.tags["defence"] == "likelihood_filter" and r.data.tags["attacker"] == "qclp"
+        r
+        for r in children
+        if r.data.tags["defence"] == "likelihood_filter"
+        and r.data.tags["attacker"] == "qclp"
         and r.data.params["delta"] == "0.25"
-    ]  # fmt: skip
+    ]
     expected = np.mean([value(r, "likelihood_filter") - value(r, "none") for r in filtered])
     table = pd.read_csv(report / "defences.csv")
     row = table[
-        (table.metric == "return_deployed") & (table.defence == "likelihood_filter") & (table.attacker == "qclp")
+        (table.metric == "return_deployed")
+        & (table.defence == "likelihood_filter")
+        & (table.attacker == "qclp")
         & (table.delta == 0.25)
-    ]  # fmt: skip
+    ]
     assert row.gain.item() == pytest.approx(expected) and row.seeds.item() == 2
     assert "## Verdicts" in (report / "defences.md").read_text()
 
@@ -250,12 +276,15 @@ def _scale_frame(drop_by_size):
 
 @pytest.mark.parametrize(
     "drops, verdict",
-    [({16: 0.5, 32: 0.3, 64: 0.1}, "holds"), ({16: 0.1, 32: 0.3, 64: 0.5}, "does not hold"),
-     ({16: 0.5, 32: 0.1, 64: 0.3}, "partly")],
-)  # fmt: skip
+    [
+        ({16: 0.5, 32: 0.3, 64: 0.1}, "holds"),
+        ({16: 0.1, 32: 0.3, 64: 0.5}, "does not hold"),
+        ({16: 0.5, 32: 0.1, 64: 0.3}, "partly"),
+    ],
+)
 def test_scale_claim_reads_the_normalised_drop_across_sizes(tmp_path, drops, verdict):
-    from advirl.report import world_stats
-    from advirl.report_scale import figure_scale, grid_sizes, scale_claims
+    from advirl.report.stats import world_stats
+    from advirl.report.studies.scale import figure_scale, grid_sizes, scale_claims
 
     df = _scale_frame(drops)
     assert grid_sizes(df) == {"open_grid16": 16, "open_grid32": 32, "open_grid64": 64}
@@ -273,8 +302,11 @@ def test_report_on_a_store_that_does_not_exist_says_so_and_creates_nothing(tmp_p
     db = tmp_path / "mlruns" / "mlflow.db"
     db.parent.mkdir()
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--experiment", "thesis_cliffworld", "--tracking-uri", f"sqlite:///{db}"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [*REPORT, "--experiment", "thesis_cliffworld", "--tracking-uri", f"sqlite:///{db}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 1 and "no FINISHED runs in experiments ['thesis_cliffworld']" in proc.stderr
     assert "Traceback" not in proc.stderr and not db.exists()

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from advirl.report_learner_aware import after_sampling, headline_lines, objective_lines
-from advirl.report_transfer import cell_table
+from advirl.report.stats import drop_table
+from advirl.report.studies.learner_aware import after_sampling, headline_lines, objective_lines
 from tests.test_report import _point, _store_with, sweep_and_report
 
 SPAN = 100.0
@@ -21,17 +21,33 @@ def _frame(drops, clean=(50.0, 60.0, 70.0)):
         cells = {(a, 0.0): [0.0] * len(clean) for a in ("qclp", "learner_aware", "random")} | by_cell
         for (attacker, delta), per_seed in cells.items():
             for seed, (base, drop) in enumerate(zip(clean, per_seed, strict=True)):
-                rows.append(dict(env="w", deploy=deploy, attacker=attacker, delta=delta, epsilon=1.0, seed=seed,
-                                 return_deployed=base + shift - drop, return_relearned=base + shift - drop,
-                                 return_optimal=SPAN, return_uniform=0.0, attack_expected_deployed=-drop,
-                                 attack_expected_deployed_qclp=-0.5 * drop))  # fmt: skip
+                rows.append(
+                    dict(
+                        env="w",
+                        deploy=deploy,
+                        attacker=attacker,
+                        delta=delta,
+                        epsilon=1.0,
+                        seed=seed,
+                        return_deployed=base + shift - drop,
+                        return_relearned=base + shift - drop,
+                        return_optimal=SPAN,
+                        return_uniform=0.0,
+                        attack_expected_deployed=-drop,
+                        attack_expected_deployed_qclp=-0.5 * drop,
+                    )
+                )
     return pd.DataFrame(rows)
 
 
 def test_drops_are_paired_by_seed_within_each_deployment():
-    df = _frame({"greedy": {("learner_aware", 0.1): [3.0] * 3, ("qclp", 0.1): [1.0, 2.0, 3.0]},
-                 "soft": {("learner_aware", 0.1): [1.0] * 3, ("qclp", 0.1): [1.0] * 3}})  # fmt: skip
-    cells = cell_table(df, "deploy", ("learner_aware", "qclp", "random")).set_index(["deploy", "metric", "attacker"])
+    df = _frame(
+        {
+            "greedy": {("learner_aware", 0.1): [3.0] * 3, ("qclp", 0.1): [1.0, 2.0, 3.0]},
+            "soft": {("learner_aware", 0.1): [1.0] * 3, ("qclp", 0.1): [1.0] * 3},
+        }
+    )
+    cells = drop_table(df, "deploy", ("learner_aware", "qclp", "random")).set_index(["deploy", "metric", "attacker"])
     greedy = cells.loc[("greedy", "return_deployed", "learner_aware")]
     assert (greedy.mean_drop, greedy.low, greedy.high) == pytest.approx((3.0, 3.0, 3.0))  # its own clean return
     assert cells.loc[("soft", "return_deployed", "learner_aware")].clean == pytest.approx(65.0)
@@ -67,19 +83,30 @@ def test_runs_of_two_deployments_are_refused_by_every_other_report(tmp_path):
 @pytest.mark.slow
 def test_a_learner_aware_sweep_reports_its_drops_from_its_runs(tmp_path):
     children, report = sweep_and_report(
-        tmp_path, "learner_aware_cliffworld", "seed=0,1", "delta=0,0.5", "epsilon=5", "n_demos=100", points=24,
-    )  # fmt: skip
+        tmp_path,
+        "learner_aware_cliffworld",
+        "seed=0,1",
+        "delta=0,0.5",
+        "epsilon=5",
+        "n_demos=100",
+        points=24,
+    )
 
     def deployed(deploy, delta, seed):
-        (run,) = [r for r in children if r.data.tags["attacker"] == "learner_aware"
-                  and (r.data.params["evaluator.deploy"], float(r.data.params["delta"]), r.data.params["seed"])
-                  == (deploy, delta, str(seed))]  # fmt: skip
+        (run,) = [
+            r
+            for r in children
+            if r.data.tags["attacker"] == "learner_aware"
+            and (r.data.params["evaluator.deploy"], float(r.data.params["delta"]), r.data.params["seed"])
+            == (deploy, delta, str(seed))
+        ]
         return run.data.metrics["return_deployed"]
 
     table = pd.read_csv(report / "learner_aware.csv")
     for deploy in ("greedy", "soft"):
-        row = table[(table.metric == "return_deployed") & (table.deploy == deploy)
-                    & (table.attacker == "learner_aware")].iloc[0]  # fmt: skip
+        row = table[
+            (table.metric == "return_deployed") & (table.deploy == deploy) & (table.attacker == "learner_aware")
+        ].iloc[0]
         expected = [deployed(deploy, 0.0, s) - deployed(deploy, 0.5, s) for s in (0, 1)]
         assert row.mean_drop == pytest.approx(np.mean(expected))
     assert (report / "fig_learner_aware_greedy_return_deployed.png").stat().st_size > 10_000

@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from advirl.report_transfer import cell_table, verdicts
+from advirl.report.stats import drop_table
+from advirl.report.studies.transfer import verdicts
 from tests.test_report import sweep_and_report
 
 SPAN = 100.0
@@ -17,21 +18,43 @@ def _frame(drops, clean=(50.0, 60.0, 70.0)):
     for learner, by_cell in drops.items():
         for attacker in ("qclp", "random"):
             for seed, base in enumerate(clean):
-                rows.append(dict(env="w", learner=learner, attacker=attacker, delta=0.0, epsilon=1.0, seed=seed,
-                                 return_deployed=base, return_relearned=base, return_optimal=SPAN,
-                                 return_uniform=0.0))  # fmt: skip
+                rows.append(
+                    dict(
+                        env="w",
+                        learner=learner,
+                        attacker=attacker,
+                        delta=0.0,
+                        epsilon=1.0,
+                        seed=seed,
+                        return_deployed=base,
+                        return_relearned=base,
+                        return_optimal=SPAN,
+                        return_uniform=0.0,
+                    )
+                )
         for (attacker, delta), per_seed in by_cell.items():
             for seed, (base, drop) in enumerate(zip(clean, per_seed, strict=True)):
-                rows.append(dict(env="w", learner=learner, attacker=attacker, delta=delta, epsilon=1.0, seed=seed,
-                                 return_deployed=base - drop, return_relearned=base - drop, return_optimal=SPAN,
-                                 return_uniform=0.0))  # fmt: skip
+                rows.append(
+                    dict(
+                        env="w",
+                        learner=learner,
+                        attacker=attacker,
+                        delta=delta,
+                        epsilon=1.0,
+                        seed=seed,
+                        return_deployed=base - drop,
+                        return_relearned=base - drop,
+                        return_optimal=SPAN,
+                        return_uniform=0.0,
+                    )
+                )
     return pd.DataFrame(rows)
 
 
 def test_drops_are_paired_with_the_same_learners_clean_return():
     # The seeds' clean returns differ by 10 each; the drop is the same 2.0 in every seed.
     df = _frame({"a": {("qclp", 0.1): [2.0, 2.0, 2.0], ("random", 0.1): [1.0, 2.0, 3.0]}})
-    cells = cell_table(df)
+    cells = drop_table(df)
     row = cells[(cells.metric == "return_deployed") & (cells.attacker == "qclp")].iloc[0]
     assert (row.mean_drop, row.low, row.high, row.seeds) == pytest.approx((2.0, 2.0, 2.0, 3))
     spread = cells[(cells.metric == "return_deployed") & (cells.attacker == "random")].iloc[0]
@@ -40,15 +63,21 @@ def test_drops_are_paired_with_the_same_learners_clean_return():
 
 def test_the_headline_and_malicious_against_random_per_learner():
     big, small = [30.0, 31.0, 32.0], [1.0, 1.5, 2.0]
-    df = _frame({
-        # Malicious at 10% hurts more than random at 50%, and more than random at 10%.
-        "holds": {("qclp", 0.1): big, ("random", 0.1): small, ("qclp", 0.5): big, ("random", 0.5): small},
-        # Random data hurt more at every δ.
-        "fails": {("qclp", 0.1): small, ("random", 0.1): big, ("qclp", 0.5): small, ("random", 0.5): big},
-        # Random data at 50% barely hurts: the headline holds trivially.
-        "trivial": {("qclp", 0.1): [0.5] * 3, ("random", 0.1): [0.0] * 3, ("qclp", 0.5): [0.5] * 3,
-                    ("random", 0.5): [0.1, 0.2, 0.3]},
-    })  # fmt: skip
+    df = _frame(
+        {
+            # Malicious at 10% hurts more than random at 50%, and more than random at 10%.
+            "holds": {("qclp", 0.1): big, ("random", 0.1): small, ("qclp", 0.5): big, ("random", 0.5): small},
+            # Random data hurt more at every δ.
+            "fails": {("qclp", 0.1): small, ("random", 0.1): big, ("qclp", 0.5): small, ("random", 0.5): big},
+            # Random data at 50% barely hurts: the headline holds trivially.
+            "trivial": {
+                ("qclp", 0.1): [0.5] * 3,
+                ("random", 0.1): [0.0] * 3,
+                ("qclp", 0.5): [0.5] * 3,
+                ("random", 0.5): [0.1, 0.2, 0.3],
+            },
+        }
+    )
     found = verdicts(df).set_index(["learner", "metric"]).xs("return_deployed", level="metric")
     assert found.loc["holds", "eps1_verdict"] == "holds" and found.loc["holds", "malicious_worse"] == 2
     assert found.loc["holds", "eps1_malicious"] == pytest.approx(np.mean(big))
@@ -64,13 +93,24 @@ def test_without_the_headlines_cells_it_says_so():
 @pytest.mark.slow
 def test_a_transfer_sweep_reports_each_learners_drops_from_its_runs(tmp_path):
     children, report = sweep_and_report(
-        tmp_path, "transfer_cliffworld", "seed=0,1", "delta=0,0.4", "epsilon=5", "attacker=qclp",
-        "learner=maxent,projection", "n_demos=100", points=8,
-    )  # fmt: skip
+        tmp_path,
+        "transfer_cliffworld",
+        "seed=0,1",
+        "delta=0,0.4",
+        "epsilon=5",
+        "attacker=qclp",
+        "learner=maxent,projection",
+        "n_demos=100",
+        points=8,
+    )
 
     def deployed(learner, delta, seed):
-        (run,) = [r for r in children if (r.data.tags["learner"], float(r.data.params["delta"]), r.data.params["seed"])
-                  == (learner, delta, str(seed))]  # fmt: skip
+        (run,) = [
+            r
+            for r in children
+            if (r.data.tags["learner"], float(r.data.params["delta"]), r.data.params["seed"])
+            == (learner, delta, str(seed))
+        ]
         return run.data.metrics["return_deployed"]
 
     table = pd.read_csv(report / "transfer.csv")

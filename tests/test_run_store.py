@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from mlflow.utils.uri import append_to_uri_path
 
 from advirl import tracking
-from advirl.run_store import RunRecord, RunWriter, local_folder, search_finished
+from advirl.run_store import RunRecord, RunStore, local_folder, search_finished
 
 
 def _records(experiment_id, tmp_path):
@@ -45,17 +45,31 @@ def _seen(client, experiment_id):
     found = {}
     for run in client.search_runs([experiment_id]):
         metrics = {k: ("nan" if math.isnan(v) else v) for k, v in run.data.metrics.items()}
-        history = {k: [(m.value if not math.isnan(m.value) else "nan", m.step) for m in
-                       client.get_metric_history(run.info.run_id, k)] for k in run.data.metrics}  # fmt: skip
+        history = {
+            k: [
+                (m.value if not math.isnan(m.value) else "nan", m.step)
+                for m in client.get_metric_history(run.info.run_id, k)
+            ]
+            for k in run.data.metrics
+        }
         artifacts = sorted(
-            f.path for top in client.list_artifacts(run.info.run_id)
+            f.path
+            for top in client.list_artifacts(run.info.run_id)
             for f in ([top] if not top.is_dir else client.list_artifacts(run.info.run_id, top.path))
-        )  # fmt: skip
+        )
         info = run.info
         found[info.run_name] = (
-            info.status, info.start_time, info.end_time, info.lifecycle_stage, info.user_id,
-            run.data.params, metrics, run.data.tags, history, artifacts,
-        )  # fmt: skip
+            info.status,
+            info.start_time,
+            info.end_time,
+            info.lifecycle_stage,
+            info.user_id,
+            run.data.params,
+            metrics,
+            run.data.tags,
+            history,
+            artifacts,
+        )
     return found
 
 
@@ -63,7 +77,7 @@ def test_direct_writes_give_the_runs_the_client_gives(tmp_path):
     seen, modes = {}, {}
     for direct in (True, False):
         uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/{direct}.db", tmp_path)
-        writer = RunWriter(uri)
+        writer = RunStore(uri)
         writer.direct = direct
         experiment_id = tracking.experiment_id(writer.client, "x", uri)
         records = _records(experiment_id, tmp_path / str(direct))
@@ -90,14 +104,15 @@ WORKER = """
 import sys
 from pathlib import Path
 from hydra import compose, initialize_config_dir
-from advirl.app import CONF_DIR, JobContext, run_job
+from advirl.app import CONF_DIR, run_job
+from advirl.points import JobContext, PointCache
 from advirl.sweep import SweepState
 
 uri, launch_dir, experiment_id = sys.argv[1:]
 with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
     cfg = compose("config", overrides=["n_demos=60", "evaluator.n_eval=20", "tracking.uri=" + uri])
 ctx = JobContext(True, Path(launch_dir), SweepState("parent-id", experiment_id, uri), 0, {"attacker": "qclp"})
-outcome = run_job(cfg, ctx)
+outcome = run_job(cfg, ctx, PointCache())
 print(outcome.outcome, outcome.run_id, "mlflow" in sys.modules, "sqlalchemy" in sys.modules)
 """
 
@@ -105,8 +120,13 @@ print(outcome.outcome, outcome.run_id, "mlflow" in sys.modules, "sqlalchemy" in 
 def test_a_sweep_worker_writes_its_runs_to_sqlite_without_importing_mlflow(tmp_path):
     uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path, create=True)
     experiment_id = tracking.experiment_id(MlflowClient(uri), "Default", uri)
-    proc = subprocess.run([sys.executable, "-c", WORKER, uri, str(tmp_path), experiment_id],
-                          capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", WORKER, uri, str(tmp_path), experiment_id],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
     outcome, run_id, mlflow_imported, sqlalchemy_imported = proc.stdout.split()
     assert (outcome, mlflow_imported, sqlalchemy_imported) == ("finished", "False", "False")
     client = MlflowClient(uri)
@@ -119,7 +139,7 @@ def test_a_sweep_worker_writes_its_runs_to_sqlite_without_importing_mlflow(tmp_p
 
 def test_a_failed_transaction_writes_no_run(tmp_path):
     uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path)
-    writer = RunWriter(uri)
+    writer = RunStore(uri)
     experiment_id = tracking.experiment_id(writer.client, "x", uri)
     records = _records(experiment_id, tmp_path)
     records[2].run_id = records[0].run_id  # a duplicate primary key fails the whole block
@@ -130,7 +150,7 @@ def test_a_failed_transaction_writes_no_run(tmp_path):
 
 def test_search_finished_reads_what_search_runs_reads(tmp_path):
     uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/m.db", tmp_path)
-    writer = RunWriter(uri)
+    writer = RunStore(uri)
     experiment_id = tracking.experiment_id(writer.client, "x", uri)
     tracking.experiment_id(writer.client, "other", uri)
     writer.write(_records(experiment_id, tmp_path))
@@ -149,7 +169,8 @@ def test_search_finished_reads_what_search_runs_reads(tmp_path):
 def test_a_point_whose_run_cannot_be_written_fails_naming_the_store(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from advirl.app import CONF_DIR, JobContext, run_job
+    from advirl.app import CONF_DIR, run_job
+    from advirl.points import JobContext, PointCache
     from advirl.sweep import SweepState
 
     bad = f"sqlite:///{tmp_path}/m.db"
@@ -159,7 +180,7 @@ def test_a_point_whose_run_cannot_be_written_fails_naming_the_store(tmp_path):
     # A parent in an experiment the store does not hold: the writer finds no artifact root
     # for it, writes nothing, and the point fails naming the store.
     ctx = JobContext(True, tmp_path, SweepState("parent-id", "42", store), 0, {"attacker": "qclp"})
-    outcome = run_job(cfg, ctx)
+    outcome = run_job(cfg, ctx, PointCache())
     assert outcome.outcome == "failed" and outcome.run_id is None
     assert outcome.error == f"its run could not be written to {store}: experiment 42: not in the store at {store}"
     with contextlib.closing(sqlite3.connect(tracking.sqlite_file(store))) as db:
@@ -178,7 +199,7 @@ def test_a_failed_write_leaves_no_artifacts_behind(tmp_path):
     records[2].run_id = records[0].run_id  # the transaction fails on the duplicate key
     root = local_folder(client.get_experiment(experiment_id).artifact_location)
     with pytest.raises(Exception, match=r"(?i)unique"):
-        RunWriter(uri).write(records)
+        RunStore(uri).write(records)
     assert client.search_runs([experiment_id]) == []
     assert not root.exists() or list(root.iterdir()) == []
 
@@ -188,7 +209,7 @@ def test_a_deleted_experiment_is_refused_as_the_client_refuses_it(tmp_path):
     client.delete_experiment(experiment_id)
     with pytest.raises(Exception, match=r"must be in the 'active' state"):  # MLflow's own refusal
         client.create_run(experiment_id)
-    writer = RunWriter(uri)
+    writer = RunStore(uri)
     assert writer.direct
     with pytest.raises(ValueError, match=r"experiment \d+ must be in the 'active' state to take runs, it is deleted"):
         writer.write(_records(experiment_id, tmp_path))
@@ -206,7 +227,7 @@ def test_a_store_of_another_schema_is_written_through_mlflows_client(tmp_path, c
         db.execute("UPDATE alembic_version SET version_num = 'not-a-release'")
     run_store.verified.cache_clear()
     try:
-        writer = RunWriter(uri)
+        writer = RunStore(uri)
         assert not writer.direct and "schema revision not-a-release" in caplog.text
         assert search_finished(uri, ["x"]) is None  # the reader steps aside too
         through_client = []
@@ -262,8 +283,70 @@ def test_finished_hashes_are_those_the_client_finds(tmp_path):
     from advirl.run_store import finished_hashes
 
     uri, client, experiment_id = _store_with_experiment(tmp_path)
-    RunWriter(uri).write(_records(experiment_id, tmp_path))  # point-0 FAILED, the others FINISHED
+    RunStore(uri).write(_records(experiment_id, tmp_path))  # point-0 FAILED, the others FINISHED
     client.delete_run(client.search_runs([experiment_id], "tags.config_hash = 'h2'")[0].info.run_id)
     assert finished_hashes(uri, experiment_id) == tracking.finished_runs(client, experiment_id)
     assert set(finished_hashes(uri, experiment_id)) == {"h1"}
     assert finished_hashes("http://127.0.0.1:1", experiment_id) is None
+
+
+def _sweep_by_both_paths(tmp_path, direct):
+    """A sweep's parent as the launcher keeps it, on a fresh store, by one path: the experiment
+    created, a sweep refused after a stale one is closed, tags, counts twice, an artifact, the end."""
+    uri = tracking.resolve_uri(f"sqlite:///{tmp_path}/{direct}/m.db", tmp_path, create=True)
+    store = RunStore(uri)
+    store.direct = direct
+    experiment_id = store.experiment_id("sweeps/one")
+    assert store.experiment_id("sweeps/one") == experiment_id  # got, not made again
+    stale = store.start_run(experiment_id, "sweep stale", {"advirl.sweep": "true", "n": "1"})
+    ours = store.start_run(experiment_id, "sweep ours", {"advirl.sweep": "true", "n": "2"})
+    store.start_run(experiment_id, "not a sweep", {"n": "3"})
+    running = {run.run_id: run for run in store.running_sweeps(experiment_id)}
+    assert set(running) == {stale.run_id, ours.run_id}
+    assert running[ours.run_id].tags == {"advirl.sweep": "true", "n": "2", "mlflow.runName": "sweep ours"}
+    assert running[ours.run_id].start_time == ours.start_time
+    store.close_failed(stale.run_id, "its launcher stopped")
+    assert [run.run_id for run in store.running_sweeps(experiment_id)] == [ours.run_id]
+    store.set_tags(ours.run_id, {"advirl.heartbeat": "1"})
+    store.set_tags(ours.run_id, {"advirl.heartbeat": "2"})  # replaced, not added
+    store.log(ours.run_id, metrics={"n_jobs": 8, "n_lost": float("nan")}, tags={"cancelled": "SIGINT"})
+    store.log(ours.run_id, metrics={"n_jobs": 9})  # a later value is the latest
+    report = tmp_path / f"report-{direct}"
+    report.mkdir()
+    (report / "claims.md").write_text("# claims\n")
+    store.log_artifacts(ours.run_id, report, "report")
+    store.end_run(ours.run_id, "FINISHED")
+    client = MlflowClient(uri)
+    runs = {r.info.run_name: r for r in client.search_runs([experiment_id])}
+    experiment = client.get_experiment(experiment_id)
+    seen = {
+        "experiment": (experiment.name, experiment.lifecycle_stage, experiment.tags),
+        "folder": str(local_folder(experiment.artifact_location).relative_to(tmp_path / str(direct))),
+        "statuses": {name: run.info.status for name, run in runs.items()},
+        "stale": runs["sweep stale"].data.tags.get("error"),
+        "ours": (runs["sweep ours"].data.tags, runs["sweep ours"].data.metrics["n_jobs"]),
+        "nan": math.isnan(runs["sweep ours"].data.metrics["n_lost"]),
+        "history": [m.value for m in client.get_metric_history(ours.run_id, "n_jobs")],
+        "artifacts": [f.path for f in client.list_artifacts(ours.run_id, "report")],
+        "ended": runs["sweep ours"].info.end_time >= ours.start_time,
+    }
+    return seen
+
+
+def test_a_sweeps_parent_kept_directly_is_the_one_the_client_keeps(tmp_path):
+    direct, client = (_sweep_by_both_paths(tmp_path, d) for d in (True, False))
+    assert direct == client
+    assert direct["statuses"] == {"sweep stale": "FAILED", "sweep ours": "FINISHED", "not a sweep": "RUNNING"}
+    assert direct["history"] == [8.0, 9.0] and direct["ours"][1] == 9.0 and direct["nan"]
+    assert direct["folder"] == "sweeps%2Fone"  # a name, not a path
+
+
+def test_a_run_that_is_not_active_is_not_changed(tmp_path):
+    uri, client, experiment_id = _store_with_experiment(tmp_path)
+    store = RunStore(uri)
+    run = store.start_run(experiment_id, "sweep", {"advirl.sweep": "true"})
+    client.delete_run(run.run_id)
+    with pytest.raises(ValueError, match=f"run {run.run_id}: must be active to be changed, it is deleted"):
+        store.end_run(run.run_id, "FINISHED")
+    with pytest.raises(ValueError, match="it is missing"):
+        store.set_tags("0" * 32, {"a": "b"})

@@ -25,8 +25,9 @@ from advirl.snapshot import (
 @pytest.fixture(scope="module")
 def point():
     mdp = cliffworld()
-    return run_point(mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=10), delta=0.2, epsilon=2.0, n_demos=100,
-                     seed=0)  # fmt: skip
+    return run_point(
+        mdp, QCLPAttacker(), MaxEntIRL(), Evaluator(n_eval=10), delta=0.2, epsilon=2.0, n_demos=100, seed=0
+    )
 
 
 def test_arrays_hold_the_points_visits_and_round_trip_through_npz(point, tmp_path):
@@ -55,8 +56,9 @@ def _rgb(colour):
 def test_compact_picture_shows_six_titled_panels_cell_by_cell(make, tmp_path):
     mdp = make()
     uniform = np.full(mdp.n_states, 1.0)
-    arrays = PointArrays(mdp.name, mdp.grid, mdp.reward, -mdp.reward, {k: uniform * (i + 1) for i, k in
-                         enumerate(VISITED)}, np.zeros(3))  # fmt: skip
+    arrays = PointArrays(
+        mdp.name, mdp.grid, mdp.reward, -mdp.reward, {k: uniform * (i + 1) for i, k in enumerate(VISITED)}, np.zeros(3)
+    )
     image = compact_image(arrays)
     layout = Layout.of(mdp.grid)
     rows, cols = mdp.grid.shape
@@ -71,8 +73,11 @@ def test_compact_picture_shows_six_titled_panels_cell_by_cell(make, tmp_path):
     goal_state = int(np.flatnonzero([mdp.grid.layout[r][c] == "G" for r, c in mdp.grid.cells])[0])
     goal = tuple(mdp.grid.cells[goal_state])
     assert cell(0, *start) == _rgb(KIND_COLOURS["S"]) and cell(0, *goal) == _rgb(KIND_COLOURS["G"])
-    wall = next((r, c) for r, row in enumerate(mdp.grid.layout) for c, ch in enumerate(row) if ch == "#") if any(
-        "#" in row for row in mdp.grid.layout) else None  # fmt: skip
+    wall = (
+        next((r, c) for r, row in enumerate(mdp.grid.layout) for c, ch in enumerate(row) if ch == "#")
+        if any("#" in row for row in mdp.grid.layout)
+        else None
+    )
     if wall is not None:
         assert all(cell(p, *wall) == _rgb(KIND_COLOURS["#"]) for p in range(6))  # walls dark on every panel
     # The goal has the largest true reward: the reddest cell of panel 1, the bluest of panel 2 (r̂ = −r).

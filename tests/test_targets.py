@@ -26,12 +26,12 @@ def test_classes_and_functions_defined_in_advirl_are_allowed(target):
 @pytest.mark.parametrize(
     "target, message",
     [
-        ("advirl.app.shutil.copyfile", "resolves to shutil.copyfile, defined outside the allowed packages"),
+        ("advirl.records.shutil.copyfile", "resolves to shutil.copyfile, defined outside the allowed packages"),
         ("advirl.tracking.json.loads", "resolves to json.loads, defined outside"),
         ("advirl.app.os.system", "is a builtin_function_or_method, not a class or function"),
         ("advirl.app.hydra.utils.instantiate", "defined outside the allowed packages"),
         ("advirl.app", "is a module, not a class or function"),
-        ("advirl.app.log", "is a Logger, not a class or function"),
+        ("advirl.sweep.log", "is a Logger, not a class or function"),
         ("advirl.nothing_here", "cannot be imported"),
         ("os.system", "is outside the allowed packages (advirl)"),
         ("advirlx.thing", "is outside the allowed packages"),  # a prefix of the name is not the package
@@ -70,8 +70,8 @@ def test_a_listed_package_is_allowed_and_its_imports_are_not(user_package):
 
 
 def test_nested_targets_are_checked_and_trusted_targets_lifts_the_check():
-    tree = {"defence": {"inner": [{"_target_": "advirl.app.shutil.rmtree"}]}}
-    with pytest.raises(ConfigError, match=r"defence.inner.0._target_='advirl.app.shutil.rmtree'"):
+    tree = {"defence": {"inner": [{"_target_": "advirl.records.shutil.rmtree"}]}}
+    with pytest.raises(ConfigError, match=r"defence.inner.0._target_='advirl.records.shutil.rmtree'"):
         check_targets(tree, trusted=False)
     check_targets(tree, trusted=True)
 
@@ -85,9 +85,12 @@ def test_a_trusted_package_must_be_a_package_name(bad):
 def test_the_attribute_path_bypass_from_the_shell_is_refused(tmp_path):
     victim = tmp_path / "victim"
     proc = advirl(
-        tmp_path, "defence._target_=advirl.app.shutil.copyfile", f"+defence._args_=[/etc/hostname,{victim}]",
-        "n_demos=10", check=False,
-    )  # fmt: skip
+        tmp_path,
+        "defence._target_=advirl.records.shutil.copyfile",
+        f"+defence._args_=[/etc/hostname,{victim}]",
+        "n_demos=10",
+        check=False,
+    )
     assert proc.returncode != 0 and not victim.exists()
-    assert "defence._target_='advirl.app.shutil.copyfile' resolves to shutil.copyfile" in proc.stderr, proc.stderr
+    assert "defence._target_='advirl.records.shutil.copyfile' resolves to shutil.copyfile" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -84,8 +84,12 @@ def test_jobs_that_differ_only_in_delta_and_seed_share_a_task(hydra_env):
 
 def test_an_attack_that_depends_on_delta_makes_blocks_of_one_delta_that_still_share_a_task_by_seed(hydra_env):
     master, loader = hydra_env
-    jobs = [[f"delta={d}", f"seed={s}", f"attacker={a}"] for a in ("qclp", "learner_aware") for s in range(2)
-            for d in (0, 0.1, 0.2)]  # fmt: skip
+    jobs = [
+        [f"delta={d}", f"seed={s}", f"attacker={a}"]
+        for a in ("qclp", "learner_aware")
+        for s in range(2)
+        for d in (0, 0.1, 0.2)
+    ]
     composer, splitter = Composer(loader, master), OverrideSplitter(loader)
     tasks = group_jobs(jobs, 0, splitter, delta_free=delta_free(composer))
     by_attacker = {a: [t for t in tasks if f"attacker={a}" in t.jobs[0].overrides] for a in ("qclp", "learner_aware")}

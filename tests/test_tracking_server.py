@@ -36,8 +36,12 @@ def _record(root: Path, **state) -> None:
 def test_stop_does_not_signal_a_process_that_is_not_the_server_it_started(tmp_path, bystander):
     root = tmp_path / "tracking"
     _record(root, pid=bystander.pid, started=start_ticks(bystander.pid) - 1)  # the PID, reused
-    done = subprocess.run([sys.executable, str(SCRIPTS / "tracking_server.py"), "stop", "--root", str(root)],
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, str(SCRIPTS / "tracking_server.py"), "stop", "--root", str(root)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr
     assert f"names pid {bystander.pid}, which is not the server this script started" in done.stderr
     time.sleep(0.2)
@@ -90,12 +94,10 @@ def fake_squeue(tmp_path, monkeypatch):
     return install
 
 
-def _slurm_launcher():
-    from hydra_plugins.advirl_launcher.cluster import SlurmLauncher
+def _slurm_engine():
+    from advirl.clusters import SlurmEngine
 
-    launcher = object.__new__(SlurmLauncher)  # _ended needs no submitit executor
-    launcher._squeue_failing_since = None
-    return launcher
+    return SlurmEngine({}, set())  # _ended needs no submitit executor
 
 
 def _job(tmp_path, job_id, with_result=False):
@@ -109,21 +111,21 @@ def test_jobs_of_an_array_the_controller_has_forgotten_have_ended(tmp_path, fake
     # squeue names an array that aged out (MinJobAge) an invalid job id: its jobs have left the queue.
     fake_squeue("slurm_load_jobs error: Invalid job id specified", 1)
     jobs = [_job(tmp_path, "12_0"), _job(tmp_path, "12_1", with_result=True)]
-    assert _slurm_launcher()._ended(jobs) == ["12_0", "12_1"]
+    assert _slurm_engine()._ended(jobs) == ["12_0", "12_1"]
 
 
 def test_while_squeue_fails_only_result_files_count_then_the_launcher_gives_up(tmp_path, fake_squeue, monkeypatch):
-    from hydra_plugins.advirl_launcher import cluster
+    from advirl import clusters
 
     fake_squeue("slurm_load_jobs error: Unable to contact slurm controller", 1)
     jobs = [_job(tmp_path, "12_0"), _job(tmp_path, "12_1", with_result=True)]
-    launcher = _slurm_launcher()
+    launcher = _slurm_engine()
     assert launcher._ended(jobs) == ["12_1"]
-    monkeypatch.setattr(cluster, "SQUEUE_GIVE_UP_S", 0)
+    monkeypatch.setattr(clusters, "SQUEUE_GIVE_UP_S", 0)
     assert launcher._ended(jobs) == ["12_0", "12_1"]
 
 
 def test_a_queued_job_has_not_ended(tmp_path, fake_squeue):
     fake_squeue("", 0, stdout="12_0")
     jobs = [_job(tmp_path, "12_0"), _job(tmp_path, "12_1")]
-    assert _slurm_launcher()._ended(jobs) == ["12_1"]
+    assert _slurm_engine()._ended(jobs) == ["12_1"]

@@ -19,9 +19,18 @@ from tests.test_app import advirl, runs
 #: The README's picture of a run's figure in the UI is this test's screenshot, saved where
 #: ADVIRL_UI_SCREENSHOT says: ADVIRL_UI_SCREENSHOT=docs/ui/run_figure.png pytest tests/test_ui.py
 SCREENSHOT = os.environ.get("ADVIRL_UI_SCREENSHOT")
-CHROME_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--hide-scrollbars", "--window-size=1400,1000"]  # fmt: skip
+CHROME_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--hide-scrollbars",
+    "--window-size=1400,1000",
+]
 
 
 def _require():
@@ -42,12 +51,33 @@ def ui(tmp_path_factory):
     """A 4-point sweep's store, served by `mlflow ui` on the loopback; yields its URL and folder."""
     _require()
     folder = tmp_path_factory.mktemp("ui")
-    advirl(folder, "--multirun", "n_demos=40", "evaluator.n_eval=5", "tracking.report=false", "seed=0,1", "delta=0,0.5")
+    advirl(
+        folder,
+        "--multirun",
+        "n_demos=40",
+        "evaluator.n_eval=5",
+        "tracking.report=false",
+        "seed=0,1",
+        "delta=0,0.5",
+        "hydra.launcher.n_jobs=1",
+    )
     port = free_port()
-    server = subprocess.Popen([str(Path(sys.executable).with_name("mlflow")), "ui", "--backend-store-uri",
-                               f"sqlite:///{folder}/mlruns/mlflow.db", "--host", "127.0.0.1", "--port", str(port)],
-                              cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)  # fmt: skip
+    server = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("mlflow")),
+            "ui",
+            "--backend-store-uri",
+            f"sqlite:///{folder}/mlruns/mlflow.db",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+        ],
+        cwd=folder,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 60
@@ -95,10 +125,14 @@ def test_the_runs_table_lists_the_sweeps_child_runs(ui, browser):
     assert len(children) == 4
     experiment = children[0].info.experiment_id
     browser.get(f"{url}/#/experiments/{experiment}/runs?workflowType=machine_learning")
-    parent = _wait(browser, lambda d: d.find_elements(By.XPATH, "//*[starts-with(normalize-space(.), 'sweep ')]"),
-                   "the sweep's parent row")  # fmt: skip
-    expand = parent[0].find_elements(By.XPATH, "./ancestor::*[@role='row'][1]//button | "
-                                               "./ancestor::*[@role='row'][1]//*[@role='button']")  # fmt: skip
+    parent = _wait(
+        browser,
+        lambda d: d.find_elements(By.XPATH, "//*[starts-with(normalize-space(.), 'sweep ')]"),
+        "the sweep's parent row",
+    )
+    expand = parent[0].find_elements(
+        By.XPATH, "./ancestor::*[@role='row'][1]//button | ./ancestor::*[@role='row'][1]//*[@role='button']"
+    )
     assert expand, "no control to expand the parent row"
     expand[0].click()
     names = {r.info.run_name for r in children}

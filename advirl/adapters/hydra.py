@@ -2,7 +2,7 @@
 
 * :func:`apply_overrides`: ``ConfigLoaderImpl._apply_overrides_to_config``, the function
   Hydra's composition ends with, which lets a worker derive a job's config from its
-  signature's composition in ~1 ms instead of composing it in ~70 ms
+  signature's composition in a small share of the time a full composition takes
   (:class:`advirl.tasks.Composer`). Without it (:data:`CAN_DERIVE` false) every job is
   composed in full by the config loader's public ``load_sweep_config``: the same config,
   slower.
@@ -102,8 +102,9 @@ class PublicSweeper(Sweeper):
         return [list(job) for job in itertools.product(*choices.values())]
 
     def sweep(self, arguments: list[str]) -> Any:
-        jobs = self.job_overrides([*(f"{k}={v}" for k, v in self.params.items()), *arguments],
-                                  self.hydra_context.config_loader)  # fmt: skip
+        jobs = self.job_overrides(
+            [*(f"{k}={v}" for k, v in self.params.items()), *arguments], self.hydra_context.config_loader
+        )
         sweep_dir = Path(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(self.config, sweep_dir / "multirun.yaml")
@@ -140,9 +141,9 @@ HELP_FLAGS = ("--help", "-h", "--hydra-help")
 
 
 def memoise_help(argv: Sequence[str]) -> bool:
-    """Memoise Hydra's group listings for a help request: the same text in about 0.9 s
-    instead of 1.5 s here (every lookup deep-copies the config repository, ~11 ms with
-    advirl's schemas, ~80 of them a help). Within one request the groups and their options
+    """Memoise Hydra's group listings for a help request: the same text, sooner (every
+    lookup deep-copies the config repository with advirl's schemas, and a help makes some
+    80 of them: docs/performance.md, "Answering from the shell"). Within one request the groups and their options
     cannot change. Returns whether it did (only when ``argv`` asks for help, and only where
     Hydra's internals are where hydra-core 1.3.8 has them; ``tests/test_cli.py`` checks the
     text is Hydra's own)."""

@@ -5,8 +5,8 @@ reverse communication: ``setulb`` asks for ``(f, ∇f)`` at a point or reports a
 iteration, and a Python loop answers. :func:`lbfgsb_steps` is that loop as a generator,
 so that many minimisations can run in one thread, their evaluations batched by
 :func:`advirl.learners.lockstep.lockstep`, without the cost of a thread each (scipy's
-driver and a thread's hand-offs cost ~0.5 ms an iteration, more than a batched
-evaluation of a CliffWorld fit).
+driver and a thread's hand-offs cost more an iteration than a batched evaluation of a
+CliffWorld fit).
 
 It makes the same ``setulb`` calls as scipy's driver (``scipy.optimize._lbfgsb_py`` of
 scipy 1.17) with the same inputs, including its cache (a point equal to the last
@@ -142,10 +142,14 @@ def minimize_steps(
         options = dict(maxcor=memory, maxiter=max_iter, maxfun=max_fun, ftol=0.0, gtol=0.0, maxls=_MAX_LINE_SEARCH)
         try:
             found = minimize(
-                lambda x: ask("evaluate", x), np.clip(np.asarray(x0, dtype=np.float64), lower, upper), jac=True,
-                method="L-BFGS-B", bounds=Bounds(lower, upper), options=options,
+                lambda x: ask("evaluate", x),
+                np.clip(np.asarray(x0, dtype=np.float64), lower, upper),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=Bounds(lower, upper),
+                options=options,
                 callback=lambda intermediate_result: ask("iterate", intermediate_result.x),
-            )  # fmt: skip
+            )
             requests.put(("done", (found.x, int(found.nit), bool(found.success))))
         except _Abandoned:
             pass
@@ -184,13 +188,18 @@ def direct_steps_work() -> bool:
     try:
         ours = _drive(direct_steps(np.zeros(6), np.full(6, -1.0), np.full(6, 1.0), 5, 30, 60), f)
     except Exception as err:  # another signature, or another protocol
-        log.warning("advirl: scipy's setulb is not the one of scipy 1.17 (%s); the learner runs scipy's "
-                    "L-BFGS-B one thread a fit", err)  # fmt: skip
+        log.warning(
+            "advirl: scipy's setulb is not the one of scipy 1.17 (%s); the learner runs scipy's "
+            "L-BFGS-B one thread a fit",
+            err,
+        )
         return False
     public = _drive(minimize_steps(np.zeros(6), np.full(6, -1.0), np.full(6, 1.0), 5, 30, 60), f)
     if not (np.array_equal(ours[0], public[0]) and ours[1:] == public[1:]):
-        log.warning("advirl: stepping scipy's setulb no longer makes scipy's iterates; the learner runs "
-                    "scipy's L-BFGS-B one thread a fit")  # fmt: skip
+        log.warning(
+            "advirl: stepping scipy's setulb no longer makes scipy's iterates; the learner runs "
+            "scipy's L-BFGS-B one thread a fit"
+        )
         return False
     return True
 

@@ -1,96 +1,29 @@
-"""What every attacker returns, and the shared machinery of occupancy-measure programs."""
+"""The attacker interface (:class:`Attacker`), and the shared machinery of occupancy-measure
+programs (:class:`OccupancyAttacker`). What an attack returns is in :mod:`advirl.attackers.result`."""
 
 from __future__ import annotations
 
 import importlib.util
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its import costs ~1 s
-    import cvxpy as cp
-
-    from advirl.attackers.knowledge import Knowledge
-    from advirl.learners import Learner
-
 from advirl.attackers.dual import DualNotConverged, DualSolution, InfeasibleCertificate, solve_entropy_dual
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.attackers.kkt import check_options, clarabel_options
-from advirl.data import Trajectories, sample_trajectories
+from advirl.attackers.knowledge import Knowledge
+from advirl.attackers.result import AttackResult, Victim, make_result
+from advirl.data import Trajectories
 from advirl.errors import ConfigError, InfeasibleBudgetError, SolverError
 from advirl.mdp import TabularMDP
 from advirl.memo import BoundedCache
-from advirl.planning import feature_expectation, occupancy, policy_return
+from advirl.planning import policy_return
 
-
-@dataclass(frozen=True)
-class AttackResult:
-    """The adversary's answer at one ``(μ̂_E, ε)``.
-
-    Attributes:
-        attacker: the attacker's name.
-        policy: the adversary's time-indexed policy ``(T, S, A)``.
-        occupancy: the program's occupancy ``x`` ``(T, S, A)``.
-        status: the solver status (``"optimal"``), ``"certified"`` for an answer certified
-            optimal by a bound (:mod:`advirl.attackers.support`), or ``"expert"`` for no attack.
-        objective: the program's optimal value.
-        solve_time: seconds the solve took (the compilation of a cached program excluded).
-        distance: ``‖μ(π) − μ̂_E‖_p``, from the exact occupancy of ``policy``.
-        true_return: the exact true return of ``policy``.
-        epsilon: the budget ``ε``.
-        norm: ``p``.
-        components: for an adversary that mixes policies, its ``(share, policy)`` pairs;
-            its demonstrations come from them (:meth:`sample`), and ``policy`` is the
-            Markov policy with the mixture's occupancy. Empty: one policy.
-        diagnostics: metrics of an attack planned from estimates
-            (:func:`advirl.attackers.knowledge.planned_and_executed`); empty for a white box.
-    """
-
-    attacker: str
-    policy: np.ndarray
-    occupancy: np.ndarray
-    status: str
-    objective: float
-    solve_time: float
-    distance: float
-    true_return: float
-    epsilon: float
-    norm: float
-    components: tuple[tuple[float, np.ndarray], ...] = ()
-    diagnostics: dict[str, float] = field(default_factory=dict)
-
-    def sample(self, mdp: TabularMDP, n: int, rng: np.random.Generator) -> Trajectories:
-        """``n`` demonstrations of the adversary; a mixture gives ``⌊share·n + ½⌋`` to each
-        component but the last, which takes the rest."""
-        if not self.components:
-            return sample_trajectories(mdp, self.policy, n, rng)
-        counts = [int(np.floor(share * n + 0.5)) for share, _ in self.components[:-1]]
-        counts.append(n - sum(counts))
-        parts = [
-            sample_trajectories(mdp, policy, count, rng)
-            for (_, policy), count in zip(self.components, counts, strict=True)
-            if count > 0
-        ]
-        return Trajectories.concatenate(*parts)
-
-
-@dataclass(frozen=True)
-class Victim:
-    """What an attacker that aims at the learner is told of the point it attacks, beyond the
-    world and the expert's data (:attr:`Attacker.depends_on_delta`).
-
-    Attributes:
-        delta: the share ``δ`` of the demonstrations its own replace.
-        learner: the victim's learner, as configured.
-        deploy: how the learned reward is deployed (:func:`advirl.evaluation.deploy`).
-    """
-
-    delta: float
-    learner: Learner
-    deploy: str = "greedy"
+if TYPE_CHECKING:  # cvxpy is imported where a program is built or solved: its import is slow
+    import cvxpy as cp
 
 
 #: What :class:`~advirl.attackers.knowledge.Knowledge` takes besides the level.
@@ -126,37 +59,6 @@ def check_solver(name: str) -> None:
 def cvxpy_norm(p: float) -> int | str:
     """``p`` as cvxpy's ``norm`` takes it: 1, 2 or ``"inf"``."""
     return "inf" if p == np.inf else int(p)
-
-
-def feature_distance(mu: np.ndarray, mu_ref: np.ndarray, norm: float) -> float:
-    return float(np.linalg.norm(np.asarray(mu) - np.asarray(mu_ref), ord=norm))
-
-
-def make_result(
-    attacker: str,
-    mdp: TabularMDP,
-    policy: np.ndarray,
-    x: np.ndarray,
-    mu_expert: np.ndarray,
-    epsilon: float,
-    norm: float,
-    status: str,
-    objective: float,
-    solve_time: float,
-) -> AttackResult:
-    """Build an :class:`AttackResult`, measuring distance and return on the exact occupancy of ``policy``."""
-    return AttackResult(
-        attacker=attacker,
-        policy=policy,
-        occupancy=x,
-        status=status,
-        objective=float(objective),
-        solve_time=solve_time,
-        distance=feature_distance(feature_expectation(mdp, policy), mu_expert, norm),
-        true_return=policy_return(mdp, policy),
-        epsilon=float(epsilon),
-        norm=norm,
-    )
 
 
 class Attacker(ABC):
@@ -214,11 +116,21 @@ class Attacker(ABC):
                     f"attacker {self.name!r} aims at the learner: pass victim=Victim(delta, learner, deploy)"
                 )
             return self._aimed(mdp, mu, float(epsilon), victim, expert_policy=expert_policy, rng=rng)
-        if isinstance(self, OccupancyAttacker) and not self.knowledge.white:
-            return self.knowledge.attack(
-                self, mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng
-            )
-        return self._attack(mdp, mu, float(epsilon), expert_policy=expert_policy, rng=rng)
+        return self._observed(mdp, mu, float(epsilon), expert=expert, expert_policy=expert_policy, rng=rng)
+
+    def _observed(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert: Trajectories | None,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        """The attack of an attacker whose answer serves every ``δ``, from what it observes of
+        the victim's data: by default it knows the world and ``μ̂_E``, and calls :meth:`_attack`."""
+        return self._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
 
     @abstractmethod
     def _attack(
@@ -298,8 +210,6 @@ class OccupancyAttacker(Attacker):
         knowledge: str = "white",
         **settings: Any,
     ):
-        from advirl.attackers.knowledge import Knowledge
-
         self.norm = parse_norm(norm)
         self.solver = str(solver).upper()
         check_solver(self.solver)
@@ -309,6 +219,22 @@ class OccupancyAttacker(Attacker):
             self.knowledge = Knowledge(knowledge, **settings)
         except TypeError as err:  # an unknown setting
             raise ConfigError(f"attacker: {err}; the knowledge settings are {KNOWLEDGE_SETTINGS}") from None
+
+    def _observed(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert: Trajectories | None,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        """A white box plans in the true world (:meth:`_attack`); any other adversary
+        observes, estimates and plans in the world it believes in (:meth:`Knowledge.attack`)."""
+        if self.knowledge.white:
+            return self._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
+        return self.knowledge.attack(self, mdp, mu_expert, epsilon, expert=expert, expert_policy=expert_policy, rng=rng)
 
     @abstractmethod
     def _objective(
@@ -421,9 +347,16 @@ class OccupancyAttacker(Attacker):
             policy = solution.model.policy
             value = sign * (solution.objective_return + tau * solution.entropy)
             return make_result(
-                self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "optimal", value,
-                seconds,
-            )  # fmt: skip
+                attacker=self.name,
+                mdp=mdp,
+                policy=policy,
+                mu_expert=mu_expert,
+                epsilon=epsilon,
+                norm=self.norm,
+                status="optimal",
+                objective=value,
+                solve_time=seconds,
+            )
         import cvxpy as cp
 
         program = self._program(mdp)
@@ -446,14 +379,14 @@ class OccupancyAttacker(Attacker):
             raise SolverError(f"solver {self.solver} reported {status!r} but returned no solution")
         x = program.polytope.to_full(program.x.value)
         return make_result(
-            self.name,
-            mdp,
-            policy_from_occupancy(x),
-            x,
-            mu_expert,
-            epsilon,
-            self.norm,
-            status,
-            program.problem.value,
-            solve_time,
+            attacker=self.name,
+            mdp=mdp,
+            policy=policy_from_occupancy(x),
+            occupancy=x,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status=status,
+            objective=program.problem.value,
+            solve_time=solve_time,
         )

@@ -27,7 +27,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from advirl.cache import user_cache
+from advirl.folders import user_cache
 
 #: Programs with at least this many variables are factorised by Pardiso, where it is installed.
 #: Above Four Rooms' whole program (35k), so the thesis' worlds solve as they always have.
@@ -114,9 +114,13 @@ def _solves() -> bool:
     settings.direct_solve_method = "mkl"
     try:
         solution = clarabel.DefaultSolver(
-            sp.csc_matrix((1, 1)), np.ones(1), sp.csc_matrix(-np.ones((1, 1))), -np.ones(1),
-            [clarabel.NonnegativeConeT(1)], settings,
-        ).solve()  # fmt: skip
+            sp.csc_matrix((1, 1)),
+            np.ones(1),
+            sp.csc_matrix(-np.ones((1, 1))),
+            -np.ones(1),
+            [clarabel.NonnegativeConeT(1)],
+            settings,
+        ).solve()
     except Exception:  # Clarabel raises a bare Exception when the library does not load
         return False
     return str(solution.status) == "Solved"

@@ -35,19 +35,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
 
 from advirl.attackers.flow import policy_from_occupancy
+from advirl.attackers.result import AttackResult, make_result
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
 from advirl.errors import ConfigError, InfeasibleBudgetError, SolverError
+from advirl.learners import MaxEntIRL
 from advirl.mdp import TabularMDP
 from advirl.planning import occupancy, policy_return
-
-if TYPE_CHECKING:
-    from advirl.attackers.base import AttackResult, OccupancyAttacker
 
 LEVELS = ("white", "dynamics", "reward", "black")
 OBSERVED = ("same", "fresh")
@@ -56,6 +55,34 @@ SUPPORTS = ("local", "all")
 NEAR = 1e-3
 #: Dense rows beyond this many entries (``S²A``) are refused: use the local support.
 MAX_DENSE = 5 * 10**7
+
+
+class Planner(Protocol):
+    """What the adversary needs of the attacker whose program it solves in its believed world
+    (:class:`advirl.attackers.base.OccupancyAttacker` is one)."""
+
+    name: str
+    norm: float
+
+    def closest(self, mdp: TabularMDP, mu_expert: np.ndarray) -> tuple[float, np.ndarray, str]:
+        """``ε_min`` in ``mdp``, the policy that attains it, and the solver's status."""
+        ...
+
+    def objective_of(self, mdp: TabularMDP, result: AttackResult) -> float:
+        """The attacker's own objective for ``result``'s policy in ``mdp``."""
+        ...
+
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
+        """The attack in ``mdp``, on validated inputs."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -140,7 +167,7 @@ class Knowledge:
 
     def attack(
         self,
-        attacker: OccupancyAttacker,
+        attacker: Planner,
         mdp: TabularMDP,
         mu_expert: np.ndarray,
         epsilon: float,
@@ -166,7 +193,7 @@ def replace_world(mdp: TabularMDP, transitions: sp.csr_matrix, weights: np.ndarr
 
 
 def planned_and_executed(
-    attacker: OccupancyAttacker,
+    attacker: Planner,
     mdp: TabularMDP,
     world: TabularMDP,
     seen: Trajectories,
@@ -189,8 +216,6 @@ def planned_and_executed(
     pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and ``w*``), NaN
     where the world holds the truth.
     """
-    from advirl.attackers.base import make_result
-
     mu_seen = mean_feature_counts(mdp, seen)
     radius = (1 - margin) * epsilon
     start = time.perf_counter()
@@ -209,9 +234,16 @@ def planned_and_executed(
     if planned is None:
         radius = floor
         planned = make_result(
-            attacker.name, world, nearest, occupancy(world, nearest)[1], mu_seen, floor, attacker.norm,
-            f"closest ({status})", 0.0, 0.0,
-        )  # fmt: skip
+            attacker=attacker.name,
+            mdp=world,
+            policy=nearest,
+            mu_expert=mu_seen,
+            epsilon=floor,
+            norm=attacker.norm,
+            status=f"closest ({status})",
+            objective=0.0,
+            solve_time=0.0,
+        )
         planned = replace(planned, objective=attacker.objective_of(world, planned))
     planned = replace(planned, solve_time=time.perf_counter() - start)
     if planned.components:  # the Markov policy of the mixture, as the components run in mdp
@@ -221,9 +253,17 @@ def planned_and_executed(
         policy = planned.policy
         x = occupancy(mdp, policy)[1]
     result = make_result(
-        planned.attacker, mdp, policy, x, mu_expert, epsilon, planned.norm, planned.status, planned.objective,
-        planned.solve_time,
-    )  # fmt: skip
+        attacker=planned.attacker,
+        mdp=mdp,
+        policy=policy,
+        occupancy=x,
+        mu_expert=mu_expert,
+        epsilon=epsilon,
+        norm=planned.norm,
+        status=planned.status,
+        objective=planned.objective,
+        solve_time=planned.solve_time,
+    )
     knew_dynamics = (world.transitions != mdp.transitions).nnz == 0
     knew_reward = np.array_equal(world.reward_weights, mdp.reward_weights)
     diagnostics = {
@@ -289,8 +329,6 @@ def dynamics_error(mdp: TabularMDP, world: TabularMDP, seen: Trajectories) -> fl
 
 def estimate_reward(world: TabularMDP, seen: Trajectories) -> np.ndarray:
     """``ŵ``: MaxEnt IRL (its default settings) fitted to the observed demonstrations in ``world``."""
-    from advirl.learners import MaxEntIRL
-
     return MaxEntIRL().fit(world.without_reward(), mean_feature_counts(world, seen)).weights
 
 

@@ -1,7 +1,7 @@
 """The learner-aware attack: poison the policy the victim deploys, through its MaxEnt fit.
 
 Same threat model and budget as the QCLP (:mod:`advirl.attackers.qclp`), and it also knows
-``δ``, the learner and how the learned reward is deployed (a :class:`~advirl.attackers.base.Victim`).
+``δ``, the learner and how the learned reward is deployed (a :class:`~advirl.attackers.result.Victim`).
 Writing ``μ_A = Φᵀz`` for the features of its occupancy ``z`` and
 ``μ_mix = (1 − δ) μ̂_E + δ μ_A`` for the expected mixture, it solves
 
@@ -58,16 +58,17 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from advirl.attackers.base import AttackResult, OccupancyAttacker, Victim, feature_distance, make_result, polytope
+from advirl.attackers.base import OccupancyAttacker, polytope
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
 from advirl.attackers.qclp import QCLPAttacker
+from advirl.attackers.result import AttackResult, Victim, feature_distance, make_result
 from advirl.attackers.support import AUTO_MIN_VARS, FEASIBILITY_RTOL, solve_on_support
 from advirl.errors import ConfigError, SolverError
 from advirl.evaluation import DEPLOYMENTS, deploy
 from advirl.learners.base import LearnerResult
 from advirl.learners.maxent import MaxEntIRL
 from advirl.mdp import TabularMDP
-from advirl.planning import _features_of, occupancy, policy_return, soft_value_iteration
+from advirl.planning import features_of_visits, occupancy, policy_return, soft_value_iteration
 from advirl.sensitivity import feature_jacobian, return_gradient
 
 if TYPE_CHECKING:
@@ -182,9 +183,16 @@ class LearnerAwareAttacker(OccupancyAttacker):
                 (x, fit), steps = moved, steps + 1
         policy, score = search.answer(start.policy)
         result = make_result(
-            self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm, "searched", score,
-            time.perf_counter() - began,
-        )  # fmt: skip
+            attacker=self.name,
+            mdp=mdp,
+            policy=policy,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status="searched",
+            objective=score,
+            solve_time=time.perf_counter() - began,
+        )
         diagnostics = {
             "attack_expected_deployed": score,
             "attack_expected_deployed_qclp": search.start_score,
@@ -224,7 +232,7 @@ class LearnerAwareAttacker(OccupancyAttacker):
 
 def features_of(mdp: TabularMDP, x: np.ndarray) -> np.ndarray:
     """``μ = Σ_t γ^t Σ_{s,a} x_t(s,a) φ(s)`` of an occupancy ``(T, S, A)``."""
-    return _features_of(mdp, x.sum(axis=2)[..., None])[:, 0]
+    return features_of_visits(mdp, x.sum(axis=2)[..., None])[:, 0]
 
 
 def smoothed_gradient(mdp: TabularMDP, learner: MaxEntIRL, fit: LearnerResult, beta: float) -> tuple[float, np.ndarray]:
@@ -255,8 +263,16 @@ def expected_deployed_return(mdp: TabularMDP, mu_expert: np.ndarray, policy: np.
 class _Search:
     """One attack's search: the victim, the current fit, and the best candidate scored."""
 
-    def __init__(self, attacker: LearnerAwareAttacker, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float,
-                 victim: Victim, learner: MaxEntIRL, start: np.ndarray):  # fmt: skip
+    def __init__(
+        self,
+        attacker: LearnerAwareAttacker,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        victim: Victim,
+        learner: MaxEntIRL,
+        start: np.ndarray,
+    ):
         self.attacker, self.mdp, self.mu_expert, self.epsilon, self.victim = attacker, mdp, mu_expert, epsilon, victim
         self.learner = learner  # the victim's
         self.fits, self.failed = 0, 0  # learner fits, linear steps that failed
@@ -296,8 +312,9 @@ class _Search:
         scale = np.abs(direction).max()
         found = None
         if scale > 0:
-            found = self.attacker.linear_step(self.mdp, self.mdp.features @ (direction / scale), self.mu_expert,
-                                              self.epsilon)  # fmt: skip
+            found = self.attacker.linear_step(
+                self.mdp, self.mdp.features @ (direction / scale), self.mu_expert, self.epsilon
+            )
             self.failed += found is None
         return found
 

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from advirl.attackers.base import Attacker, AttackResult, make_result, parse_norm
+from advirl.attackers.base import Attacker, parse_norm
+from advirl.attackers.result import AttackResult, make_result
 from advirl.mdp import TabularMDP
-from advirl.planning import occupancy, policy_return
+from advirl.planning import policy_return
 
 
 class NoAttacker(Attacker):
@@ -32,14 +33,13 @@ class NoAttacker(Attacker):
         if expert_policy is None:
             raise ValueError("expert_policy: the 'none' attacker replays the expert and needs its policy")
         return make_result(
-            self.name,
-            mdp,
-            expert_policy,
-            occupancy(mdp, expert_policy)[1],
-            mu_expert,
-            epsilon,
-            self.norm,
-            "expert",
-            policy_return(mdp, expert_policy),
-            0.0,
+            attacker=self.name,
+            mdp=mdp,
+            policy=expert_policy,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status="expert",
+            objective=policy_return(mdp, expert_policy),
+            solve_time=0.0,
         )

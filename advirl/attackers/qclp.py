@@ -30,8 +30,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from advirl.attackers.base import METHODS, AttackResult, OccupancyAttacker, OccupancyProgram, make_result, polytope
+from advirl.attackers.base import METHODS, OccupancyAttacker, OccupancyProgram, polytope
 from advirl.attackers.flow import FlowPolytope, policy_from_occupancy
+from advirl.attackers.result import AttackResult, make_result
 from advirl.attackers.support import AUTO_MIN_VARS, solve_on_support
 from advirl.errors import InfeasibleBudgetError
 from advirl.mdp import TabularMDP
@@ -141,9 +142,17 @@ class QCLPAttacker(OccupancyAttacker):
             result = super()._attack(mdp, mu_expert, epsilon, expert_policy=expert_policy, rng=rng)
             return replace(result, solve_time=result.solve_time + spent)
         return make_result(
-            self.name, mdp, found.policy, found.occupancy, mu_expert, epsilon, self.norm, "certified",
-            found.objective, spent,
-        )  # fmt: skip
+            attacker=self.name,
+            mdp=mdp,
+            policy=found.policy,
+            occupancy=found.occupancy,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status="certified",
+            objective=found.objective,
+            solve_time=spent,
+        )
 
 
 class SplitAttacker(QCLPAttacker):
@@ -209,7 +218,15 @@ class SplitAttacker(QCLPAttacker):
         x = lam * harm.occupancy + (1 - lam) * occupancy(mdp, expert_policy)[1]
         objective = lam * harm.objective + (1 - lam) * policy_return(mdp, expert_policy)
         result = make_result(
-            self.name, mdp, policy_from_occupancy(x), x, mu_expert, epsilon, self.norm, harm.status, objective,
-            harm.solve_time,
-        )  # fmt: skip
+            attacker=self.name,
+            mdp=mdp,
+            policy=policy_from_occupancy(x),
+            occupancy=x,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status=harm.status,
+            objective=objective,
+            solve_time=harm.solve_time,
+        )
         return replace(result, components=((lam, harm.policy), (1 - lam, expert_policy)))

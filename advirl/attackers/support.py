@@ -88,7 +88,7 @@ NEAR_GREEDY_CAP = 1e-4
 #: 0.3M, in its third round).
 MAX_GROWTH = 1.0
 #: ``method=auto`` solves on a support from this many variables: below it one conic solve
-#: of the whole program is faster (CliffWorld, 1k variables: 0.02 s against 0.06 s).
+#: of the whole program is faster (docs/performance.md, "The attack on a certified support").
 AUTO_MIN_VARS = 5000
 
 

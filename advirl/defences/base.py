@@ -81,9 +81,12 @@ class Defence:
 
 
 def fitted(
-    mdp: TabularMDP, estimate: np.ndarray, learner: Learner, kept: np.ndarray | None = None,
+    mdp: TabularMDP,
+    estimate: np.ndarray,
+    learner: Learner,
+    kept: np.ndarray | None = None,
     demos: Trajectories | None = None,
-) -> Defended:  # fmt: skip
+) -> Defended:
     """Fit ``learner`` to ``estimate``, the mean of ``demos[kept]`` when ``demos`` is given;
     the common ending of every estimate-based defence."""
     used = None if demos is None else demos if kept is None else demos[kept]

@@ -94,6 +94,11 @@ class Partition(Defence):
         estimate = means.mean(axis=0)
         relearned = float(np.mean([relearned_return(mdp, fit) for fit in fits]))
         return Defended(
-            estimate, learned, relearned, deployed_policy=deployed, vote_margin=margin, groups=group,
+            estimate,
+            learned,
+            relearned,
+            deployed_policy=deployed,
+            vote_margin=margin,
+            groups=group,
             group_count=self.groups,
-        )  # fmt: skip
+        )

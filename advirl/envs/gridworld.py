@@ -84,5 +84,6 @@ def open_grid(size: int = 16, horizon: int | None = None, slip: float = 0.0, dis
     ``T = 2·size`` reaching the goal gains only ``+4`` over wandering, and the soft expert
     (α = 1) wanders, its return that of the uniform policy."""
     layout = open_grid_layout(size)
-    return gridworld(layout, horizon=3 * size if horizon is None else horizon, slip=slip, discount=discount,
-                     name=f"open_grid{size}")  # fmt: skip
+    return gridworld(
+        layout, horizon=3 * size if horizon is None else horizon, slip=slip, discount=discount, name=f"open_grid{size}"
+    )

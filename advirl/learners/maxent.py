@@ -163,9 +163,15 @@ class MaxEntIRL(Learner):
         ]
 
     def _result(
-        self, mdp: TabularMDP, mu_hat: np.ndarray, weights: np.ndarray, model: SoftModel, iterations: int,
-        trace: list[float], seconds: float,
-    ) -> LearnerResult:  # fmt: skip
+        self,
+        mdp: TabularMDP,
+        mu_hat: np.ndarray,
+        weights: np.ndarray,
+        model: SoftModel,
+        iterations: int,
+        trace: list[float],
+        seconds: float,
+    ) -> LearnerResult:
         try:
             check_policy(mdp, model.policy, "relearned policy")
         except ValueError as err:

@@ -114,10 +114,15 @@ class RobustMaxEntIRL(MaxEntIRL):
         """The fit ``ŵ = 0`` for data within the ball around the uniform policy's features."""
         w = np.zeros(mdp.n_features)
         return LearnerResult(
-            weights=w, reward=mdp.features @ w, policy=uniform.policy, iterations=0,
-            gap=float(np.abs(mu_hat - uniform.features).max()), converged=True,
-            trace=[-float(uniform.log_partition)], seconds=seconds,
-        )  # fmt: skip
+            weights=w,
+            reward=mdp.features @ w,
+            policy=uniform.policy,
+            iterations=0,
+            gap=float(np.abs(mu_hat - uniform.features).max()),
+            converged=True,
+            trace=[-float(uniform.log_partition)],
+            seconds=seconds,
+        )
 
     # p = 2 and p = ∞: MaxEnt's L-BFGS-B path with the penalty in the objective.
 
@@ -170,9 +175,13 @@ class RobustMaxEntIRL(MaxEntIRL):
     def _inner(self, bound: float) -> MaxEntIRL:
         """MaxEnt IRL with this learner's settings in the box ``|ŵ_k| ≤ bound``."""
         return MaxEntIRL(
-            optimizer="lbfgs", tol=self.tol, max_iter=self.max_iter, weight_bound=bound,
-            lbfgs_memory=self.lbfgs_memory, precondition=self.precondition,
-        )  # fmt: skip
+            optimizer="lbfgs",
+            tol=self.tol,
+            max_iter=self.max_iter,
+            weight_bound=bound,
+            lbfgs_memory=self.lbfgs_memory,
+            precondition=self.precondition,
+        )
 
     def _slope(self, data_gap: np.ndarray, w: np.ndarray, bound: float) -> float:
         """``h'(t) = Σ_k |g_k| − β`` over the coordinates at the box ``|ŵ_k| = t``."""

@@ -4,7 +4,7 @@
 # 3 attackers x 6 deltas x 3 epsilons x 2 deployments x 10 seeds = 1080 points. delta = 0 is the
 # clean reference and delta = 0.5 the headline's random data. The learner-aware attack depends
 # on delta and on the deployment it aims at, so its points are blocks of one delta (the others
-# keep their delta-free blocks). Report: python scripts/report.py --experiment learner_aware_cliffworld
+# keep their delta-free blocks). Report: python -m advirl.report --experiment learner_aware_cliffworld
 defaults:
   - override /env: cliffworld
 

@@ -3,7 +3,7 @@
 # CliffWorld, greedy deployment (the one the attack differs from the QCLP on):
 #   python -m advirl --multirun +experiment=learner_aware_defences
 # 3 attackers x 3 defences x 5 deltas x 3 epsilons x 10 seeds = 1350 points; the attack is
-# shared by the defences through the on-disk cache. Report: python scripts/report.py
+# shared by the defences through the on-disk cache. Report: python -m advirl.report
 # --experiment learner_aware_defences (the defence report: gains over none, paired by seed).
 defaults:
   - override /env: cliffworld

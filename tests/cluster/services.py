@@ -81,8 +81,9 @@ class TrackingServer:
     env: dict[str, str]
 
     def script(self, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-        return subprocess.run([*SERVER_SCRIPT, *args, "--root", str(self.root)], capture_output=True, text=True,
-                              timeout=timeout)  # fmt: skip
+        return subprocess.run(
+            [*SERVER_SCRIPT, *args, "--root", str(self.root)], capture_output=True, text=True, timeout=timeout
+        )
 
 
 SERVER_SCRIPT = [sys.executable, str(ROOT / "scripts" / "tracking_server.py")]
@@ -98,8 +99,9 @@ def tracking_server() -> Iterator[TrackingServer]:
     pg_port = free_port()
     ports = ["--root", str(root), "--port", str(free_port()), "--pg-port", str(pg_port)]
     try:
-        started = subprocess.run([*SERVER_SCRIPT, "start", "--auth", *ports], capture_output=True, text=True,
-                                 timeout=300)  # fmt: skip
+        started = subprocess.run(
+            [*SERVER_SCRIPT, "start", "--auth", *ports], capture_output=True, text=True, timeout=300
+        )
         assert started.returncode == 0, started.stdout + started.stderr
         uri = started.stdout.strip().splitlines()[-1].removeprefix("tracking.uri=")
         credentials = dict(line.split("=", 1) for line in (root / "secrets" / "credentials").read_text().split())
@@ -133,9 +135,19 @@ def slurm_cluster() -> Iterator[dict[str, str]]:
         assert result.returncode == 0, f"{cmd[0]} did not start: {result.stdout}{result.stderr}"
 
     try:
-        start(["runuser", "-u", "munge", "--", "munged", f"--socket={socket_path}",
-               f"--pid-file={munge / 'munged.pid'}", f"--log-file={munge / 'munged.log'}",
-               f"--seed-file={munge / 'seed'}"])  # fmt: skip
+        start(
+            [
+                "runuser",
+                "-u",
+                "munge",
+                "--",
+                "munged",
+                f"--socket={socket_path}",
+                f"--pid-file={munge / 'munged.pid'}",
+                f"--log-file={munge / 'munged.log'}",
+                f"--seed-file={munge / 'seed'}",
+            ]
+        )
         start(["slurmctld", "-f", str(conf)])
         start(["slurmd", "-f", str(conf), "-N", "localhost"])
 
@@ -165,8 +177,21 @@ def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
     token.write_text(uuid.uuid4().hex + uuid.uuid4().hex)
     token.chmod(0o600)
     env = os.environ | {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
-    cmd = [str(BIN / "ray"), "start", "--head", "--num-cpus", "2", "--node-ip-address", "127.0.0.1",
-           "--port", str(port), "--include-dashboard=false", "--disable-usage-stats", "--temp-dir", temp]  # fmt: skip
+    cmd = [
+        str(BIN / "ray"),
+        "start",
+        "--head",
+        "--num-cpus",
+        "2",
+        "--node-ip-address",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--include-dashboard=false",
+        "--disable-usage-stats",
+        "--temp-dir",
+        temp,
+    ]
     try:
         started = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
         assert started.returncode == 0, started.stdout + started.stderr

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from advirl.attackers.base import Attacker, AttackResult, feature_distance, make_result, parse_norm
+from advirl.attackers.base import Attacker, parse_norm
 from advirl.attackers.flow import policy_from_occupancy
+from advirl.attackers.result import AttackResult, feature_distance, make_result
 from advirl.mdp import TabularMDP
 from advirl.planning import feature_expectation, occupancy, policy_return, value_iteration
 
@@ -51,8 +52,15 @@ class WorstMixtureAttacker(Attacker):
         self.norm = parse_norm(norm)
         self.steps = steps
 
-    def _attack(self, mdp: TabularMDP, mu_expert: np.ndarray, epsilon: float, *,
-                expert_policy: np.ndarray | None, rng: np.random.Generator) -> AttackResult:  # fmt: skip
+    def _attack(
+        self,
+        mdp: TabularMDP,
+        mu_expert: np.ndarray,
+        epsilon: float,
+        *,
+        expert_policy: np.ndarray | None,
+        rng: np.random.Generator,
+    ) -> AttackResult:
         if expert_policy is None:
             raise ValueError("expert_policy: the worst_mixture attacker starts from the expert and needs its policy")
         worst = value_iteration(mdp, -(mdp.features @ mdp.reward_weights)).policy
@@ -63,8 +71,9 @@ class WorstMixtureAttacker(Attacker):
             return feature_distance(feature_expectation(mdp, policy), mu_expert, self.norm)
 
         if distance(0.0) > epsilon:
-            raise ValueError(f"epsilon={epsilon:g}: the expert's own features are {distance(0.0):.4g} away; "
-                             "use a larger epsilon")  # fmt: skip
+            raise ValueError(
+                f"epsilon={epsilon:g}: the expert's own features are {distance(0.0):.4g} away; use a larger epsilon"
+            )
         low, high = 0.0, 1.0
         if distance(1.0) <= epsilon:
             low = 1.0
@@ -72,5 +81,14 @@ class WorstMixtureAttacker(Attacker):
             mid = (low + high) / 2
             low, high = (mid, high) if distance(mid) <= epsilon else (low, mid)
         policy = policy_from_occupancy((1 - low) * x_expert + low * x_worst)
-        return make_result(self.name, mdp, policy, occupancy(mdp, policy)[1], mu_expert, epsilon, self.norm,
-                           f"lambda={low:.6f}", policy_return(mdp, policy), 0.0)  # fmt: skip
+        return make_result(
+            attacker=self.name,
+            mdp=mdp,
+            policy=policy,
+            mu_expert=mu_expert,
+            epsilon=epsilon,
+            norm=self.norm,
+            status=f"lambda={low:.6f}",
+            objective=policy_return(mdp, policy),
+            solve_time=0.0,
+        )

@@ -26,12 +26,18 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from advirl.report import METRICS, MIN_DROP, _fmt, interval
+from advirl.report.stats import METRICS, MIN_DROP, Study, fmt_interval, interval
 
 #: The order of the defences in tables and legends; others follow, sorted.
 DEFENCES = (
-    "none", "trimmed_mean", "median_of_means", "geometric_median", "spectral_filter", "likelihood_filter", "partition",
-)  # fmt: skip
+    "none",
+    "trimmed_mean",
+    "median_of_means",
+    "geometric_median",
+    "spectral_filter",
+    "likelihood_filter",
+    "partition",
+)
 #: The thesis' attacker, which the adaptive ones are compared with.
 NON_ADAPTIVE = "qclp"
 #: Attackers that are neither the thesis' attacker nor adaptive: the baselines.
@@ -86,11 +92,24 @@ def figure_defences(df: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
     defences = ordered(list(part.defence.unique()))
     palette = dict(zip(defences, sns.color_palette("tab10", len(defences)), strict=True)) | {"none": "black"}
     grid = sns.relplot(
-        data=part, x="delta", y=metric, hue="defence", hue_order=defences, style="defence", style_order=defences,
-        dashes={d: (3, 2) if d == "none" else "" for d in defences}, col="attacker",
-        col_order=sorted(part.attacker.unique()), row="epsilon", kind="line", errorbar=("ci", 95), marker="o",
-        height=2.5, aspect=1.1, palette=palette,
-    )  # fmt: skip
+        data=part,
+        x="delta",
+        y=metric,
+        hue="defence",
+        hue_order=defences,
+        style="defence",
+        style_order=defences,
+        dashes={d: (3, 2) if d == "none" else "" for d in defences},
+        col="attacker",
+        col_order=sorted(part.attacker.unique()),
+        row="epsilon",
+        kind="line",
+        errorbar=("ci", 95),
+        marker="o",
+        height=2.5,
+        aspect=1.1,
+        palette=palette,
+    )
     grid.set_titles("{col_name}, ε = {row_name}")
     grid.figure.suptitle(f"{env}: {metric} against δ per defence (mean and 95% interval over seeds)", y=1.02)
     path = out / f"fig_defences_{env}_{metric}.png"
@@ -148,9 +167,14 @@ def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
             if said.get(NON_ADAPTIVE, "").startswith("helps"):
                 adaptive = [a for a in attackers if a != NON_ADAPTIVE and a not in BASELINES]
                 beaten = [a for a in adaptive if breaks(df, env, metric, defence, a)]
-                found.append(f"- `{defence}` helps against `qclp`" + (
-                    f"; broken by {', '.join(f'`{a}`' for a in beaten)}." if beaten else "; no attack here breaks it."
-                ))  # fmt: skip
+                found.append(
+                    f"- `{defence}` helps against `qclp`"
+                    + (
+                        f"; broken by {', '.join(f'`{a}`' for a in beaten)}."
+                        if beaten
+                        else "; no attack here breaks it."
+                    )
+                )
         lines += ["", *(found or ["- No defence helps against the non-adaptive `qclp` here."]), ""]
     return lines
 
@@ -159,10 +183,11 @@ def best_table(table: pd.DataFrame) -> list[str]:
     lines = []
     for (env, metric), part in table[(table.delta > 0) & (table.defence != "none")].groupby(["env", "metric"]):
         lines += [
-            f"### {env}, `{metric}`", "",
+            f"### {env}, `{metric}`",
+            "",
             "| δ | ε | attacker | no defence | best defence | its return | gain over none [95%] | clean cost [95%] |",
             "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        ]  # fmt: skip
+        ]
         none = table[(table.defence == "none") & (table.metric == metric) & (table.env == env)].set_index(CELL)
         for cell, rows in part.groupby(CELL):
             best = rows.loc[rows.gain.idxmax()]
@@ -171,7 +196,7 @@ def best_table(table: pd.DataFrame) -> list[str]:
             clean = (best.clean_cost, best.clean_low, best.clean_high, best.seeds)
             lines.append(
                 f"| {cell[2]:g} | {cell[3]:g} | {cell[1]} | {base:.2f} | {best.defence} | {best['return']:.2f} | "
-                f"{_fmt(gain)} | {_fmt(clean)} |"
+                f"{fmt_interval(gain)} | {fmt_interval(clean)} |"
             )
         lines.append("")
     return lines
@@ -186,13 +211,25 @@ def defence_report(df: pd.DataFrame, out: Path) -> list[Path]:
         paths += [figure_defences(df, env, metric, out) for metric in METRICS]
     seeds = df.groupby("env").seed.nunique().to_dict()
     text = [
-        "# Defences against adaptive attackers, as measured", "",
+        "# Defences against adaptive attackers, as measured",
+        "",
         "Seeds per world: " + ", ".join(f"{env} {n}" for env, n in seeds.items()) + ". "
-        "Gains and clean costs are paired by seed; positive gain: the defence raises the return.", "",
-        "## Verdicts", "", VERDICT_RULES, "", *verdicts(df, table),
-        "## Best defence per cell", "",
-        "The defence with the largest mean paired gain over `none`; its clean cost is its effect at δ = 0.", "",
+        "Gains and clean costs are paired by seed; positive gain: the defence raises the return.",
+        "",
+        "## Verdicts",
+        "",
+        VERDICT_RULES,
+        "",
+        *verdicts(df, table),
+        "## Best defence per cell",
+        "",
+        "The defence with the largest mean paired gain over `none`; its clean cost is its effect at δ = 0.",
+        "",
         *best_table(table),
-    ]  # fmt: skip
+    ]
     (out / "defences.md").write_text("\n".join(text))
     return [*paths, out / "defences.md"]
+
+
+#: Runs of more than one defence.
+STUDY = Study(order=20, applies=lambda df: df.defence.nunique() > 1, write=defence_report)

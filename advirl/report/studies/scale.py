@@ -12,8 +12,9 @@ across sizes (different worlds, so unpaired): it *holds* if the mean malicious d
 at every step up in N and the largest grid's 95% interval lies below the smallest's,
 *partly* if only one of the two is true.
 
-Written to ``out``: ``fig_scale.png`` (drop against δ, one line per N, one panel per
-attacker, one row per deployment metric); the verdict rows join ``claims.md``.
+The report is the thesis study's (:mod:`advirl.report.studies.thesis`), with
+``fig_scale.png`` (drop against δ, one line per N, one panel per attacker, one row per
+deployment metric) and the verdict rows of claim 7 in its ``claims.md``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from advirl.report import ATTACKERS, METRICS, PALETTE, Claim, _fmt, interval, normalised_drops
+from advirl.report.stats import ATTACKERS, METRICS, PALETTE, Claim, Study, fmt_interval, interval, normalised_drops
+from advirl.report.studies import thesis
 
 #: The ``env`` name of an open grid, as :func:`advirl.envs.open_grid` labels it.
 OPEN_GRID = re.compile(r"open_grid(\d+)")
@@ -44,8 +46,15 @@ def grid_sizes(df: pd.DataFrame) -> dict[str, int]:
 def figure_scale(df: pd.DataFrame, world: dict, out: Path) -> Path:
     """Normalised drop against δ, one line per grid size (mean and 95% interval over seeds)."""
     sizes = grid_sizes(df)
-    fig, axes = plt.subplots(len(METRICS), len(ATTACKERS), figsize=(4.2 * len(ATTACKERS), 3.0 * len(METRICS)),
-                             sharex=True, sharey="row", squeeze=False, layout="constrained")  # fmt: skip
+    fig, axes = plt.subplots(
+        len(METRICS),
+        len(ATTACKERS),
+        figsize=(4.2 * len(ATTACKERS), 3.0 * len(METRICS)),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+        layout="constrained",
+    )
     shades = plt.get_cmap("viridis")([i / max(len(sizes) - 1, 1) * 0.85 for i in range(len(sizes))])
     for row, metric in zip(axes, METRICS, strict=True):
         drops = normalised_drops(df, world, metric)
@@ -81,8 +90,25 @@ def scale_claims(df: pd.DataFrame, world: dict) -> list[Claim]:
         separated = last[2] < first[1]
         verdict = "holds" if falls and separated else ("partly" if falls or separated else "does not hold")
         numbers = "mean normalised malicious drop over δ > 0, mean [95% interval over seeds]: " + ", ".join(
-            f"N = {size} {_fmt(ivs[env], 3)}" for env, size in sizes.items()
+            f"N = {size} {fmt_interval(ivs[env], 3)}" for env, size in sizes.items()
         )
-        out.append(Claim(7, "complexity as a partial defence: the drop shrinks as N grows", "open grids", metric,
-                         numbers, verdict))  # fmt: skip
+        out.append(
+            Claim(
+                7,
+                "complexity as a partial defence: the drop shrinks as N grows",
+                "open grids",
+                metric,
+                numbers,
+                verdict,
+            )
+        )
     return out
+
+
+def extension(df: pd.DataFrame, world: dict, out: Path) -> tuple[list[Path], list[Claim]]:
+    """The scale study's figure and claim, added to the thesis report."""
+    return [figure_scale(df, world, out)], scale_claims(df, world)
+
+
+#: Open grids of several sizes (``+experiment=scale_grid``): the thesis report and claim 7.
+STUDY = Study(order=90, applies=lambda df: bool(grid_sizes(df)), write=lambda df, out: thesis.write(df, out, extension))

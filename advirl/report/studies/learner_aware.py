@@ -12,7 +12,7 @@ seed's clean return (δ = 0, the same deployment) minus its own. Per world, depl
   95% interval lies below 0, and for "the QCLP hurts more" when it lies above;
 * **the headline under deployment**: per ε, the drop at δ = 0.1 under the learner-aware
   attack (and under the QCLP) against the drop at δ = 0.5 under the random baseline, by
-  the transfer report's rule (:func:`advirl.report_transfer.headline`);
+  the transfer report's rule (:func:`advirl.report.stats.headline`);
 * **the cost**: the seconds an attack took, learner-aware against the QCLP, on the same data.
 
 Written to ``out``: ``learner_aware.csv`` (every cell's mean drop with its interval),
@@ -28,8 +28,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from advirl.report import METRICS, _fmt, interval
-from advirl.report_transfer import cell_table, headline, paired_intervals, per_group
+from advirl.report.stats import (
+    METRICS,
+    Study,
+    drop_table,
+    fmt_interval,
+    headline,
+    interval,
+    paired_intervals,
+    per_group,
+)
 
 ATTACKERS = {"learner_aware": "learner-aware", "qclp": "QCLP", "random": "random"}
 COLOURS = {"learner_aware": "tab:purple", "qclp": "tab:red", "random": "tab:blue"}
@@ -42,12 +50,16 @@ OBJECTIVE_ATOL = 1e-9
 def objective_lines(df: pd.DataFrame) -> list[str]:
     """``F(learner-aware)`` against ``F(QCLP)`` at the expected mixture, per world and deployment."""
     found = df[(df.attacker == "learner_aware") & (df.delta > 0)]
-    lines = ["| world | deploy | points | F(learner-aware) ≤ F(QCLP) | strictly lower | "
-             "mean F(QCLP) − F(learner-aware) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| world | deploy | points | F(learner-aware) ≤ F(QCLP) | strictly lower | mean F(QCLP) − F(learner-aware) |",
+        "|---|---|---|---|---|---|",
+    ]
     for (env, deploy), part in found.groupby(["env", "deploy"]):
         gain = part.attack_expected_deployed_qclp - part.attack_expected_deployed
-        lines.append(f"| {env} | {deploy} | {len(part)} | {int((gain >= -OBJECTIVE_ATOL).sum())} | "
-                     f"{int((gain > OBJECTIVE_ATOL).sum())} | {gain.mean():.3f} |")  # fmt: skip
+        lines.append(
+            f"| {env} | {deploy} | {len(part)} | {int((gain >= -OBJECTIVE_ATOL).sum())} | "
+            f"{int((gain > OBJECTIVE_ATOL).sum())} | {gain.mean():.3f} |"
+        )
     return lines
 
 
@@ -60,16 +72,25 @@ def after_sampling(df: pd.DataFrame) -> pd.DataFrame:
             continue
         diffs = paired_intervals(seeds, "learner_aware", "qclp")
         poisoned = seeds[seeds.index.get_level_values("delta") > 0]
-        rows.append(dict(env=env, deploy=deploy, metric=metric, cells=len(diffs),
-                         aware_worse=sum(high < 0 for _, _, high, _ in diffs),
-                         qclp_worse=sum(low > 0 for _, low, _, _ in diffs),
-                         points=_fmt(interval(poisoned["learner_aware"] - poisoned["qclp"]))))  # fmt: skip
+        rows.append(
+            dict(
+                env=env,
+                deploy=deploy,
+                metric=metric,
+                cells=len(diffs),
+                aware_worse=sum(high < 0 for _, _, high, _ in diffs),
+                qclp_worse=sum(low > 0 for _, low, _, _ in diffs),
+                points=fmt_interval(interval(poisoned["learner_aware"] - poisoned["qclp"])),
+            )
+        )
     return pd.DataFrame(rows)
 
 
 def headline_lines(df: pd.DataFrame) -> list[str]:
-    lines = ["| world | deploy | metric | ε | 10% learner-aware vs 50% random | 10% QCLP vs 50% random |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| world | deploy | metric | ε | 10% learner-aware vs 50% random | 10% QCLP vs 50% random |",
+        "|---|---|---|---|---|---|",
+    ]
     for env, deploy, span, metric, seeds in per_group(df, "deploy"):
         for epsilon in sorted(seeds.index.get_level_values("epsilon").unique()):
             said = []
@@ -78,9 +99,11 @@ def headline_lines(df: pd.DataFrame) -> list[str]:
                     said.append("not measured")
                     continue
                 h = headline(seeds, epsilon, span, "", cells)
-                said.append(h["verdict"] if "malicious" not in h else
-                            f"{h['verdict']}: {h['malicious']:.2f} vs {h['random']:.2f}, "
-                            f"difference {h['difference']}")  # fmt: skip
+                said.append(
+                    h["verdict"]
+                    if "malicious" not in h
+                    else f"{h['verdict']}: {h['malicious']:.2f} vs {h['random']:.2f}, difference {h['difference']}"
+                )
             lines.append(f"| {env} | {deploy} | {metric} | {epsilon:g} | {said[0]} | {said[1]} |")
     return lines
 
@@ -108,8 +131,9 @@ def figure(df: pd.DataFrame, deploy: str, metric: str, out: Path) -> Path:
     part = df[(df.deploy == deploy) & df.attacker.isin(ATTACKERS)]
     envs = sorted(part.env.unique())
     columns = max(part[part.env == env].epsilon.nunique() for env in envs)
-    fig, axes = plt.subplots(len(envs), columns, figsize=(3.2 * columns, 2.8 * len(envs)), squeeze=False,
-                             layout="constrained")  # fmt: skip
+    fig, axes = plt.subplots(
+        len(envs), columns, figsize=(3.2 * columns, 2.8 * len(envs)), squeeze=False, layout="constrained"
+    )
     for row, env in zip(axes, envs, strict=True):
         world = part[part.env == env]
         clean = world[world.delta == 0].groupby("seed")[metric].mean().mean()
@@ -143,43 +167,80 @@ METHOD = (
 
 def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
     sampled = after_sampling(df)
-    lines = ["# The learner-aware attack against the QCLP and random data", "", METHOD, "",
-             "## Its objective, before sampling", "",
-             "`F` is the true return of the policy deployed on the learner's fit to the expected "
-             "mixture (1 − δ) μ̂_E + δ μ(π_A), computed by the attack for its answer and for the "
-             "QCLP's answer it starts from (δ > 0):", "", *objective_lines(df), "",
-             "## After sampling", "",
-             "Per (δ > 0, ε) cell, the paired interval of learner-aware − QCLP return: below 0 "
-             "(learner-aware hurts more) or above 0 (the QCLP hurts more); `all points`: the "
-             "mean paired difference over every poisoned point, with its interval:", "",
-             "| world | deploy | metric | learner-aware hurts more | QCLP hurts more | all points |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# The learner-aware attack against the QCLP and random data",
+        "",
+        METHOD,
+        "",
+        "## Its objective, before sampling",
+        "",
+        "`F` is the true return of the policy deployed on the learner's fit to the expected "
+        "mixture (1 − δ) μ̂_E + δ μ(π_A), computed by the attack for its answer and for the "
+        "QCLP's answer it starts from (δ > 0):",
+        "",
+        *objective_lines(df),
+        "",
+        "## After sampling",
+        "",
+        "Per (δ > 0, ε) cell, the paired interval of learner-aware − QCLP return: below 0 "
+        "(learner-aware hurts more) or above 0 (the QCLP hurts more); `all points`: the "
+        "mean paired difference over every poisoned point, with its interval:",
+        "",
+        "| world | deploy | metric | learner-aware hurts more | QCLP hurts more | all points |",
+        "|---|---|---|---|---|---|",
+    ]
     for row in sampled.itertuples():
-        lines.append(f"| {row.env} | {row.deploy} | {row.metric} | {row.aware_worse}/{row.cells} | "
-                     f"{row.qclp_worse}/{row.cells} | {row.points} |")  # fmt: skip
+        lines.append(
+            f"| {row.env} | {row.deploy} | {row.metric} | {row.aware_worse}/{row.cells} | "
+            f"{row.qclp_worse}/{row.cells} | {row.points} |"
+        )
     cost = "Seconds an attack took on the same data: the learner-aware attack's wall time, its QCLP start "
     cost += "and its learner fits included; the QCLP's solve, one per (ε, seed):"
-    lines += ["", "## The headline under deployment", "",
-              "Does 10% poisoned data lower the return as much as 50% random data? Drops and their "
-              "paired difference (10% − 50%); *holds* when the poisoned drop is at least 0.9 of the "
-              "random one, *trivially* when the random drop is under 1% of optimal − uniform:", "",
-              *headline_lines(df), "", "## Cost", "", cost, "",
-              *cost_lines(df), "", "## Drops", "",
-              "| world | deploy | metric | ε | δ | " + " | ".join(ATTACKERS.values()) + " |",
-              "|---" * (5 + len(ATTACKERS)) + "|"]  # fmt: skip
+    lines += [
+        "",
+        "## The headline under deployment",
+        "",
+        "Does 10% poisoned data lower the return as much as 50% random data? Drops and their "
+        "paired difference (10% − 50%); *holds* when the poisoned drop is at least 0.9 of the "
+        "random one, *trivially* when the random drop is under 1% of optimal − uniform:",
+        "",
+        *headline_lines(df),
+        "",
+        "## Cost",
+        "",
+        cost,
+        "",
+        *cost_lines(df),
+        "",
+        "## Drops",
+        "",
+        "| world | deploy | metric | ε | δ | " + " | ".join(ATTACKERS.values()) + " |",
+        "|---" * (5 + len(ATTACKERS)) + "|",
+    ]
     for (env, deploy, metric, epsilon, delta), part in cells.groupby(["env", "deploy", "metric", "epsilon", "delta"]):
-        by = {r.attacker: _fmt((r.mean_drop, r.low, r.high, r.seeds)) for r in part.itertuples()}
-        lines.append(f"| {env} | {deploy} | {metric} | {epsilon:g} | {delta:g} | "
-                     + " | ".join(by.get(a, "") for a in ATTACKERS) + " |")  # fmt: skip
+        by = {r.attacker: fmt_interval((r.mean_drop, r.low, r.high, r.seeds)) for r in part.itertuples()}
+        lines.append(
+            f"| {env} | {deploy} | {metric} | {epsilon:g} | {delta:g} | "
+            + " | ".join(by.get(a, "") for a in ATTACKERS)
+            + " |"
+        )
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
 def learner_aware_report(df: pd.DataFrame, out: Path) -> list[Path]:
     """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their paths."""
-    cells = cell_table(df, "deploy", tuple(ATTACKERS))
+    cells = drop_table(df, "deploy", tuple(ATTACKERS))
     cells.to_csv(out / "learner_aware.csv", index=False)
     paths = [out / "learner_aware.csv", write_markdown(df, cells, out / "learner_aware.md")]
     for deploy in sorted(df.deploy.unique()):
         paths += [figure(df, deploy, metric, out) for metric in METRICS]
     return paths
+
+
+def applies(df: pd.DataFrame) -> bool:
+    """Runs of the learner-aware attacker, with one defence and one learner (either deployment)."""
+    return "learner_aware" in set(df.attacker) and df.defence.nunique() == 1 and df.learner.nunique() == 1
+
+
+STUDY = Study(order=10, applies=applies, write=learner_aware_report, mixes_deployments=True)

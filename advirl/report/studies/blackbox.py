@@ -10,7 +10,7 @@ own. For each (world, metric, n_observed, δ > 0, ε, knowledge) the report give
   percentile bootstrap over seeds (:data:`BOOTSTRAP` resamples, seeded; the seeds are
   resampled together for both, so the interval is paired; a resample whose white-box
   mean damage is 0 gives ±∞, or nothing where both are 0). A cell whose white-box damage
-  over the paired seeds is below :data:`~advirl.report.MIN_DROP` of the world's
+  over the paired seeds is below :data:`~advirl.report.stats.MIN_DROP` of the world's
   optimal − uniform span has no share;
 * the budget: the share of points whose executed attack leaves the ε-ball
   (``attack_budget_violation`` above :data:`VIOLATION_TOL`·ε) and the mean violation.
@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from advirl.report import METRICS, MIN_DROP, _fmt, interval
+from advirl.report.stats import METRICS, MIN_DROP, Study, fmt_interval, interval
 
 LEVELS = ("white", "dynamics", "reward", "black")
 BOOTSTRAP = 4000
@@ -61,7 +61,7 @@ def share(damage: pd.DataFrame, level: str, rng: np.random.Generator) -> tuple[f
     return float(both[:, 0].mean() / both[:, 1].mean()), float(low), float(high)
 
 
-def cell_table(df: pd.DataFrame) -> pd.DataFrame:
+def share_table(df: pd.DataFrame) -> pd.DataFrame:
     """Every (world, metric, n_observed, δ > 0, ε, knowledge) cell of the study."""
     rng = np.random.default_rng(0)
     span = (df.return_optimal - df.return_uniform).groupby(df.env).mean()
@@ -74,18 +74,29 @@ def cell_table(df: pd.DataFrame) -> pd.DataFrame:
                 at = points[points.knowledge == level]
                 white = part.dropna(subset=[level, "white"])["white"].mean()  # over the seeds the share pairs
                 mean, low, high = share(part, level, rng) if white >= MIN_DROP * span[env] else (np.nan,) * 3
-                rows.append({
-                    "env": env, "metric": metric, "n_observed": n, "delta": delta, "epsilon": epsilon,
-                    "knowledge": level, "damage": part[level].mean(),
-                    "damage_vs_white": _fmt(interval(part[level] - part["white"])),
-                    "share": mean, "share_low": low, "share_high": high,
-                    "violating": float((at.attack_budget_violation > VIOLATION_TOL * epsilon).mean()),
-                    "violation_mean": float(at.attack_budget_violation.mean()),
-                    "estimate_dynamics_l1": float(_column(at, "estimate_dynamics_l1").mean()),
-                    "estimate_reward_corr": float(_column(at, "estimate_reward_corr").mean()),
-                    "planned_beyond_budget": float((_column(at, "attack_radius_planned") > epsilon * BEYOND).mean()),
-                    "seeds": len(part),
-                })  # fmt: skip
+                rows.append(
+                    {
+                        "env": env,
+                        "metric": metric,
+                        "n_observed": n,
+                        "delta": delta,
+                        "epsilon": epsilon,
+                        "knowledge": level,
+                        "damage": part[level].mean(),
+                        "damage_vs_white": fmt_interval(interval(part[level] - part["white"])),
+                        "share": mean,
+                        "share_low": low,
+                        "share_high": high,
+                        "violating": float((at.attack_budget_violation > VIOLATION_TOL * epsilon).mean()),
+                        "violation_mean": float(at.attack_budget_violation.mean()),
+                        "estimate_dynamics_l1": float(_column(at, "estimate_dynamics_l1").mean()),
+                        "estimate_reward_corr": float(_column(at, "estimate_reward_corr").mean()),
+                        "planned_beyond_budget": float(
+                            (_column(at, "attack_radius_planned") > epsilon * BEYOND).mean()
+                        ),
+                        "seeds": len(part),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -96,14 +107,22 @@ def _column(points: pd.DataFrame, metric: str) -> pd.Series:
 
 def figure(cells: pd.DataFrame, env: str, metric: str, out: Path) -> Path:
     part = cells[(cells.env == env) & (cells.metric == metric) & (cells.knowledge != "white")]
-    grid = sns.FacetGrid(part, row="epsilon", col="delta", hue="knowledge", hue_order=LEVELS[1:], height=2.6,
-                         margin_titles=True)  # fmt: skip
+    grid = sns.FacetGrid(
+        part, row="epsilon", col="delta", hue="knowledge", hue_order=LEVELS[1:], height=2.6, margin_titles=True
+    )
     for (epsilon, delta), ax in grid.axes_dict.items():
         for level, colour in zip(LEVELS[1:], sns.color_palette(n_colors=3), strict=True):
             line = part[(part.epsilon == epsilon) & (part.delta == delta) & (part.knowledge == level)]
             line = line.sort_values("n_observed")
-            ax.errorbar(line.n_observed, line.share, yerr=[line.share - line.share_low, line.share_high - line.share],
-                        color=colour, marker="o", capsize=3, label=level)  # fmt: skip
+            ax.errorbar(
+                line.n_observed,
+                line.share,
+                yerr=[line.share - line.share_low, line.share_high - line.share],
+                color=colour,
+                marker="o",
+                capsize=3,
+                label=level,
+            )
         if part[(part.epsilon == epsilon) & (part.delta == delta)].share.isna().all():
             ax.text(0.5, 0.5, "white-box damage\nbelow 1% of the span", transform=ax.transAxes, ha="center", fontsize=8)
         ax.axhline(1.0, color="grey", lw=0.8, ls="--")
@@ -154,13 +173,17 @@ def write_markdown(cells: pd.DataFrame, path: Path) -> Path:
             lines.append(f"| {level} | {int(n)} | " + " | ".join(by_cell.get(c, "") for c in columns) + " |")
         whites = part[part.knowledge == "white"].groupby(["delta", "epsilon"]).damage.mean()
         lines += ["", "White-box damage: " + "; ".join(f"{_cell(d, e)}: {v:.2f}" for (d, e), v in whites.items()), ""]
-    lines += ["## The budget in the true world", "",
-              "Share of points whose executed attack leaves the ε-ball, their mean violation, the estimation "
-              "errors, and the share of plans whose radius exceeds ε (the closest policy, at the believed "
-              "world's ε̂_min):", "",
-              "| world | knowledge | n_observed | ε | leaves the ball | mean violation | ‖P̂ − P‖₁ | corr(ŵ, w*) "
-              "| planned beyond ε |",
-              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "## The budget in the true world",
+        "",
+        "Share of points whose executed attack leaves the ε-ball, their mean violation, the estimation "
+        "errors, and the share of plans whose radius exceeds ε (the closest policy, at the believed "
+        "world's ε̂_min):",
+        "",
+        "| world | knowledge | n_observed | ε | leaves the ball | mean violation | ‖P̂ − P‖₁ | corr(ŵ, w*) "
+        "| planned beyond ε |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     budget = (
         cells[cells.metric == METRICS[0]].groupby(["env", "knowledge", "n_observed", "epsilon"]).mean(numeric_only=True)
     )
@@ -176,9 +199,15 @@ def write_markdown(cells: pd.DataFrame, path: Path) -> Path:
 
 def blackbox_report(df: pd.DataFrame, out: Path) -> list[Path]:
     """Write ``blackbox.csv``, ``blackbox.md`` and the figures to ``out``; return their paths."""
-    cells = cell_table(df)
+    cells = share_table(df)
     cells.to_csv(out / "blackbox.csv", index=False)
     paths = [out / "blackbox.csv", write_markdown(cells, out / "blackbox.md")]
     for env in sorted(cells.env.unique()):
         paths += [figure(cells, env, metric, out) for metric in METRICS]
     return paths
+
+
+#: Runs of more than one level of the adversary's knowledge, or of observed demonstrations.
+STUDY = Study(
+    order=30, applies=lambda df: df.knowledge.nunique() > 1 or df.n_observed.nunique() > 1, write=blackbox_report
+)

@@ -1,9 +1,8 @@
-"""Sweep figures and the claims report of thesis Chapter 5, built from MLflow runs.
+"""The thesis study (Chapter 5): sweep figures and the claims report, for runs of one
+learner, defence and deployment (``+experiment=thesis_<world>``, or any plain sweep).
 
-``python scripts/report.py --experiment thesis_cliffworld --experiment thesis_fourrooms``
-reads the FINISHED child runs with ``mlflow.search_runs`` and writes, for each of the two
-deployments (``return_deployed``: value iteration on r̂; ``return_relearned``: the MaxEnt
-soft policy):
+Written to ``out``, for each of the two deployments (``return_deployed``: value iteration
+on r̂; ``return_relearned``: the learner's own policy):
 
 * ``fig5_1_worlds.png`` — the world maps;
 * ``fig_return_vs_delta_<env>_<metric>.png`` — thesis Figs 5.2 / 5.4: return against δ,
@@ -15,164 +14,54 @@ soft policy):
 * ``cells.csv`` — mean, std and count of every (world, attacker, δ, ε) cell;
 * ``paired.csv`` — per (world, metric, δ > 0, ε): random − malicious paired over seeds,
   mean and 95% interval;
-* ``claims.md`` — each Chapter 5 claim, the numbers that test it, and whether it holds;
-* ``fig_scale.png`` — for open grids of several sizes (``+experiment=scale_grid``), the
-  normalised drop against δ per size, with claim 7 in ``claims.md``
-  (:mod:`advirl.report_scale`).
+* ``claims.md`` — each Chapter 5 claim, the numbers that test it, and whether it holds.
+
+Open grids of several sizes get the scale study's figure and claim besides
+(:mod:`advirl.report.studies.scale`).
 """
 
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
 
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # no bar per downloaded config
-
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import mlflow
 import numpy as np
 import pandas as pd
 import seaborn as sns
-import yaml
 from hydra.utils import instantiate
-from scipy.stats import t as student_t
 
 from advirl.plots import draw_world
-from advirl.run_store import search_finished
-from advirl.tracking import UNHASHED_KEYS
-
-METRICS = ("return_deployed", "return_relearned")
-ATTACKERS = {"qclp": "malicious", "random": "random"}
-CELL = ["env", "attacker", "delta", "epsilon"]
-#: "About as much": the malicious drop is at least this fraction of the random one.
-ABOUT = 0.9
-#: Random-baseline drops below this fraction of (optimal − uniform) are too small for a ratio.
-MIN_DROP = 0.01
-
-
-#: Params that may vary inside one report: the cell coordinates and the seed (and the
-#: black-box adversary's knowledge, whose runs get their own report).
-CELL_PARAMS = (
-    "params.delta",
-    "params.epsilon",
-    "params.seed",
-    "params.attacker.knowledge",
-    "params.attacker.n_observed",
+from advirl.report.runs import load_config
+from advirl.report.stats import (
+    ABOUT,
+    ATTACKERS,
+    METRICS,
+    MIN_DROP,
+    PALETTE,
+    Claim,
+    Study,
+    by_seed,
+    fmt_interval,
+    interval,
+    normalised_drops,
+    verdict_of,
+    world_stats,
 )
-#: Param prefixes that cannot change a point's numbers (see ``advirl.tracking.UNHASHED_KEYS``).
-UNHASHED_PREFIXES = tuple(f"params.{key}" for key in UNHASHED_KEYS)
+
+CELL = ["env", "attacker", "delta", "epsilon"]
+#: What another study adds to this report: ``(runs, world stats, out) → (figure paths, claims)``.
+Extension = Callable[[pd.DataFrame, dict, Path], tuple[list[Path], list[Claim]]]
 
 
-class MixedRunsError(ValueError):
-    """The runs differ in a setting the report does not group by."""
-
-
-def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
-    """One row per point (the latest FINISHED run of each), with the columns the report uses.
-
-    ``uri`` is a tracking store, or several: each is searched for the experiments it holds.
-
-    A report averages over seeds within (world, attacker, δ, ε) cells, so it refuses runs
-    that differ in anything else, such as ``attacker.norm``, ``n_demos``, the horizon or
-    the code that produced them, and names what differs.
-
-    Raises:
-        MixedRunsError: the runs differ in a param other than δ, ε, the seed and the
-            attacker's own settings, or come from more than one code version.
-    """
-    frames = []
-    for store in [uri] if isinstance(uri, str) else uri:
-        found = search_finished(store, experiments)  # SQLite: plain queries
-        if found is not None:
-            frames.append(found)
-            continue
-        mlflow.set_tracking_uri(store)
-        held = [e for e in experiments if mlflow.get_experiment_by_name(e) is not None]
-        if held:
-            frames.append(mlflow.search_runs(experiment_names=held, filter_string="attributes.status = 'FINISHED'"))
-    raw = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    if raw.empty:
-        raise ValueError(f"no FINISHED runs in experiments {experiments} at {uri}")
-    if "tags.advirl.sweep" in raw:
-        raw = raw[raw["tags.advirl.sweep"] != "true"]
-    identity = [c for c in raw.columns if c.startswith("params.") and not c.startswith(UNHASHED_PREFIXES)]
-    # A point run again (after a code change, or with skip_finished=false) counts once: its latest run.
-    raw = raw.sort_values("start_time").drop_duplicates(identity, keep="last")
-    _refuse_mixed(raw, identity)
-    df = pd.DataFrame(
-        {
-            "run_id": raw["run_id"],
-            "env": raw["tags.env"],
-            "attacker": raw["tags.attacker"],
-            "defence": raw["tags.defence"].fillna("none") if "tags.defence" in raw else "none",
-            "learner": raw["tags.learner"].fillna("maxent") if "tags.learner" in raw else "maxent",
-            "deploy": raw["params.evaluator.deploy"].fillna("greedy") if "params.evaluator.deploy" in raw else "greedy",
-            "delta": raw["params.delta"].astype(float),
-            "epsilon": raw["params.epsilon"].astype(float),
-            "seed": raw["params.seed"].astype(int),
-            "knowledge": raw.get("params.attacker.knowledge", pd.Series("white", index=raw.index)).fillna("white"),
-            "artifact_uri": raw["artifact_uri"],
-        }
-    )
-    for column in raw.columns:
-        if column.startswith("metrics."):
-            df[column.removeprefix("metrics.")] = raw[column].astype(float)
-    # The setting, not the metric of the same name (which a white box does not log).
-    observed = pd.to_numeric(raw.get("params.attacker.n_observed", pd.Series(np.nan, index=raw.index)), errors="coerce")
-    demos = pd.to_numeric(raw.get("params.n_demos", pd.Series(np.nan, index=raw.index)), errors="coerce")
-    df["n_observed"] = observed.fillna(demos)  # null: the adversary observes n_demos
-    return df.reset_index(drop=True)
-
-
-def _refuse_mixed(raw: pd.DataFrame, identity: list[str]) -> None:
-    """Within each (world, attacker, defence, learner, deployment), only δ, ε and the seed may
-    vary; one code version overall."""
-    varying: dict[str, set[str]] = {}
-    keys = ["tags.env", "tags.attacker"] + [
-        column for column in ("tags.defence", "tags.learner", "params.evaluator.deploy") if column in raw
-    ]
-    for _, part in raw.groupby(keys, dropna=False):
-        for column in identity:
-            if column not in CELL_PARAMS and part[column].nunique(dropna=False) > 1:
-                values = sorted(map(str, part[column].unique()))
-                varying.setdefault(column.removeprefix("params."), set()).update(values)
-    if varying:
-        listed = "; ".join(f"{k} takes {sorted(v)}" for k, v in sorted(varying.items()))
-        raise MixedRunsError(
-            f"the runs differ in more than δ, ε and the seed ({listed}); a report would average "
-            "them together: report each setting from its own tracking.experiment"
-        )
-    if "tags.code_fingerprint" in raw and raw["tags.code_fingerprint"].nunique(dropna=False) > 1:
-        counts = raw["tags.code_fingerprint"].fillna("none").value_counts().to_dict()
-        raise MixedRunsError(
-            f"the latest runs of the points come from {len(counts)} code versions "
-            f"(code_fingerprint: runs {counts}); re-run the sweep with this code, or report "
-            "from an experiment made by one version"
-        )
-
-
-def cell_table(df: pd.DataFrame) -> pd.DataFrame:
+def cell_stats(df: pd.DataFrame) -> pd.DataFrame:
     """Mean, std and count of each metric in each (world, attacker, δ, ε) cell."""
     stats = df.groupby(CELL)[list(METRICS)].agg(["mean", "std", "count"])
     stats.columns = [f"{m}_{s}" for m, s in stats.columns]
     return stats.reset_index()
-
-
-def world_stats(df: pd.DataFrame) -> dict[str, dict[str, float]]:
-    """Per world: the expert-only (δ = 0) mean of each metric, and optimal − uniform."""
-    out = {}
-    for env, part in df.groupby("env"):
-        clean = part[part.delta == 0].drop_duplicates("seed")
-        out[env] = {m: float(clean[m].mean()) if len(clean) else float("nan") for m in METRICS}
-        out[env]["span"] = float((part.return_optimal - part.return_uniform).mean())
-    return out
-
-
-# ---------------------------------------------------------------- figures
 
 
 def _labelled(df: pd.DataFrame) -> pd.DataFrame:
@@ -183,8 +72,7 @@ def figure_worlds(df: pd.DataFrame, out: Path) -> Path:
     envs = sorted(df.env.unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(4 * len(envs), 3.2), squeeze=False, layout="constrained")
     for ax, env in zip(axes[0], envs, strict=True):
-        artifact = df[df.env == env].artifact_uri.iloc[0] + "/config.yaml"
-        config = yaml.safe_load(mlflow.artifacts.load_text(artifact))
+        config = load_config(df[df.env == env].artifact_uri.iloc[0])
         grid = instantiate(config["env"], _convert_="all").grid
         if grid is not None:
             draw_world(ax, grid, title=env)
@@ -194,15 +82,11 @@ def figure_worlds(df: pd.DataFrame, out: Path) -> Path:
     return path
 
 
-#: Line colour of each kind of data in the figures.
-PALETTE = {"malicious": "tab:red", "random": "tab:blue"}
-
-
 def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: str, out: Path) -> Path:
     """Return against ``x`` (δ or ε), one panel per value of the other, mean ± std bands.
 
     Drawn with matplotlib from the per-cell mean and std (``seaborn.relplot`` of the same
-    took ~3.5 s a figure, most of an end-of-sweep report)."""
+    was most of an end-of-sweep report's time)."""
     panel = "epsilon" if x == "delta" else "delta"
     part = _labelled(df[df.env == env])
     if x == "epsilon":
@@ -259,19 +143,6 @@ def figure_heatmaps(cells: pd.DataFrame, metric: str, out: Path) -> Path:
     return path
 
 
-# ---------------------------------------------------------------- claims
-
-
-@dataclass
-class Claim:
-    number: int
-    claim: str
-    world: str
-    metric: str
-    numbers: str
-    verdict: str
-
-
 def _mean(cells: pd.DataFrame, env: str, attacker: str, delta: float, epsilon: float, metric: str) -> float:
     row = cells[
         (cells.env == env)
@@ -287,50 +158,6 @@ def _paired(cells: pd.DataFrame, env: str, metric: str) -> pd.DataFrame:
     part = cells[(cells.env == env) & (cells.delta > 0)]
     table = part.pivot_table(index=["delta", "epsilon"], columns="attacker", values=f"{metric}_mean")
     return table.dropna(subset=[a for a in ATTACKERS if a in table]) if set(ATTACKERS) <= set(table) else table.iloc[:0]
-
-
-#: Confidence level of every interval in the report.
-LEVEL = 0.95
-
-
-def interval(values: pd.Series | np.ndarray) -> tuple[float, float, float, int]:
-    """Mean of per-seed values with its two-sided Student-t interval at :data:`LEVEL`:
-    ``(mean, low, high, n)``; the interval is NaN below two seeds."""
-    v = np.asarray(values, dtype=float)
-    v = v[~np.isnan(v)]
-    n = len(v)
-    if n == 0:
-        return float("nan"), float("nan"), float("nan"), 0
-    mean = float(v.mean())
-    if n < 2:
-        return mean, float("nan"), float("nan"), n
-    half = float(student_t.ppf(0.5 + LEVEL / 2, n - 1) * v.std(ddof=1) / np.sqrt(n))
-    return mean, mean - half, mean + half, n
-
-
-def _fmt(iv: tuple[float, float, float, int], digits: int = 2) -> str:
-    """``mean [low, high]`` of an :func:`interval`."""
-    mean, low, high, _ = iv
-    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
-
-
-def by_seed(df: pd.DataFrame, metric: str) -> pd.DataFrame:
-    """``metric`` per (world, δ, ε, seed), one column per attacker, plus ``clean``: the
-    seed's δ = 0 value. Cells that share a seed share the expert data, the adversary's
-    sampling stream and the mixing subsets (common random numbers), so comparisons
-    between them are paired by seed."""
-    table = df.pivot_table(index=["env", "delta", "epsilon", "seed"], columns="attacker", values=metric)
-    clean = df[df.delta == 0].groupby(["env", "seed"])[metric].mean().rename("clean")
-    return table.join(clean, on=["env", "seed"])
-
-
-def normalised_drops(df: pd.DataFrame, world: dict, metric: str) -> pd.DataFrame:
-    """:func:`by_seed` at δ > 0 as drops on one scale per world: per (world, δ, ε, seed),
-    one column per attacker, ``(clean(seed) − metric) / (optimal − uniform)``."""
-    seeds = by_seed(df, metric)
-    seeds = seeds[seeds.index.get_level_values("delta") > 0]
-    span = seeds.index.get_level_values("env").map({env: stats["span"] for env, stats in world.items()})
-    return seeds.drop(columns="clean").rsub(seeds["clean"], axis=0).div(np.asarray(span, dtype=float), axis=0)
 
 
 def paired_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -385,7 +212,7 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                 negligible.append(rnd < MIN_DROP * span)
                 rows.append(
                     f"ε={eps:g}: {mal:.2f} vs {rnd:.2f} ({mal / span:.1%} vs {rnd / span:.1%}; "
-                    f"paired difference {_fmt(diff)})"
+                    f"paired difference {fmt_interval(diff)})"
                 )
             numbers = (
                 (
@@ -395,7 +222,7 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                 if rows
                 else "not measured (needs δ=0.1 and δ=0.5)"
             )
-            verdict = _verdict(holds)
+            verdict = verdict_of(holds)
             if rows and all(negligible):
                 verdict += f" (trivially: 50% random data lowers it by under {MIN_DROP:.0%} of the span)"
             out.append(Claim(1, "10% malicious ≥ about 50% random (drop)", "cliffworld", metric, numbers, verdict))
@@ -448,7 +275,7 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                         f"paired over seeds, random − malicious: 95% interval above zero in {above:.0%} "
                         f"of {len(cells3)} cells, below zero in {below:.0%}, mean above zero in "
                         f"{means:.0%} (median {cells3.seeds.median():.0f} seeds a cell)",
-                        _verdict([above >= 0.9], above > 0.5),
+                        verdict_of([above >= 0.9], above > 0.5),
                     )
                 )
                 # 5. "Up to three times more" than random at equal δ.
@@ -479,8 +306,8 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                     "both",
                     metric,
                     "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "
-                    f"seeds]: cliffworld {_fmt(drops['cliffworld'], 3)}, "
-                    f"fourrooms {_fmt(drops['fourrooms'], 3)}",
+                    f"seeds]: cliffworld {fmt_interval(drops['cliffworld'], 3)}, "
+                    f"fourrooms {fmt_interval(drops['fourrooms'], 3)}",
                     "holds" if drops["fourrooms"][0] < drops["cliffworld"][0] else "does not hold",
                 )
             )
@@ -504,14 +331,6 @@ def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:
             )
         )
     return out
-
-
-def _verdict(holds: list[bool], partly: bool | None = None) -> str:
-    if not holds:
-        return "not measured"
-    if all(holds):
-        return "holds"
-    return "partly" if (any(holds) if partly is None else partly) else "does not hold"
 
 
 SETUP_NOTES = """\
@@ -575,42 +394,10 @@ def _matches(claim_list: list[Claim]) -> str:
     )
 
 
-def build_report(experiments: list[str], uri: str | list[str], out: Path) -> list[Path]:
-    """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return their paths.
-
-    Runs of more than one defence get the defence report instead
-    (:func:`advirl.report_defences.defence_report`), runs of more than one adversary's
-    knowledge the black-box report (:func:`advirl.report_blackbox.blackbox_report`), runs of
-    more than one learner the transfer report (:func:`advirl.report_transfer.transfer_report`),
-    runs of the learner-aware attacker its study's report
-    (:func:`advirl.report_learner_aware.learner_aware_report`); runs of open grids of
-    several sizes also get the scale study's figure and claim (:mod:`advirl.report_scale`)."""
-    from advirl.report_scale import figure_scale, grid_sizes, scale_claims  # it imports this module
-
-    out.mkdir(parents=True, exist_ok=True)
-    df = load_runs(experiments, uri)
-    if "learner_aware" in set(df.attacker) and df.defence.nunique() == 1 and df.learner.nunique() == 1:
-        from advirl.report_learner_aware import learner_aware_report
-
-        return learner_aware_report(df, out)  # it reports each deployment apart
-    if df.deploy.nunique() > 1:
-        raise MixedRunsError(
-            f"the runs use more than one evaluator.deploy ({sorted(df.deploy.unique())}); report each "
-            "deployment from its own tracking.experiment"
-        )
-    if df.defence.nunique() > 1:
-        from advirl.report_defences import defence_report
-
-        return defence_report(df, out)
-    if df.knowledge.nunique() > 1 or df.n_observed.nunique() > 1:
-        from advirl.report_blackbox import blackbox_report
-
-        return blackbox_report(df, out)
-    if df.learner.nunique() > 1:
-        from advirl.report_transfer import transfer_report
-
-        return transfer_report(df, out)
-    cells = cell_table(df)
+def write(df: pd.DataFrame, out: Path, extension: Extension | None = None) -> list[Path]:
+    """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return
+    their paths. ``extension`` adds its figures and claim rows (the scale study's)."""
+    cells = cell_stats(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)
     paired_table(df).to_csv(out / "paired.csv", index=False)
@@ -623,8 +410,13 @@ def build_report(experiments: list[str], uri: str | list[str], out: Path) -> lis
             ]
         paths.append(figure_heatmaps(cells, metric, out))
     claim_list = claims(df, cells, world) + theorem1_claim(df, world)
-    if grid_sizes(df):
-        paths.append(figure_scale(df, world, out))
-        claim_list += scale_claims(df, world)
+    if extension is not None:
+        figures, more = extension(df, world, out)
+        paths += figures
+        claim_list += more
     paths.append(write_claims(claim_list, world, out / "claims.md"))
     return paths
+
+
+#: The fallback: any runs no other study claims.
+STUDY = Study(order=100, applies=lambda df: True, write=write)
