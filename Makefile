@@ -29,8 +29,10 @@ lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# Two pytest workers, one a core; tests that share a module's fixtures run in one (xdist_group).
+PYTEST_ARGS ?= -n 2 --dist loadgroup
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # The docs site (mkdocs.yml), into site/; strict: a broken link or docstring fails it.
 docs: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))

@@ -3,13 +3,15 @@ import multiprocessing
 import os
 import sys
 
-from advirl.adapters.hydra import memoise_help
+from advirl.adapters.hydra import check_before_instantiating, memoise_help
 from advirl.tracking import quiet_mlflow
 
 memoise_help(sys.argv[1:])
 quiet_mlflow()
 
-from advirl.app import main  # noqa: E402
+from advirl.app import main, refuse_config_code  # noqa: E402
+
+check_before_instantiating(refuse_config_code)
 
 
 def nothing_left_running() -> bool:

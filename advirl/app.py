@@ -34,11 +34,12 @@ from omegaconf import DictConfig, OmegaConf
 
 import advirl.config  # noqa: F401  (registers the schemas)
 from advirl import tracking
-from advirl.errors import AdvirlError, RunNotWrittenError, one_line
+from advirl.errors import AdvirlError, ConfigError, RunNotWrittenError, StoreUnreachableError, one_line
 from advirl.points import JobContext, PointCache
 from advirl.records import RunBatch, not_written, point_record, summary, write_runs
 from advirl.stages import code_of, validate
 from advirl.sweep import JobOutcome, SweepDir
+from advirl.targets import TRUST, check_config_code
 
 #: Errors whose message is the whole story for the user: printed as one line.
 USER_ERRORS = (AdvirlError, ValueError, InstantiationException)
@@ -51,6 +52,15 @@ CONF_DIR = str(Path(__file__).resolve().parent / "conf")
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def main(cfg: DictConfig) -> float | None:
     return run(cfg)
+
+
+def refuse_config_code(config: DictConfig) -> None:
+    """:func:`advirl.targets.check_config_code`, its refusal said in one line (exit status 1)."""
+    try:
+        check_config_code(config)
+    except ConfigError as err:
+        print(f"advirl: error: {err}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 def hydra_context() -> JobContext:
@@ -72,6 +82,10 @@ def run(cfg: DictConfig) -> float | None:
     (``None`` if skipped or failed in a sweep). Under Hydra's own launchers each job
     records its outcome in the sweep dir itself: they run on the launching host. Each job
     has a cache of its own, so its δ-free part comes from the disk cache, if enabled."""
+    # What advirl.__main__ checks before Hydra instantiates the config's callbacks, again for a
+    # process that did not start there (Hydra's own launchers' jobs, a notebook's hydra.main).
+    parts = {key: cfg.get(key) for key in TRUST} | {"hydra": HydraConfig.get()}
+    refuse_config_code(OmegaConf.create(parts))
     ctx = hydra_context()
     outcome = run_job(cfg, ctx, PointCache())
     if ctx.multirun:
@@ -98,11 +112,14 @@ def run_job(cfg: DictConfig, ctx: JobContext, cache: PointCache, batch: RunBatch
             if done is not None:
                 return JobOutcome(ctx.job_num, "skipped", done)
         point, record, failure = point_record(cfg, resolved, stages, uri, chash, ctx, cache)
-        if batch is not None and cache.store(uri).direct:
-            batch.add(ctx.job_num, uri, record)
+        store = cache.store(uri, cfg.tracking.outage)
+        if batch is not None and store.direct:
+            batch.add(ctx.job_num, store, record)
         else:
             try:
-                write_runs(cache.store(uri), [record])
+                write_runs(store, [record])
+            except StoreUnreachableError as err:  # lost, not failed: a re-run runs it
+                return JobOutcome(ctx.job_num, "lost", error=f"lost: {one_line(err)}")
             except Exception as err:
                 raise RunNotWrittenError(not_written(uri, err)) from err
         run_id = record.run_id  # the client path assigns it as it writes

@@ -10,7 +10,9 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import socket
 import sys
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -20,20 +22,21 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from advirl import tracking
-from advirl.errors import one_line
+from advirl.errors import StoreUnreachableError, one_line
 from advirl.provenance import code_version
 from advirl.run_store import RunStore, StoredRun
 from advirl.sweep import (
     HOST,
-    OUTCOMES,
     PID,
     Heartbeat,
     SweepDir,
     SweepState,
+    count_metrics,
     launcher_alive,
     launcher_tags,
 )
 from advirl.sweep import exit_status as sweep_exit_status
+from advirl.targets import check_config_code
 from advirl.workers import start_workers, stop_workers
 
 log = logging.getLogger(__name__)
@@ -70,11 +73,12 @@ class ParentRun(Callback):
             raise SystemExit(1) from err
 
     def _start(self, config: DictConfig) -> None:
+        check_config_code(config)  # before the sweeper and its launcher are built from it
         start_workers(config)  # their imports overlap the parent run's creation
         launch_dir = Path(config.hydra.runtime.cwd)
         uri = tracking.resolve_uri(config.tracking.uri, launch_dir, create=True)
         tracking.check_reachable(uri, config.tracking.timeout)
-        store = RunStore(uri)
+        store = RunStore(uri, config.tracking.outage)
         name = config.tracking.experiment
         experiment = store.experiment_id(name)
         refuse_if_running(store, experiment, name)
@@ -94,7 +98,7 @@ class ParentRun(Callback):
         SweepDir(sweep_dir).write_parent(state)
         # Until the sweep ends, its report included. Kept out of the callback, which Hydra's
         # joblib launcher pickles for its workers.
-        _HEARTBEATS[state.run_id] = Heartbeat(state).start()
+        _HEARTBEATS[state.run_id] = Heartbeat(state, config.tracking.outage).start()
         log.info("MLflow parent run %s in experiment '%s'", run.run_id, name)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
@@ -108,16 +112,24 @@ class ParentRun(Callback):
             heartbeat.stop()  # the status below says whether the sweep is done
         counts = sweep.outcomes()
         cancelled = sweep.cancelled()
-        store = RunStore(parent.uri)
-        metrics = {f"n_{k}": counts.get(k, 0) for k in OUTCOMES}
-        metrics["n_jobs"] = sum(counts.values())
-        tags = {"cancelled": signal.Signals(cancelled).name} if cancelled is not None else {}
-        store.log(parent.run_id, metrics=metrics, tags=tags)
-        done = counts.get("finished", 0) + counts.get("skipped", 0)
-        if config.tracking.report and done and cancelled is None:
-            self._report(store, parent, config.tracking.experiment, sweep.root.parent / "report")
         exit_status = sweep_exit_status(counts, cancelled)
-        store.end_run(parent.run_id, "FAILED" if exit_status else "FINISHED")
+        store = RunStore(parent.uri, config.tracking.outage)
+        metrics = count_metrics(counts)
+        tags = {"cancelled": signal.Signals(cancelled).name} if cancelled is not None else {}
+        try:
+            store.log(parent.run_id, metrics=metrics, tags=tags)
+            done = counts.get("finished", 0) + counts.get("skipped", 0)
+            if config.tracking.report and done and cancelled is None:
+                self._report(store, parent, config.tracking.experiment, sweep.root.parent / "report")
+            store.end_run(parent.run_id, "FAILED" if exit_status else "FINISHED")
+        except StoreUnreachableError as err:  # the points' outcomes stay in the sweep dir
+            print(
+                f"advirl: error: the sweep's parent run {parent.run_id} could not be closed with its counts ({err}); "
+                f"they are in {sweep.root}, and the next sweep into experiment '{config.tracking.experiment}' "
+                "writes them to it",
+                file=sys.stderr,
+            )
+            exit_status = exit_status or 1  # lost points say 4; else the store itself failed
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
 
     @staticmethod
@@ -126,7 +138,7 @@ class ParentRun(Callback):
         run its tasks); nothing if the sweep has no parent yet."""
         parent = SweepDir(Path(config.hydra.runtime.cwd) / config.hydra.sweep.dir).parent()
         if parent is not None:
-            RunStore(parent.uri).close_failed(parent.run_id, message)
+            RunStore(parent.uri, config.tracking.outage).close_failed(parent.run_id, message)
 
     @staticmethod
     def _report(store: RunStore, parent: SweepState, experiment: str, out: Path) -> None:
@@ -142,6 +154,15 @@ class ParentRun(Callback):
             store.set_tags(parent.run_id, {"report_error": message})
 
 
+def left_counts(tags: dict[str, str]) -> Counter | None:
+    """The outcomes a sweep whose launcher is gone recorded in its sweep dir, where that is on
+    this host and still there; ``None`` elsewhere."""
+    folder = tags.get("sweep_dir")
+    if tags.get(HOST) != socket.gethostname() or not folder or not SweepDir(folder).root.is_dir():
+        return None
+    return SweepDir(folder).outcomes()
+
+
 def refuse_if_running(store: RunStore, experiment: str, name: str, started_after: StoredRun | None = None) -> None:
     """Exit (status 1, one line) if another live sweep runs in the experiment; close FAILED
     the parents whose launcher is gone. With ``started_after`` (this sweep's parent run), only
@@ -151,6 +172,8 @@ def refuse_if_running(store: RunStore, experiment: str, name: str, started_after
         if started_after is not None and other.run_id == started_after.run_id:
             continue
         if not launcher_alive(other.tags):  # its tags come with it: the run is written with them
+            if (counts := left_counts(other.tags)) is not None:  # what its launcher could not write
+                store.log(other.run_id, metrics=count_metrics(counts))
             store.close_failed(other.run_id, "its launcher stopped without closing it (killed, or its host went down)")
             continue
         if ours is not None and (other.start_time, other.run_id) > ours:

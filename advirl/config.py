@@ -231,6 +231,7 @@ class TrackingConf:
     experiment: str = "advirl"
     skip_finished: bool = True
     timeout: float = 5.0
+    outage: float = 120.0
     report: bool = True
 
 

@@ -43,6 +43,10 @@ class RunNotWrittenError(AdvirlError, RuntimeError):
     """A point's run could not be written to the tracking store."""
 
 
+class StoreUnreachableError(AdvirlError, RuntimeError):
+    """The tracking store did not answer for longer than ``tracking.outage`` allows."""
+
+
 def one_line(err: BaseException) -> str:
     """The innermost message of an error, on one line. Hydra's ``InstantiationException``
     wraps what a stage's constructor raised, which names the value to fix: it is unwrapped."""

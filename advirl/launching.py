@@ -176,7 +176,7 @@ class TaskLauncher(Launcher):
             progress = SweepProgress(len(job_overrides), workers) if self.progress else None
             _record(mirror, progress, [JobOutcome(num, "skipped", run_id) for num, run_id in done.items()])
             for task, results in self.engine.run_tasks(tasks, args, cancel) if tasks else ():
-                found = task_outcomes([job.num for job in task.jobs], results, parent)
+                found = task_outcomes([job.num for job in task.jobs], results, parent, self.config.tracking.outage)
                 if not isinstance(results, BaseException):
                     values |= {o.num: o.value for o in results if o.value is not None}
                 _record(mirror, progress, found)

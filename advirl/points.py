@@ -80,10 +80,12 @@ class PointCache:
         self.worlds: dict[str, str] = {}  # env config → world fingerprint
         self.stores: dict[str, RunStore] = {}
 
-    def store(self, uri: str) -> RunStore:
-        """The store at ``uri`` (its database connection, or MLflow's client)."""
+    def store(self, uri: str, outage: float) -> RunStore:
+        """The store at ``uri`` (its database connection, or MLflow's client), tried for up to
+        ``outage`` seconds while a tracking server does not answer."""
         if uri not in self.stores:
-            self.stores[uri] = RunStore(uri)
+            self.stores[uri] = RunStore(uri, outage)
+        self.stores[uri].outage = outage
         return self.stores[uri]
 
     def built(self, cfg: DictConfig, resolved: dict[str, Any]) -> tuple[Stages, str]:

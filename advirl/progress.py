@@ -76,7 +76,10 @@ class SweepProgress:
         if self.counts["failed"]:
             lines.append("  the failed points' messages are in their runs' `error` tag")
         if self.counts["lost"]:
-            lines.append("  lost points' tasks died (see the log); run the same command again to run them")
+            lines.append(
+                "  lost points were not written (their task died, was cancelled, or the store did not answer; "
+                "see the log): run the same command again to run them"
+            )
         table = "\n".join(lines)
         print(table, file=self.stream, flush=True)
         return table

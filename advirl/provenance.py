@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import subprocess
+import sys
 from collections.abc import Iterable
 from functools import lru_cache
 from importlib import metadata
@@ -81,8 +82,10 @@ def packages_fingerprint(packages: tuple[str, ...]) -> str:
             raise ModuleNotFoundError(f"trusted_packages: no package named {name!r} is installed")
         if spec.submodule_search_locations:  # a package: its source trees
             h.update(source_fingerprint(Path(p) for p in spec.submodule_search_locations).encode())
-        elif spec.origin:  # a single module: its file
+        elif spec.origin and Path(spec.origin).is_file():  # a single module: its file
             h.update(Path(spec.origin).read_bytes())
+        else:  # built into the interpreter (frozen, builtin): the interpreter's version names it
+            h.update(f"{name}:{spec.origin}:{sys.version}".encode())
     return h.hexdigest()[:16]
 
 

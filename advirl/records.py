@@ -64,15 +64,14 @@ class RunBatch:
     that point began; where points take a second or more, each run is written as its point ends.
     """
 
-    def __init__(self, cache: PointCache) -> None:
-        self._cache = cache
-        self._pending: list[tuple[int, str, RunRecord]] = []
+    def __init__(self) -> None:
+        self._pending: list[tuple[int, RunStore, RunRecord]] = []
         self._oldest = 0.0
 
-    def add(self, num: int, uri: str, record: RunRecord) -> None:
+    def add(self, num: int, store: RunStore, record: RunRecord) -> None:
         if not self._pending:
             self._oldest = time.monotonic()
-        self._pending.append((num, uri, record))
+        self._pending.append((num, store, record))
 
     def due(self, point_seconds: float) -> bool:
         """Whether to write now, after a point that took ``point_seconds``."""
@@ -84,13 +83,13 @@ class RunBatch:
         """Write the runs, one transaction a store, as one critical section (a cancel waits
         for it); ``failed(job number, error)`` for each job whose run could not be written."""
         with critical_section():
-            for uri in dict.fromkeys(uri for _, uri, _ in self._pending):
-                jobs = [(num, record) for num, at, record in self._pending if at == uri]
+            for store in dict.fromkeys(store for _, store, _ in self._pending):
+                jobs = [(num, record) for num, at, record in self._pending if at is store]
                 try:
-                    write_runs(self._cache.store(uri), [record for _, record in jobs])
+                    write_runs(store, [record for _, record in jobs])
                 except Exception as err:
                     for num, _ in jobs:
-                        failed(num, not_written(uri, err))
+                        failed(num, not_written(store.uri, err))
             self._pending = []
 
 
@@ -136,7 +135,8 @@ def point_record(
         Path(artifacts, "config.yaml").write_text(config_yaml)
         timing["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-        experiment = parent.experiment_id if parent else cache.store(uri).experiment_id(cfg.tracking.experiment)
+        store = cache.store(uri, cfg.tracking.outage)
+        experiment = parent.experiment_id if parent else store.experiment_id(cfg.tracking.experiment)
         tags = {
             "config_hash": chash,
             "code_version": code_version(),

@@ -47,10 +47,10 @@ import time
 import urllib.parse
 import urllib.request
 import uuid
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from advirl import tracking
 from advirl.adapters.mlflow import join_uri, upload_artifacts
@@ -78,6 +78,7 @@ VERIFIED_SCHEMAS = {
 }
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 @dataclass
@@ -166,10 +167,15 @@ class RunStore:
     """The runs of the store at ``uri``: :class:`RunRecord` s written, a sweep's parent run
     and experiment kept (module docstring)."""
 
-    def __init__(self, uri: str):
-        self.uri = uri
+    def __init__(self, uri: str, outage: float = 120.0):
+        self.uri, self.outage = uri, outage
         self._db: sqlite3.Connection | None = None
         self._db_pid = 0
+
+    def _served(self, call: Callable[[], T]) -> T:
+        """A call of MLflow's client, retried while a tracking server does not answer, for up
+        to :attr:`outage` seconds (:func:`advirl.tracking.retry_unreachable`)."""
+        return tracking.retry_unreachable(call, self.uri, self.outage)
 
     @functools.cached_property
     def direct(self) -> bool:
@@ -197,7 +203,7 @@ class RunStore:
     @functools.cache  # noqa: B019 (one store object per store and process)
     def _artifact_root(self, experiment_id: str) -> str:
         if not self.direct:
-            return self.client.get_experiment(experiment_id).artifact_location
+            return self._served(lambda: self.client.get_experiment(experiment_id).artifact_location)
         query = "SELECT artifact_location FROM experiments WHERE experiment_id = ?"
         with self._connect() as db:
             found = db.execute(query, (int(experiment_id),)).fetchone()
@@ -317,19 +323,25 @@ class RunStore:
         return rows
 
     def _write_through_client(self, record: RunRecord) -> None:
+        # Each call retried on its own: one that went through is not made twice.
         client = self.client
-        run = tracking.retry_locked(
-            lambda: client.create_run(
-                record.experiment_id, start_time=record.start_ms, tags=record.tags, run_name=record.name
+        run = self._served(
+            lambda: tracking.retry_locked(
+                lambda: client.create_run(
+                    record.experiment_id, start_time=record.start_ms, tags=record.tags, run_name=record.name
+                )
             )
         )
         record.run_id = run.info.run_id
-        tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics)
+        self._served(lambda: tracking.log_batch(client, record.run_id, params=record.params, metrics=record.metrics))
         if record.artifacts is not None:
-            upload_artifacts(client, record.run_id, run.info.artifact_uri, record.artifacts, self.uri)
+            artifacts = record.artifacts
+            self._served(lambda: upload_artifacts(client, record.run_id, run.info.artifact_uri, artifacts, self.uri))
         if record.status != "RUNNING":
-            tracking.retry_locked(
-                lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
+            self._served(
+                lambda: tracking.retry_locked(
+                    lambda: client.set_terminated(record.run_id, status=record.status, end_time=record.end_ms)
+                )
             )
 
     # --- a sweep's experiment and parent run ---
@@ -339,7 +351,7 @@ class RunStore:
         an experiment made before advirl tagged them gets the tag, unless it has a kind), safe
         when two processes race to create it."""
         if not self.direct:
-            return tracking.experiment_id(self.client, name, self.uri)
+            return self._served(lambda: tracking.experiment_id(self.client, name, self.uri))
         location = tracking.artifact_location(self.uri, name)
 
         def get_or_create() -> str:
@@ -381,9 +393,8 @@ class RunStore:
     def running_sweeps(self, experiment_id: str) -> list[StoredRun]:
         """The experiment's active RUNNING sweep parents (tag ``advirl.sweep = true``), with their tags."""
         if not self.direct:
-            found = tracking.search_all(
-                self.client, experiment_id, "tags.advirl.sweep = 'true' and attributes.status = 'RUNNING'"
-            )
+            running = "tags.advirl.sweep = 'true' and attributes.status = 'RUNNING'"
+            found = self._served(lambda: tracking.search_all(self.client, experiment_id, running))
             return [StoredRun(r.info.run_id, r.info.start_time, dict(r.data.tags)) for r in found]
         query = (
             "SELECT r.run_uuid, r.start_time, t.key, t.value FROM runs r "
@@ -407,7 +418,7 @@ class RunStore:
     ) -> None:
         """Log metrics (at step 0, now) and set tags of a run, in one write."""
         if not self.direct:
-            tracking.log_batch(self.client, run_id, metrics=metrics, tags=tags)
+            self._served(lambda: tracking.log_batch(self.client, run_id, metrics=metrics, tags=tags))
             return
         now = int(time.time() * 1000)
         rows = [(key, *_metric_value(value)[::-1], now, run_id) for key, value in (metrics or {}).items()]
@@ -438,7 +449,7 @@ class RunStore:
     def end_run(self, run_id: str, status: str) -> None:
         """End a run ``FINISHED`` or ``FAILED``, now."""
         if not self.direct:
-            tracking.retry_locked(lambda: self.client.set_terminated(run_id, status=status))
+            self._served(lambda: tracking.retry_locked(lambda: self.client.set_terminated(run_id, status=status)))
             return
 
         def write() -> None:
@@ -465,12 +476,34 @@ class RunStore:
             if into is not None:
                 shutil.copytree(folder, into / artifact_path, dirs_exist_ok=True)
                 return
-        self.client.log_artifacts(run_id, str(folder), artifact_path=artifact_path)
+        self._served(lambda: self.client.log_artifacts(run_id, str(folder), artifact_path=artifact_path))
 
     def finished(self, experiment_id: str) -> dict[str, str]:
         """``{config hash: run id}`` of the experiment's active FINISHED runs."""
         found = finished_hashes(self.uri, experiment_id)
-        return found if found is not None else tracking.finished_runs(self.client, experiment_id)
+        return found if found is not None else self._served(lambda: tracking.finished_runs(self.client, experiment_id))
+
+    def job_runs(self, parent_id: str, experiment_id: str, nums: Collection[int]) -> dict[int, tuple[str, str]]:
+        """``{job number: (run id, status)}`` of the child runs of the sweep ``parent_id`` for the
+        jobs ``nums``: what a task that died or was cancelled wrote before it ended. Plain
+        queries on a verified SQLite store, the client's search elsewhere."""
+        wanted = {str(num) for num in nums}
+        if not wanted:
+            return {}
+        if self.direct:
+            query = (
+                "SELECT j.value, r.run_uuid, r.status FROM runs r "
+                "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' AND p.value = ? "
+                "JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'hydra_job_num' "
+                "WHERE r.lifecycle_stage = 'active' AND r.experiment_id = ?"
+            )
+            with self._connect() as db:
+                rows = tracking.retry_locked(lambda: db.execute(query, (parent_id, int(experiment_id))).fetchall())
+        else:
+            children = f"tags.mlflow.parentRunId = '{parent_id}'"
+            runs = self._served(lambda: tracking.search_all(self.client, experiment_id, children))
+            rows = [(r.data.tags.get("hydra_job_num"), r.info.run_id, r.info.status) for r in runs]
+        return {int(num): (run_id, status) for num, run_id, status in rows if num in wanted}
 
     @staticmethod
     def _check_active(db: sqlite3.Connection, run_id: str) -> None:
@@ -523,31 +556,6 @@ def search_finished(uri: str, experiments: list[str]) -> pd.DataFrame | None:
         wide = rows.pivot(index="run_id", columns="key", values="value")
         found = found.join(wide.add_prefix(f"{prefix}."))
     return found.reset_index()
-
-
-def job_runs(uri: str, parent_id: str, experiment_id: str, nums: Collection[int]) -> dict[int, tuple[str, str]]:
-    """``{job number: (run id, status)}`` of the child runs of the sweep ``parent_id`` for the jobs ``nums``:
-    what a task that died or was cancelled wrote before it ended. Plain queries on a
-    verified SQLite store, the client's search elsewhere."""
-    wanted = {str(num) for num in nums}
-    if not wanted:
-        return {}
-    if verified(uri):
-        query = (
-            "SELECT j.value, r.run_uuid, r.status FROM runs r "
-            "JOIN tags p ON p.run_uuid = r.run_uuid AND p.key = 'mlflow.parentRunId' AND p.value = ? "
-            "JOIN tags j ON j.run_uuid = r.run_uuid AND j.key = 'hydra_job_num' "
-            "WHERE r.lifecycle_stage = 'active' AND r.experiment_id = ?"
-        )
-        with contextlib.closing(sqlite3.connect(tracking.sqlite_file(uri), timeout=60)) as db:
-            rows = db.execute(query, (parent_id, int(experiment_id))).fetchall()
-    else:
-        from mlflow.tracking import MlflowClient
-
-        filter_string = f"tags.mlflow.parentRunId = '{parent_id}'"
-        runs = tracking.search_all(MlflowClient(uri), experiment_id, filter_string)
-        rows = [(r.data.tags.get("hydra_job_num"), r.info.run_id, r.info.status) for r in runs]
-    return {int(num): (run_id, status) for num, run_id, status in rows if num in wanted}
 
 
 def finished_hashes(uri: str, experiment_id: str) -> dict[str, str] | None:

@@ -35,6 +35,7 @@ import logging
 import os
 import shutil
 import socket
+import sys
 import threading
 import time
 from collections import Counter
@@ -42,13 +43,16 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from advirl.errors import one_line
+from advirl import tracking
+from advirl.errors import StoreUnreachableError, one_line
 from advirl.processes import is_running, start_ticks
-from advirl.run_store import RunStore, job_runs
+from advirl.run_store import RunStore
 
 OUTCOMES = ("finished", "failed", "skipped", "lost")
 #: Seconds between two heartbeats of a running sweep's parent run.
 HEARTBEAT_S = 60.0
+#: Seconds between two looks at whether a sweep's tracking server answers.
+PROBE_S = 5.0
 #: A parent run whose heartbeat is older than this, seen from another host, has lost its launcher.
 STALE_S = 300.0
 #: The parent run's tags that name its launching process.
@@ -74,11 +78,14 @@ def launcher_alive(tags: Mapping[str, str], now: float | None = None) -> bool:
 
 
 class Heartbeat:
-    """Renews the parent run's heartbeat tag every :data:`HEARTBEAT_S`, from a daemon thread,
-    from :meth:`start` (the sweep's start) to :meth:`stop` (its end, after its report)."""
+    """From a daemon thread, between :meth:`start` (the sweep's start) and :meth:`stop` (its end,
+    after its report): renews the parent run's heartbeat tag every :data:`HEARTBEAT_S`, and
+    asks a tracking server whether it answers every :data:`PROBE_S`, saying in one line when
+    it stops answering and when it answers again (the points' writes then retry for up to
+    ``outage`` seconds: :func:`advirl.tracking.retry_unreachable`)."""
 
-    def __init__(self, parent: SweepState, every: float = HEARTBEAT_S):
-        self.parent, self.every = parent, every
+    def __init__(self, parent: SweepState, outage: float, every: float = HEARTBEAT_S, probe: float = PROBE_S):
+        self.parent, self.outage, self.every, self.probe = parent, outage, every, probe
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._beat, name="advirl-heartbeat", daemon=True)
 
@@ -91,12 +98,33 @@ class Heartbeat:
         self._thread.join(timeout=5)
 
     def _beat(self) -> None:
-        store, run_id = RunStore(self.parent.uri), self.parent.run_id  # this thread's own connection
-        while not self._stop.wait(self.every):
-            try:
-                store.set_tags(run_id, {BEAT: f"{time.time():.0f}"})
-            except Exception as err:  # a store that hiccups: the next beat tries again
-                log.debug("heartbeat of run %s failed: %s", run_id, err)
+        uri, run_id = self.parent.uri, self.parent.run_id
+        store = RunStore(uri, outage=0)  # this thread's own connection; one try a beat
+        beaten, down = time.monotonic(), None
+        while not self._stop.wait(self.probe):
+            now = time.monotonic()
+            answers = tracking.answers(uri)
+            if not answers and down is None:
+                down = now
+                print(
+                    f"advirl: the tracking store at {uri} does not answer; the sweep goes on, its points "
+                    f"retrying their writes for up to {self.outage:g} s (tracking.outage)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            elif answers and down is not None:
+                print(
+                    f"advirl: the tracking store at {uri} answers again, after {now - down:.0f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                down = None
+            if answers and now - beaten >= self.every:
+                try:
+                    store.set_tags(run_id, {BEAT: f"{time.time():.0f}"})
+                    beaten = now
+                except Exception as err:  # a store that hiccups: the next beat tries again
+                    log.debug("heartbeat of run %s failed: %s", run_id, err)
 
 
 @dataclass(frozen=True)
@@ -179,6 +207,11 @@ class TaskNotRun(Exception):
 EXIT_FAILED, EXIT_LOST = 3, 4
 
 
+def count_metrics(counts: Counter) -> dict[str, int]:
+    """A sweep's parent's metrics: how many of its points ended each way, and in all."""
+    return {f"n_{k}": counts.get(k, 0) for k in OUTCOMES} | {"n_jobs": sum(counts.values())}
+
+
 def exit_status(counts: Counter, cancelled: int | None) -> int:
     if cancelled is not None:
         return 128 + cancelled
@@ -186,12 +219,13 @@ def exit_status(counts: Counter, cancelled: int | None) -> int:
 
 
 def task_outcomes(
-    nums: Sequence[int], results: list[JobOutcome] | BaseException, parent: SweepState | None
+    nums: Sequence[int], results: list[JobOutcome] | BaseException, parent: SweepState | None, outage: float
 ) -> list[JobOutcome]:
     """The outcomes of a task's jobs ``nums``, from what it returned (or the error that lost
-    it). Jobs it did not account for (it died, or was cancelled) are looked up in the store:
-    a run it wrote is its outcome, a run left RUNNING is closed FAILED, and a job without a
-    run is lost."""
+    it). Jobs it did not account for (it died, was cancelled, or could not reach the store)
+    are looked up in the store, tried for up to ``outage`` seconds: a run it wrote is its
+    outcome, a run left RUNNING is closed FAILED, and a job without a run is lost (and so is
+    any job while the store does not answer)."""
     if isinstance(results, TaskNotRun):
         found = {num: JobOutcome(num, "lost", error=f"lost: {results}") for num in nums}
     elif isinstance(results, BaseException):
@@ -203,18 +237,17 @@ def task_outcomes(
     if lost:
         log.warning("%d of a task's %d points not accounted for: %s", len(lost), len(found), found[lost[0]].error)
     if lost and parent is not None:
-        written = job_runs(parent.uri, parent.run_id, parent.experiment_id, lost)
-        for num, (run_id, status) in written.items():
-            if status in ("FINISHED", "FAILED"):
-                outcome = "finished" if status == "FINISHED" else "failed"
-                error = None if status == "FINISHED" else "see its run's error tag"
-                found[num] = JobOutcome(num, outcome, run_id, error)
-            else:
-                close_lost_run(parent.uri, run_id, found[num].error or "lost")
-                found[num] = JobOutcome(num, "lost", run_id, found[num].error)
+        store = RunStore(parent.uri, outage)
+        try:
+            written = store.job_runs(parent.run_id, parent.experiment_id, lost)
+            for num, (run_id, status) in written.items():
+                if status in ("FINISHED", "FAILED"):
+                    outcome = "finished" if status == "FINISHED" else "failed"
+                    error = None if status == "FINISHED" else "see its run's error tag"
+                    found[num] = JobOutcome(num, outcome, run_id, error)
+                else:  # only the client's writes leave one RUNNING
+                    store.close_failed(run_id, f"{found[num].error or 'lost'}; the run was left unfinished")
+                    found[num] = JobOutcome(num, "lost", run_id, found[num].error)
+        except StoreUnreachableError as err:  # they stay lost: a re-run looks again
+            log.warning("the lost points could not be looked up: %s", err)
     return list(found.values())
-
-
-def close_lost_run(uri: str, run_id: str, error: str) -> None:
-    """Close a run its dead task left RUNNING (only the client's writes leave one), FAILED."""
-    RunStore(uri).close_failed(run_id, f"{error}; the run was left unfinished")

@@ -13,8 +13,14 @@ string is no check. A target is allowed only if
 
 The allowed packages are ``advirl`` and those listed in ``trusted_packages`` (a user's
 own package of worlds, attackers, learners or defences). ``trusted_targets=true`` lifts
-the check. Only the app's stage nodes are checked: the ``hydra`` node (launchers,
-callbacks, sweepers) is Hydra's own, instantiated before the app runs.
+the check. Both are honoured from the command line only: a config file, a preset among
+them, may not trust its own code (:func:`check_config_code`).
+
+The ``hydra`` node names code too: its callbacks, its launcher and its sweeper, which Hydra
+instantiates before the app runs. :func:`check_config_code` checks their targets by the
+same rule, with Hydra's own packages (``hydra``, and the ``hydra_plugins`` namespace, whose
+installed modules Hydra imports at every start anyway) allowed besides; ``advirl.__main__``
+runs it before Hydra instantiates any of them (:func:`advirl.adapters.hydra.check_before_instantiating`).
 """
 
 from __future__ import annotations
@@ -24,6 +30,9 @@ import inspect
 import re
 from collections.abc import Sequence
 from typing import Any
+
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import DictConfig, OmegaConf
 
 from advirl.errors import ConfigError
 
@@ -90,3 +99,46 @@ def _walk(tree: Any, packages: tuple[str, ...], path: str) -> None:
                 raise ConfigError(f"{path}_target_={value!r} {err}") from None
         else:
             _walk(value, packages, f"{path}{key}.")
+
+
+#: The settings that lift the check, and their defaults: honoured from the command line only.
+TRUST = {"trusted_targets": False, "trusted_packages": []}
+#: Packages whose classes the ``hydra`` node may name besides the allowed ones.
+HYDRA_PACKAGES = ("hydra", "hydra_plugins")
+
+
+def typed_keys(task_overrides: Sequence[str]) -> set[str]:
+    """The keys the command line's overrides set (``+``, ``++`` and sweeps included)."""
+    parser = OverridesParser.create()
+    return {parser.parse_override(override).key_or_group for override in task_overrides}
+
+
+def check_config_code(config: DictConfig) -> None:
+    """Refuse a composed config (its ``hydra`` node included) that trusts code without the
+    command line saying so, or whose ``hydra`` node names code outside the allowed packages
+    (module docstring).
+
+    Raises:
+        ConfigError: ``trusted_targets`` or ``trusted_packages`` set by a config file (or a
+            preset's sweep), or a ``_target_`` of ``hydra.callbacks``, ``hydra.launcher`` or
+            ``hydra.sweeper`` that the rule refuses, naming its key.
+    """
+    typed = typed_keys(list(OmegaConf.select(config, "hydra.overrides.task", default=[]) or []))
+    swept = OmegaConf.select(config, "hydra.sweeper.params", default=None) or {}
+    for key, default in TRUST.items():
+        value = OmegaConf.to_container(config[key]) if OmegaConf.is_config(config.get(key)) else config.get(key)
+        if key not in typed and (value not in (default, None) or key in swept):
+            raise ConfigError(
+                f"{key}={swept.get(key, value)} is set by a config file, which may not trust "
+                f"its own code; pass {key}=... on the command line if you trust it"
+            )
+    if config.get("trusted_targets"):
+        return
+    packages = (*allowed_packages(list(config.get("trusted_packages") or ())), *HYDRA_PACKAGES)
+    nodes = {
+        "callbacks": OmegaConf.select(config, "hydra.callbacks", default=None) or {},
+        "launcher": OmegaConf.select(config, "hydra.launcher", default=None) or {},
+        "sweeper": OmegaConf.select(config, "hydra.sweeper", default=None) or {},
+    }
+    tree = OmegaConf.to_container(OmegaConf.create(nodes), resolve=False)
+    _walk(tree, packages, "hydra.")

@@ -341,7 +341,7 @@ def run_task(
     """
     quiet_mlflow()  # a fresh worker on a cluster node has not imported mlflow yet
     results: list[JobOutcome] = []
-    batch = RunBatch(state.points)
+    batch = RunBatch()
 
     def failed(num: int, error: str) -> None:  # a run that could not be written fails its job
         for i, done in enumerate(results):
@@ -367,6 +367,9 @@ def run_task(
                 ctx = JobContext(True, Path(launch_dir), sweep, job.num, choices, block)
                 started = time.monotonic()
                 results.append(run_job(cfg, ctx, state.points, batch))
+                if results[-1].outcome == "lost":  # the store does not answer: the rest would be lost too
+                    results += [JobOutcome(j.num, "lost", error=results[-1].error) for j in task.jobs[i + 1 :]]
+                    break
                 if i + 1 == len(task.jobs) or seeds[i + 1] != seeds[i] or batch.due(time.monotonic() - started):
                     batch.flush(failed)  # a block of points ends, or the batch has waited long enough
         except TaskCancelled as cancelled:

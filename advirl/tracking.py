@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from advirl.errors import ConfigError
+from advirl.errors import ConfigError, StoreUnreachableError, one_line
 from advirl.folders import user_cache
 
 if TYPE_CHECKING:
@@ -55,6 +55,16 @@ def quiet_mlflow() -> None:
     """
     os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+    for key, value in CLIENT_SETTINGS.items():
+        os.environ.setdefault(key, value)
+
+
+#: MLflow's client, for a tracking server: a request that goes unanswered fails within
+#: seconds instead of retrying for minutes, and :func:`retry_unreachable` decides how long to
+#: go on (``tracking.outage``), saying so.
+CLIENT_SETTINGS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", "MLFLOW_HTTP_REQUEST_TIMEOUT": "20"}
+#: Seconds between two tries of an unreachable store, at most (the first waits 1 s, then doubling).
+BACKOFF_MAX_S = 10.0
 
 
 def resolve_uri(uri: str, launch_dir: Path, *, create: bool = False) -> str:
@@ -141,6 +151,17 @@ def experiment_folder(experiment: str) -> str:
     return "%2E" + folder[1:] if folder.startswith(".") else folder
 
 
+def answers(uri: str, timeout: float = 2.0) -> bool:
+    """Whether a tracking server answers its health check (a database file always does)."""
+    if not uri.startswith(("http://", "https://")):
+        return True
+    try:
+        urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout).close()
+    except (urllib.error.URLError, OSError):
+        return False
+    return True
+
+
 def check_reachable(uri: str, timeout: float) -> None:
     """Fail fast, before any compute, when a tracking server does not answer."""
     if not uri.startswith(("http://", "https://")):
@@ -174,6 +195,67 @@ def retry_locked(fn: Callable[[], T], attempts: int = 8) -> T:
             RETRIES["locked"] += 1
             time.sleep(0.05 * 2**attempt)
     raise AssertionError("unreachable")
+
+
+def unreachable(err: BaseException) -> bool:
+    """Whether an error says the store did not answer: a connection refused, reset or timed
+    out, or a server that kept answering 5xx, anywhere in the chain of causes (MLflow wraps
+    the request's error in its own)."""
+    if isinstance(err, StoreUnreachableError):  # a retry that has given up already
+        return False
+    requests = sys.modules.get("requests")  # MLflow's HTTP client, once MLflow is imported
+    kinds: tuple[type[BaseException], ...] = (ConnectionError, TimeoutError)
+    if requests is not None:
+        kinds += (requests.exceptions.ConnectionError, requests.exceptions.Timeout, requests.exceptions.RetryError)
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, kinds):
+            return True
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
+def retry_unreachable(fn: Callable[[], T], uri: str, outage: float) -> T:
+    """Run ``fn``; while the store at ``uri`` does not answer (:func:`unreachable`), try again,
+    waiting 1 s, then twice as long each time up to :data:`BACKOFF_MAX_S`, for up to ``outage``
+    seconds from the first failure. Says so in one line on stderr at the first failure and
+    once the store answers again.
+
+    Raises:
+        StoreUnreachableError: the store did not answer within ``outage`` seconds.
+    """
+    first: float | None = None
+    wait = 1.0
+    while True:
+        try:
+            result = fn()
+        except Exception as err:
+            if not unreachable(err):
+                raise
+            if outage <= 0:  # one try: the caller says what it makes of a failure
+                raise StoreUnreachableError(f"the tracking store at {uri} does not answer: {one_line(err)}") from err
+            now = time.monotonic()
+            if first is None:
+                first = now
+                print(
+                    f"advirl: the tracking store at {uri} does not answer ({one_line(err)}); "
+                    f"retrying for up to {outage:g} s (tracking.outage)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            if now - first + wait > outage:
+                raise StoreUnreachableError(
+                    f"the tracking store at {uri} did not answer for {now - first:.0f} s "
+                    f"(tracking.outage={outage:g}): {one_line(err)}"
+                ) from err
+            time.sleep(wait)
+            wait = min(2 * wait, BACKOFF_MAX_S)
+            continue
+        if first is not None:
+            print(f"advirl: the tracking store at {uri} answers again", file=sys.stderr, flush=True)
+        return result
 
 
 #: The experiment tag by which MLflow's UI (3.x) opens an experiment on its training runs

@@ -31,6 +31,7 @@ tracking:
   experiment: advirl
   skip_finished: true  # in a multirun, skip points already FINISHED in the experiment
   timeout: 5.0         # seconds to wait for a tracking server at start-up
+  outage: 120.0        # seconds a sweep keeps retrying a tracking server that stops answering
   report: true         # at multirun end, log sweep figures and claims to the parent run
 
 hydra:

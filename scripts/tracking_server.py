@@ -34,8 +34,20 @@ host names the URI may use are passed to MLflow as its allowed hosts (it answers
 request addressed otherwise); ``--allowed-hosts`` adds more (a proxy's name).
 
 **Stopping.** ``server.json`` records the server's PID with its start time and command
-line; ``stop`` signals that process group only if the PID is still that process (a PID
-is reused once its process has gone). A first start that fails leaves no half-made
+line; ``stop`` signals the server's process group only if the record proves that PID is
+still the server this script started: a PID above 1 that leads its own process group (not
+``stop``'s), with the recorded start time (a PID is reused once its process has gone) and
+the recorded command line. A record that does not hold those is an error naming the file.
+
+**The port.** ``start`` refuses a port another process listens on, naming its user and
+PID, and takes the server as started only once the socket that answers on the port belongs
+to the server's own process group: a local user who took the port first gets neither the
+server's place nor, through a client that trusts ``status``, its credentials.
+
+**Files.** The server runs with umask 077: its artifacts (``ROOT/artifacts``), MLflow's user
+store and every secret are readable by the user who started it alone (0700 folders, 0600
+files), and ``start`` makes those already there so. PostgreSQL keeps ``ROOT/pgdata`` 0700
+itself. A first start that fails leaves no half-made
 ``pgdata``: the cluster is initialised in ``pgdata.partial`` and renamed once made. PostgreSQL
 refuses to run as root, so under root its commands run as the ``postgres`` user, who then
 owns ``ROOT/pgdata`` (ROOT and its parents must be enterable by it; ``start`` checks).
@@ -47,6 +59,7 @@ import argparse
 import contextlib
 import json
 import os
+import pwd
 import secrets
 import shutil
 import signal
@@ -56,6 +69,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+from dataclasses import dataclass
 from pathlib import Path
 
 from advirl.processes import command_line, is_running, start_ticks
@@ -99,6 +113,57 @@ def write_private(path: Path, text: str) -> None:
     os.fchmod(fd, 0o600)  # a file that was there keeps its mode through O_TRUNC
     with os.fdopen(fd, "w") as f:
         f.write(text)
+
+
+@dataclass(frozen=True)
+class Listener:
+    """A socket listening on a TCP port: who owns it, and the process that holds it (``0``
+    where this user cannot see another user's processes)."""
+
+    uid: int
+    pid: int
+
+
+def listeners(port: int) -> list[Listener]:
+    """The sockets listening on ``port`` (IPv4 and IPv6, any address), from ``/proc/net``."""
+    inodes: dict[int, int] = {}  # socket inode → owner uid
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with contextlib.suppress(OSError):
+            for line in Path(table).read_text().splitlines()[1:]:
+                fields = line.split()
+                local, state, uid, inode = fields[1], fields[3], int(fields[7]), int(fields[9])
+                if state == "0A" and int(local.rsplit(":", 1)[1], 16) == port:  # 0A: LISTEN
+                    inodes[inode] = uid
+    holders = {inode: 0 for inode in inodes}
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        with contextlib.suppress(OSError):
+            for fd in fd_dir.iterdir():
+                with contextlib.suppress(OSError):
+                    target = os.readlink(fd)
+                    if target.startswith("socket:[") and int(target[8:-1]) in holders:
+                        holders[int(target[8:-1])] = int(fd_dir.parent.name)
+    return [Listener(inodes[inode], pid) for inode, pid in holders.items()]
+
+
+def describe(found: list[Listener]) -> str:
+    """Who holds a port, for a message: user and PID of each listening socket."""
+
+    def who(listener: Listener) -> str:
+        try:
+            user = pwd.getpwuid(listener.uid).pw_name
+        except KeyError:
+            user = f"uid {listener.uid}"
+        process = f"pid {listener.pid}" if listener.pid else "a process this user cannot see"
+        return f"{process} of user {user}"
+
+    return ", ".join(dict.fromkeys(who(listener) for listener in found)) or "nobody"
+
+
+def _process_group(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except OSError:
+        return None
 
 
 class Server:
@@ -285,18 +350,57 @@ class Server:
     # --- the MLflow server ---
 
     def _saved(self) -> dict:
-        return json.loads(self.state.read_text()) if self.state.is_file() else {}
+        if not self.state.is_file():
+            return {}
+        try:
+            saved = json.loads(self.state.read_text())
+        except (ValueError, OSError) as err:
+            sys.exit(f"tracking-server: {self.state} is not a record this script wrote ({err}); remove it")
+        if not isinstance(saved, dict):
+            sys.exit(f"tracking-server: {self.state} is not a record this script wrote ({saved!r}); remove it")
+        return saved
 
     def server_pid(self) -> int | None:
-        """The recorded server's PID, if that process is still the server this script started."""
+        """The recorded server's PID, if the record proves that process is the server this
+        script started (module docstring, "Stopping"); ``None`` if no server is recorded or
+        its process has gone.
+
+        Raises:
+            SystemExit: ``server.json`` is malformed, naming the file and what is wrong.
+        """
         saved = self._saved()
-        pid, started = saved.get("pid"), saved.get("started")
-        if pid is None or not is_running(pid, started):
+        pid, started, command = saved.get("pid"), saved.get("started"), saved.get("command")
+        if pid is None:
             return None
-        cmd = command_line(pid)
-        if cmd is not None and not ("server" in cmd and any(Path(part).name == "mlflow" for part in cmd)):
+        problem = (
+            "its pid is not a process id above 1"
+            if not (type(pid) is int and pid > 1)
+            else "it has no start time"
+            if type(started) is not int
+            else "it has no command line"
+            if not (isinstance(command, list) and command and all(isinstance(c, str) for c in command))
+            else None
+        )
+        if problem is not None:
+            sys.exit(
+                f"tracking-server: {self.state} is not a record this script wrote ({problem}: {saved}); "
+                "stop the server by hand if one runs, then remove the file"
+            )
+        if not is_running(pid, started) or command_line(pid) != command:
+            return None
+        if pid == os.getpgrp() or _process_group(pid) != pid:  # the server leads a group of its own
             return None
         return pid
+
+    def listeners(self) -> list[Listener]:
+        """Who listens on the server's port, on any interface."""
+        return listeners(self.port)
+
+    def answers_for_itself(self, pid: int) -> bool:
+        """Whether every socket listening on the port belongs to the server's process group,
+        and one does (not a process that took the port before it)."""
+        found = self.listeners()
+        return bool(found) and all(_process_group(listener.pid) == pid for listener in found)
 
     def healthy(self) -> bool:
         """Whether the server answers where it listens (the loopback, for a wildcard binding)."""
@@ -333,13 +437,14 @@ class Server:
         )
 
     def start(self) -> None:
+        if self.server_pid() is None and (taken := self.listeners()):  # before any work
+            sys.exit(f"tracking-server: port {self.port} is taken by {describe(taken)}; stop it, or use another --port")
         first = not (self.pgdata / "PG_VERSION").exists()
         if first:
             say(f"first start in {self.root}: initialising PostgreSQL and MLflow's schema (15-30 s)")
         self.root.mkdir(parents=True, exist_ok=True)
-        self.artifacts.mkdir(exist_ok=True)
+        self.artifacts.mkdir(mode=0o700, exist_ok=True)
         self.secrets.mkdir(mode=0o700, exist_ok=True)
-        self.secrets.chmod(0o700)
         self._check_enterable()
         if first:
             self._initdb()
@@ -355,12 +460,16 @@ class Server:
                 env=self.env(),
             )
         mlflow = str(Path(sys.executable).with_name("mlflow"))
+        self._make_private()
         if self.server_pid() is None:
             if self.auth:
                 self._auth_config()
             run([mlflow, "db", "upgrade", self.backend], env=self.env())
+            # As `python -m mlflow`, so that its command line in /proc is exactly this list.
             command = [
-                mlflow,
+                sys.executable,
+                "-m",
+                "mlflow",
                 "server",
                 "--backend-store-uri",
                 self.backend,
@@ -376,16 +485,19 @@ class Server:
             ]
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
             server = subprocess.Popen(
-                command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=self.env()
+                command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=self.env(), umask=0o077
             )
-            self.state.write_text(json.dumps(self._settings(pid=server.pid, started=start_ticks(server.pid))))
+            record = self._settings(pid=server.pid, started=start_ticks(server.pid), command=command)
+            self.state.write_text(json.dumps(record))
             deadline = time.monotonic() + 60
-            while not self.healthy():
-                if server.poll() is not None or time.monotonic() > deadline:
+            while not (self.healthy() and self.answers_for_itself(server.pid)):
+                taken = [listener for listener in self.listeners() if _process_group(listener.pid) != server.pid]
+                if server.poll() is not None or time.monotonic() > deadline or taken:
                     with contextlib.suppress(ProcessLookupError):
                         os.killpg(server.pid, signal.SIGKILL)  # never a server left running unrecorded
                     self.state.write_text(json.dumps(self._settings(pid=None)))
-                    sys.exit(f"tracking-server: mlflow server did not start; see {self.root / 'mlflow-server.log'}")
+                    why = f"port {self.port} was taken by {describe(taken)}" if taken else "it did not start"
+                    sys.exit(f"tracking-server: mlflow server: {why}; see {self.root / 'mlflow-server.log'}")
                 time.sleep(0.3)
         else:
             running = self._saved()
@@ -403,6 +515,17 @@ class Server:
         if self.auth:
             say(f"every request needs the credentials in {self.credentials}: set -a; . {self.credentials}; set +a")
         print(f"tracking.uri={self.uri}")
+
+    def _make_private(self) -> None:
+        """Artifacts and secrets readable by their owner alone: folders 0700, files 0600 (what
+        an older version of this script, or a server without umask 077, left open)."""
+        for top in (self.artifacts, self.secrets):
+            top.chmod(0o700)
+            for folder, subfolders, files in os.walk(top):
+                for name in subfolders:
+                    Path(folder, name).chmod(0o700)
+                for name in files:
+                    Path(folder, name).chmod(0o600)
 
     def _settings(self, **state: object) -> dict:
         """What ``server.json`` keeps: the ports and flags the next start uses, and the server's process."""
@@ -435,7 +558,8 @@ class Server:
 
     def status(self) -> int:
         postgres = (self.pgdata / "PG_VERSION").exists() and self.postgres_running()
-        server = self.server_pid() is not None and self.healthy()
+        pid = self.server_pid()
+        server = pid is not None and self.healthy() and self.answers_for_itself(pid)
         auth = "with --auth" if self._saved().get("auth") else "without authentication"
         print(f"postgres: {'running' if postgres else 'stopped'} (127.0.0.1:{self.pg_port}, {self.pgdata})")
         print(f"mlflow server: {'running' if server else 'stopped'} ({self.uri}, {auth})")

@@ -3,8 +3,11 @@
 import itertools
 import os
 import re
+import shutil
 import subprocess
 import sys
+import urllib.parse
+import urllib.request
 from pathlib import Path
 
 import mlflow
@@ -399,3 +402,19 @@ def test_a_bounded_cache_keeps_its_newest_entries_and_grows_on_request():
     cache.reserve(1)  # never shrinks
     cache.get("e", lambda: "E")
     assert "b" not in cache and all(k in cache for k in "cde")
+
+
+@pytest.mark.parametrize("name", ["../../../../elsewhere/traversal", "/tmp/advirl-absolute-experiment", ".."])
+def test_an_experiment_name_is_a_name_and_every_artifact_stays_in_the_store(tmp_path, name):
+    work = tmp_path / "a" / "b" / "c" / "d" / "work"
+    work.mkdir(parents=True)
+    outside = Path("/tmp/advirl-absolute-experiment")
+    shutil.rmtree(outside, ignore_errors=True)
+    advirl(work, "n_demos=30", "evaluator.n_eval=10", "figures=false", f"tracking.experiment={name}")
+    (run,) = runs(work, name)
+    assert mlflow.MlflowClient().get_experiment(run.info.experiment_id).name == name
+    written = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert all(p.is_relative_to(work) for p in written), written
+    artifacts = Path(urllib.request.url2pathname(urllib.parse.urlparse(run.info.artifact_uri).path))
+    assert artifacts.is_relative_to(work / "mlruns") and (artifacts / "config.yaml").is_file()
+    assert not (tmp_path / "elsewhere").exists() and not outside.exists()

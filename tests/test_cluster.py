@@ -7,6 +7,7 @@ is ``python -m advirl --multirun`` as a user types it, from a fresh launch direc
 from __future__ import annotations
 
 import base64
+import json
 import os
 import signal
 import socket
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.background import SAYS_DOWN, Sweep, summary
 from tests.cluster import services
 
 pytestmark = pytest.mark.cluster
@@ -141,11 +143,6 @@ def test_ray_sweep_into_the_server(server, ray_cluster, tmp_path):
     assert "listen on every interface of their nodes" in done.stdout and "token authentication is on" in done.stdout
 
 
-def _summary(stdout: str) -> dict[str, int]:
-    table = stdout[stdout.rindex("advirl sweep: ") :].splitlines()[1:]
-    return {line.split()[0]: int(line.split()[1]) for line in table if line.split() and line.split()[1].isdigit()}
-
-
 def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, again, points: int, cause: str) -> None:
     """The first sweep ends FAILED (exit 4) with some points lost and the rest FINISHED, the
     same counts in its summary, the parent and the store; the same command then runs just
@@ -157,7 +154,7 @@ def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, 
     assert parents[0].info.status == "FAILED", out[-2000:]
     lost, finished = metrics["n_lost"], metrics["n_finished"]
     assert lost >= 1 and lost + finished == points and metrics["n_failed"] == 0
-    assert _summary(out) == {"finished": finished, "failed": 0, "skipped": 0, "lost": lost}
+    assert summary(out) == {"finished": finished, "failed": 0, "skipped": 0, "lost": lost}
     assert Counter(r.info.status for r in children)["FINISHED"] == finished
     # A run the dying task was writing is closed FAILED and counted lost, never left RUNNING.
     assert all(r.data.tags["error"].startswith("lost:") for r in children if r.info.status != "FINISHED")
@@ -181,6 +178,13 @@ def _running_jobs(env) -> list[str]:
 def _queued_jobs(env) -> list[str]:
     out = subprocess.run(["squeue", "-h", "-r", "-o", "%i"], capture_output=True, text=True, env=env)
     return out.stdout.split()
+
+
+def _finished(uri: str, experiment: str) -> int:
+    try:
+        return sum(r.info.status == "FINISHED" for r in parents_and_children(uri, experiment)[2])
+    except AttributeError:  # the experiment does not exist yet
+        return 0
 
 
 def _children(uri: str, experiment: str) -> int:
@@ -231,6 +235,43 @@ def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_po
     # Nothing left to run: no task is submitted at all.
     again = sweep(*args, env=env)
     assert "8 points (8 already FINISHED) in 0 tasks" in again.stdout
+
+
+def test_a_slurm_sweep_whose_server_dies_exits_4_and_a_rerun_completes_it(tracker, slurm, tmp_path):
+    # Seeds 0 and 1 written, seeds 2 and 3 held at a gate; the server's process group is
+    # killed; the held points cannot write, their tasks give up after tracking.outage (4 s)
+    # instead of hanging to SLURM's time limit, and the launcher collects them and exits 4.
+    gate = tmp_path / "gate"
+    conf = services.ROOT / "tests" / "conf"
+    args = [*SMALL, "hydra/launcher=slurm", "hydra.launcher.seeds_per_task=1", f"hydra.searchpath=[file://{conf}]"]
+    args += ["env=mortal", "trusted_packages=[tests]", f"env.gate={gate}", "env.gate_at=[2,3]"]
+    args += [f"tracking.uri={tracker.uri}"]
+    args += ["tracking.experiment=slurm-outage", "tracking.report=false", "hydra.job.chdir=false"]
+    env = slurm | {"PYTHONPATH": str(services.ROOT)}
+    first = Sweep(tmp_path, *args, "tracking.outage=4", env=env)
+    services.wait_for(lambda: _finished(tracker.uri, "slurm-outage") >= 4, "seeds 0 and 1 written", timeout=180)
+    record = json.loads((tracker.root / "server.json").read_text())
+    os.killpg(record["pid"], signal.SIGKILL)
+    killed = time.monotonic()
+    try:
+        assert first.said(SAYS_DOWN, timeout=30) - killed < 10
+        gate.touch()
+        code, out = first.end(timeout=180)
+        assert code == 4, out[-3000:]
+        assert time.monotonic() - killed < 120, "a task waited for the scheduler's limit"
+        assert summary(out) == {"finished": 4, "failed": 0, "skipped": 0, "lost": 4}, out[-2000:]
+        assert "could not be closed with its counts" in out
+    finally:
+        restarted = tracker.script("start", "--auth")
+        assert restarted.returncode == 0, restarted.stderr
+    again = Sweep(tmp_path, *args, env=env)
+    code, out = again.end(timeout=300)
+    assert code == 0 and "8 points (4 already FINISHED)" in out, out[-3000:]
+    _, (dead, rerun), children = parents_and_children(tracker.uri, "slurm-outage")
+    assert dead.info.status == "FAILED" and rerun.info.status == "FINISHED"
+    assert (dead.data.metrics["n_finished"], dead.data.metrics["n_lost"], dead.data.metrics["n_jobs"]) == (4, 4, 8)
+    assert (rerun.data.metrics["n_skipped"], rerun.data.metrics["n_finished"]) == (4, 4)
+    assert len({r.data.tags["config_hash"] for r in children if r.info.status == "FINISHED"}) == 8
 
 
 def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path):
@@ -362,6 +403,36 @@ def test_the_stores_ask_for_their_passwords(tracker):
         "Authorization", "Basic " + base64.b64encode(f"{user}:{password}".encode()).decode()
     )
     assert urllib.request.urlopen(request, timeout=10).status == 200
+
+
+def test_the_servers_artifacts_and_user_store_are_private_to_its_owner(tracker, tmp_path):
+    # After a sweep through the server, every artifact it stored and MLflow's user store are
+    # the owner's alone, even where every folder above them lets other users in.
+    sweep(tmp_path, tracker.uri, "private", "seed=0", "delta=0", env=tracker.env)
+    files = [p for p in (tracker.root / "artifacts").rglob("*") if p.is_file()]
+    assert any(p.name == "config.yaml" for p in files)
+    for path in [*files, tracker.root / "secrets" / "auth.db"]:
+        assert path.stat().st_mode & 0o777 == 0o600, path
+    folders = [tracker.root / "artifacts", *(p for p in (tracker.root / "artifacts").rglob("*") if p.is_dir())]
+    assert all(p.stat().st_mode & 0o777 == 0o700 for p in folders)
+    config = next(p for p in files if p.name == "config.yaml")
+    read = subprocess.run(["runuser", "-u", "nobody", "--", "head", str(config)], capture_output=True, text=True)
+    assert read.returncode != 0 and "Permission denied" in read.stderr
+
+
+def test_the_server_is_the_listener_status_and_stop_prove(tracker):
+    # The recorded process leads its own group, with its start time and command line, and owns the port.
+    server = tracking_server_module().Server(tracker.root, urllib.parse.urlparse(tracker.uri).port, tracker.pg_port)
+    pid = server.server_pid()
+    assert pid is not None and server.answers_for_itself(pid)
+    assert tracker.script("status").returncode == 0
+
+
+def tracking_server_module():
+    sys.path.insert(0, str(services.ROOT / "scripts"))
+    import tracking_server
+
+    return tracking_server
 
 
 def test_eight_writers_lose_and_duplicate_no_run(server, tmp_path):

@@ -2,8 +2,11 @@
 `python -m advirl.report …` command parses."""
 
 import importlib.util
+import os
 import re
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -75,3 +78,23 @@ def test_a_documented_command_composes(where, command):
 def test_a_documented_report_command_parses(where, command):
     args = report_parser().parse_args(shlex.split(command)[3:])
     assert args.experiment, where
+
+
+def test_the_ray_token_steps_work_as_written(tmp_path):
+    """The clusters guide's token steps, run as written (all but `ray start`) in a fresh home."""
+    ray = Path(sys.executable).with_name("ray")
+    if not ray.exists():
+        if os.environ.get("ADVIRL_REQUIRE_CLUSTER") == "1":
+            pytest.fail("ray is not installed (the cluster extra)")
+        pytest.skip("ray is not installed (the cluster extra)")
+    guide = (REPO / "docs" / "guide" / "clusters.md").read_text()
+    block = next(b for b in guide.split("```bash")[1:] if "ray get-auth-token" in b).split("```")[0]
+    steps = [line.split(" #")[0] for line in block.strip().splitlines() if not line.startswith("ray start")]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")} | {"HOME": str(tmp_path)}
+    env["PATH"] = f"{ray.parent}:{env['PATH']}"
+    done = subprocess.run(
+        ["bash", "-ec", "\n".join([*steps, "ray get-auth-token"])], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    token = (tmp_path / ".ray" / "auth_token").read_text().strip()
+    assert len(token) >= 32 and token in done.stdout

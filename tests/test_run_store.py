@@ -14,6 +14,7 @@ from mlflow.tracking import MlflowClient
 from mlflow.utils.uri import append_to_uri_path
 
 from advirl import tracking
+from advirl.errors import StoreUnreachableError
 from advirl.run_store import RunRecord, RunStore, local_folder, search_finished
 
 
@@ -350,3 +351,39 @@ def test_a_run_that_is_not_active_is_not_changed(tmp_path):
         store.end_run(run.run_id, "FINISHED")
     with pytest.raises(ValueError, match="it is missing"):
         store.set_tags("0" * 32, {"a": "b"})
+
+
+def test_a_store_that_does_not_answer_is_retried_until_the_outage_allows_then_given_up(capsys, monkeypatch):
+    monkeypatch.setattr(tracking.time, "sleep", lambda s: None)
+    clock = iter(range(0, 1000, 3))  # each look at the clock 3 s later
+    monkeypatch.setattr(tracking.time, "monotonic", lambda: next(clock))
+    calls = []
+
+    def refused():
+        calls.append(1)
+        raise RuntimeError("API request failed") from ConnectionRefusedError(111, "Connection refused")
+
+    with pytest.raises(StoreUnreachableError, match=r"did not answer for \d+ s \(tracking.outage=10\)"):
+        tracking.retry_unreachable(refused, "http://127.0.0.1:1", outage=10)
+    assert 2 <= len(calls) <= 4  # tried again, then given up within the outage
+    assert capsys.readouterr().err.count("does not answer") == 1  # said once, not at every try
+
+    answers = iter([ConnectionResetError(104, "reset"), "run"])
+
+    def flaky():
+        step = next(answers)
+        if isinstance(step, BaseException):
+            raise step
+        return step
+
+    assert tracking.retry_unreachable(flaky, "http://127.0.0.1:1", outage=10) == "run"
+    assert "answers again" in capsys.readouterr().err
+
+    def wrong():  # not an outage: raised at once, never retried
+        calls.append(1)
+        raise ValueError("INVALID_PARAMETER_VALUE")
+
+    calls.clear()
+    with pytest.raises(ValueError):
+        tracking.retry_unreachable(wrong, "http://127.0.0.1:1", outage=10)
+    assert len(calls) == 1

@@ -94,3 +94,59 @@ def test_the_attribute_path_bypass_from_the_shell_is_refused(tmp_path):
     assert proc.returncode != 0 and not victim.exists()
     assert "defence._target_='advirl.records.shutil.copyfile' resolves to shutil.copyfile" in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# --- code the config's hydra node names, and who may trust code ---
+
+
+def test_a_callback_the_command_line_adds_is_checked_before_hydra_builds_it(tmp_path):
+    copied = tmp_path / "copied"
+    evil = f"+hydra.callbacks.evil={{_target_:shutil.copyfile,src:/etc/hostname,dst:{copied}}}"
+    for mode in ([], ["--multirun", "seed=0"]):
+        proc = advirl(tmp_path, *mode, evil, "n_demos=10", check=False)
+        assert proc.returncode == 1 and not copied.exists(), proc.stderr
+        assert "hydra.callbacks.evil._target_='shutil.copyfile' is outside the allowed packages" in proc.stderr
+        assert "Traceback" not in proc.stderr and not (tmp_path / "mlruns").exists()
+    # Trusted on the command line, the same callback runs (as Hydra's own would).
+    trusted = advirl(tmp_path, evil, "n_demos=10", "figures=false", "trusted_targets=true", check=False)
+    assert trusted.returncode == 0 and copied.exists(), trusted.stderr
+
+
+def test_a_launcher_or_sweeper_outside_the_allowed_packages_is_refused(tmp_path):
+    for override in ("hydra.launcher._target_=os.system", "hydra.sweeper._target_=builtins.exec"):
+        proc = advirl(tmp_path, "--multirun", override, "seed=0", check=False)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+        assert f"{override.split('=')[0]}='{override.split('=')[1]}' is outside the allowed packages" in proc.stderr
+
+
+SWEPT = "hydra:\n  sweeper:\n    params:\n      trusted_targets: true"
+
+
+@pytest.mark.parametrize(
+    "preset, message",
+    [
+        ("trusted_targets: true", "trusted_targets=True is set by a config file"),
+        ("trusted_packages: [os]", "trusted_packages=['os'] is set by a config file"),
+        (SWEPT, "trusted_targets=True is set by a config file"),  # a preset's sweep, for every job
+    ],
+)
+def test_a_config_file_may_not_trust_its_own_code(tmp_path, preset, message):
+    conf = tmp_path / "conf" / "experiment"
+    conf.mkdir(parents=True)
+    (conf / "trusting.yaml").write_text(f"# @package _global_\n{preset}\n")
+    searchpath = f"hydra.searchpath=[file://{tmp_path / 'conf'}]"
+    for mode in ([], ["--multirun"]):
+        proc = advirl(tmp_path, *mode, searchpath, "+experiment=trusting", "n_demos=10", check=False)
+        assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+        assert message in proc.stderr and "pass trusted_" in proc.stderr
+    # The same setting typed on the command line is the user's own: honoured.
+    key = "trusted_targets=true" if "targets" in preset else "trusted_packages=[os]"
+    typed = advirl(tmp_path, searchpath, "+experiment=trusting", key, "n_demos=10", "figures=false", check=False)
+    assert typed.returncode == 0, typed.stderr
+
+
+def test_the_command_lines_keys_are_read_as_hydra_parses_them():
+    from advirl.targets import typed_keys
+
+    typed = typed_keys(["trusted_targets=true", "+trusted_packages=[a]", "seed=range(3)", "~figures", "++x.y=1"])
+    assert typed == {"trusted_targets", "trusted_packages", "seed", "figures", "x.y"}

@@ -10,6 +10,11 @@
   narrows to one job a batch. Without it, :class:`PublicSweeper`, the same cartesian
   product of the sweep's overrides built on Hydra's public sweeper and override-parser
   interfaces.
+* :func:`check_before_instantiating`: ``hydra._internal.callbacks.Callbacks``, which
+  instantiates the composed config's callbacks, the first code a config names that Hydra
+  runs, is wrapped so that a check of the config runs first. Without it, the check runs
+  where advirl first sees the config (the app's task function, the sweep's multirun-start
+  callback): after the callbacks' constructors, before anything else they or the launcher do.
 * :func:`memoise_help`: the two lookups Hydra's ``--help`` repeats ~80 times
   (``Hydra.list_all_config_groups``, ``ConfigLoaderImpl.get_group_options``), memoised for
   one help request; where they have moved, help is just slower.
@@ -20,7 +25,7 @@ from __future__ import annotations
 import inspect
 import itertools
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
@@ -175,3 +180,25 @@ def _memoised(method: Any, slot: str) -> Any:
         return memo[key]
 
     return wrapper
+
+
+def check_before_instantiating(check: Callable[[Any], None]) -> bool:
+    """Have ``check(config)`` run on each composed config (its ``hydra`` node included) before
+    Hydra instantiates its callbacks (and so before its sweeper and launcher). Returns whether
+    the hook is in place: only where Hydra's ``Callbacks`` is where hydra-core 1.3.8 has it."""
+    try:
+        from hydra._internal.callbacks import Callbacks
+    except ImportError:
+        return False
+    original = Callbacks.__init__
+    if getattr(original, "_advirl_check", None) is check:
+        return True
+
+    def checked(self: Any, config: Any = None) -> None:
+        if config is not None:
+            check(config)
+        original(self, config)
+
+    checked._advirl_check = check  # type: ignore[attr-defined]
+    Callbacks.__init__ = checked  # type: ignore[method-assign]
+    return True
