@@ -29,8 +29,9 @@ lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-# Two pytest workers, one a core; tests that share a module's fixtures run in one (xdist_group).
-PYTEST_ARGS ?= -n 2 --dist loadgroup
+# Three pytest workers on two cores: many tests wait on a server, a scheduler or a browser
+# (13 min against 15 with two); tests that share a module's fixtures run in one (xdist_group).
+PYTEST_ARGS ?= -n 3 --dist loadgroup
 test: lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 

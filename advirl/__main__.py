@@ -3,9 +3,10 @@ import multiprocessing
 import os
 import sys
 
-from advirl.adapters.hydra import check_before_instantiating, memoise_help
+from advirl.adapters.hydra import check_before_instantiating, hide_groups, memoise_help
 from advirl.tracking import quiet_mlflow
 
+hide_groups("schema")  # advirl.config.SCHEMA_GROUP, unimported here: the schemas are no members
 memoise_help(sys.argv[1:])
 quiet_mlflow()
 

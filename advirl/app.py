@@ -127,7 +127,7 @@ def run_job(cfg: DictConfig, ctx: JobContext, cache: PointCache, batch: RunBatch
             raise failure
         assert point is not None
         if not ctx.multirun or cfg.verbose:
-            print(summary(cfg, point, run_id, uri))
+            print(summary(cfg, point, run_id, uri, record.experiment_id))
         return JobOutcome(ctx.job_num, "finished", run_id, value=float(point.metrics["return_deployed"]))
     except Exception as err:
         message = one_line(err)

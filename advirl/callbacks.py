@@ -22,7 +22,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from advirl import tracking
-from advirl.errors import StoreUnreachableError, one_line
+from advirl.errors import ConfigError, StoreUnreachableError, one_line
 from advirl.provenance import code_version
 from advirl.run_store import RunStore, StoredRun
 from advirl.sweep import (
@@ -34,6 +34,7 @@ from advirl.sweep import (
     count_metrics,
     launcher_alive,
     launcher_tags,
+    sweep_name,
 )
 from advirl.sweep import exit_status as sweep_exit_status
 from advirl.targets import check_config_code
@@ -90,7 +91,7 @@ class ParentRun(Callback):
             "overrides": overrides,
             "code_version": code_version(),
         } | launcher_tags()
-        run = store.start_run(experiment, f"sweep {sweep_dir.name}", tags)
+        run = store.start_run(experiment, sweep_name(config.hydra.overrides.task, sweep_dir.name), tags)
         # Two sweeps started at the same moment both pass the check above: the later one yields.
         refuse_if_running(store, experiment, name, started_after=run)
         finished = store.finished(experiment) if config.tracking.skip_finished else {}
@@ -120,7 +121,7 @@ class ParentRun(Callback):
             store.log(parent.run_id, metrics=metrics, tags=tags)
             done = counts.get("finished", 0) + counts.get("skipped", 0)
             if config.tracking.report and done and cancelled is None:
-                self._report(store, parent, config.tracking.experiment, sweep.root.parent / "report")
+                self._report(store, parent, config, sweep)
             store.end_run(parent.run_id, "FAILED" if exit_status else "FINISHED")
         except StoreUnreachableError as err:  # the points' outcomes stay in the sweep dir
             print(
@@ -131,6 +132,7 @@ class ParentRun(Callback):
             )
             exit_status = exit_status or 1  # lost points say 4; else the store itself failed
         log.info("sweep done: %s", ", ".join(f"{v} {k}" for k, v in metrics.items()))
+        log.info("view: %s", tracking.view_hint(parent.uri, config.tracking.uri, parent.experiment_id))
 
     @staticmethod
     def fail(config: DictConfig, message: str) -> None:
@@ -141,17 +143,30 @@ class ParentRun(Callback):
             RunStore(parent.uri, config.tracking.outage).close_failed(parent.run_id, message)
 
     @staticmethod
-    def _report(store: RunStore, parent: SweepState, experiment: str, out: Path) -> None:
-        """Sweep figures and claims, logged to the parent run; a report failure does not fail the sweep."""
+    def _report(store: RunStore, parent: SweepState, config: DictConfig, sweep: SweepDir) -> None:
+        """Sweep figures and claims, logged to the parent run: of the sweep's own points (those
+        it skipped as FINISHED included), or with ``tracking.report_runs=experiment`` of every
+        FINISHED run in the experiment. A report failure does not fail the sweep."""
         from advirl.report import build_report  # lazy: seaborn and pandas only when a sweep ends
 
+        experiment, out = config.tracking.experiment, sweep.root.parent / "report"
+        runs, used = None, None
+        if config.tracking.report_runs == "sweep":
+            records = [r for r in sweep.records() if r.outcome in ("finished", "skipped")]
+            runs = {r.run_id for r in records if r.run_id is not None}
+            skipped = sum(r.outcome == "skipped" for r in records)
+            used = f"the {len(runs)} points of sweep {parent.run_id} ({skipped} of them FINISHED before it)"
         try:
-            build_report([experiment], parent.uri, out)
+            report = build_report([experiment], parent.uri, out, runs=runs, used=used)
             store.log_artifacts(parent.run_id, out, "report")
         except Exception as err:  # the runs are safe; say what went wrong and go on
-            message = str(err)[:500]
+            message = one_line(err)[:500]
             log.warning("sweep report failed: %s", message)
             store.set_tags(parent.run_id, {"report_error": message})
+            return
+        log.info("sweep report (%s study) of %s, in %s", report.study, report.runs, out)
+        for line in report.left_out:
+            log.info("sweep report: left out %s", line)
 
 
 def left_counts(tags: dict[str, str]) -> Counter | None:
@@ -201,14 +216,15 @@ def closing_parent_on_error(config: DictConfig) -> Iterator[None]:
     try:
         yield
     except (Exception, KeyboardInterrupt) as err:  # KeyboardInterrupt: a second Ctrl-C, stopping at once
+        stop_workers()  # those started ahead that no task took
         if isinstance(err, KeyboardInterrupt):
             with suppress(Exception):
                 ParentRun.fail(config, "cancelled: stopped at once by a second signal")
             print("advirl: stopped at once; the sweep's parent run is closed FAILED", file=sys.stderr)
             raise SystemExit(130) from None
         message = one_line(err)
-        try:
-            ParentRun.fail(config, f"the launcher failed: {message}")
+        try:  # a job's bad config, or the launcher itself
+            ParentRun.fail(config, message if isinstance(err, ConfigError) else f"the launcher failed: {message}")
         except Exception as closing:  # the store itself is the trouble: say both
             message += f" (and the sweep's parent run could not be closed: {one_line(closing)})"
         if os.environ.get("HYDRA_FULL_ERROR") == "1":

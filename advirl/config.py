@@ -14,6 +14,7 @@ under ``conf/``, and one module.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
@@ -41,7 +42,10 @@ class GridWorldConf:
     layout: str = MISSING  # a packaged layout name, a map file, or inline text
     horizon: int = 50
     slip: float = 0.0
-    rewards: dict[str, float] = field(default_factory=lambda: {".": -1.0, "S": -1.0, "G": 1.0, "B": -3.0, "C": -10.0})
+    # By cell name, so that each can be set from the shell: env.rewards.floor=-0.5.
+    rewards: dict[str, float] = field(
+        default_factory=lambda: {"floor": -1.0, "start": -1.0, "goal": 1.0, "hazard": -3.0, "cliff": -10.0}
+    )
     absorbing: list[str] = field(default_factory=lambda: ["G"])
     discount: float = 1.0
     name: Optional[str] = None  # None: the layout's name, or the map file's stem
@@ -222,17 +226,25 @@ class ExpertConf:
 @dataclass
 class CacheConf:
     enabled: bool = True
-    dir: str = ".cache/advirl"
+    dir: str = "${output_dir}/cache"
+
+
+class ReportRuns(StrEnum):
+    """The runs a sweep's end-of-sweep report is built from."""
+
+    sweep = "sweep"  # the sweep's own points
+    experiment = "experiment"  # every FINISHED run in its experiment
 
 
 @dataclass
 class TrackingConf:
-    uri: str = "sqlite:///mlruns/mlflow.db"
+    uri: str = "sqlite:///${output_dir}/mlflow.db"
     experiment: str = "advirl"
     skip_finished: bool = True
     timeout: float = 5.0
     outage: float = 120.0
     report: bool = True
+    report_runs: ReportRuns = ReportRuns.sweep
 
 
 @dataclass
@@ -251,6 +263,7 @@ class Config:
     verbose: bool = False  # in a sweep, print each point's summary and errors as they happen
     trusted_targets: bool = False
     trusted_packages: list[str] = field(default_factory=list)  # packages whose _target_s are allowed, besides advirl
+    output_dir: str = "mlruns"  # everything advirl writes, relative to the launch directory
     cache: CacheConf = field(default_factory=CacheConf)
     tracking: TrackingConf = field(default_factory=TrackingConf)
     detect: Any = None  # +detect=default adds detection (needs advirl[detect])
@@ -283,7 +296,11 @@ SCHEMAS: dict[str, dict[str, type]] = {
     "evaluator": {"default": EvaluatorConf},
     "detect": {"default": DetectConf},
 }
-SCHEMA_PREFIX = "schema_"
+#: Where the schemas live in Hydra's ConfigStore: ``schema/<group>/<name>``, outside the config
+#: groups, so that none is a member (``attacker=schema_qclp`` is no option) and ``--help``
+#: lists only real ones. A member's YAML file names its schema first in its defaults list:
+#: ``- /schema/attacker/qclp@_here_``.
+SCHEMA_GROUP = "schema"
 
 
 def register() -> None:
@@ -292,7 +309,7 @@ def register() -> None:
     cs.store(name="schema_config", node=Config)
     for group, members in SCHEMAS.items():
         for name, node in members.items():
-            cs.store(group=group, name=SCHEMA_PREFIX + name, node=node)
+            cs.store(group=f"{SCHEMA_GROUP}/{group}", name=name, node=node)
 
 
 register()

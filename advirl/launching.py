@@ -39,10 +39,12 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig
 
+from advirl.errors import ConfigError, one_line
 from advirl.points import PointCache
 from advirl.progress import SweepProgress
+from advirl.stages import validate
 from advirl.sweep import JobOutcome, SweepDir, task_outcomes
-from advirl.tasks import Composer, OverrideSplitter, Task, delta_free, finished_jobs, group_jobs
+from advirl.tasks import Composer, Job, OverrideSplitter, Task, delta_free, finished_jobs, group_jobs
 
 log = logging.getLogger(__name__)
 
@@ -142,6 +144,7 @@ class TaskLauncher(Launcher):
         composer = Composer(loader, self.config)
         values: dict[int, float] = {}
         cancel = Cancel()
+        check_jobs(job_overrides, initial_job_idx, composer, splitter)
         with cancel.on_signals():
             done: dict[int, str] = {}
             if parent is not None and parent.finished:  # a resume: hand out only what is left
@@ -194,8 +197,31 @@ class TaskLauncher(Launcher):
         return returns
 
 
+def check_jobs(
+    job_overrides: Sequence[Sequence[str]], initial_job_idx: int, composer: Composer, splitter: OverrideSplitter
+) -> None:
+    """Check the sweep's configs before any point runs, as a single run checks its own
+    (:func:`advirl.stages.validate`): one job for each override value the sweep takes, the
+    first that takes it, which meets every value of every swept key. What depends on two
+    values at once (an ε below a world's ε_min) still fails its points, each a FAILED run.
+
+    Raises:
+        ConfigError: the first bad job, named with its overrides and what is wrong.
+    """
+    seen: set[str] = set()
+    for i, overrides in enumerate(job_overrides):
+        if seen.issuperset(overrides):
+            continue
+        seen.update(overrides)
+        job = Job(initial_job_idx + i, tuple(overrides))
+        try:
+            validate(composer.job_config(splitter.signature(overrides), job)[0])
+        except Exception as err:
+            raise ConfigError(f"job {job.num} ({' '.join(overrides)}): {one_line(err)}; no point has run") from err
+
+
 def _record(mirror: SweepDir, progress: SweepProgress | None, outcomes: list[JobOutcome]) -> None:
     mirror.record(outcomes)
     for outcome in outcomes:
         if progress:
-            progress.update(outcome.outcome)
+            progress.update(outcome.outcome, outcome.error)

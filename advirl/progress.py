@@ -15,6 +15,8 @@ from advirl.sweep import OUTCOMES
 
 #: Without a terminal, print a line each time another 1/LINES of the points is done (every 5%).
 LINES = 20
+#: The summary quotes this many distinct messages of failed points (all are in their runs).
+QUOTED = 3
 
 
 class SweepProgress:
@@ -25,6 +27,7 @@ class SweepProgress:
         self.total, self.workers = total, workers
         self.stream = stream or sys.stdout
         self.counts: Counter[str] = Counter()
+        self.errors: Counter[str] = Counter()  # the first distinct messages of failed points
         self.start = time.perf_counter()
         self._lines = 0  # lines printed so far, without a terminal
         is_tty = self.stream.isatty() if tty is None else tty
@@ -45,8 +48,10 @@ class SweepProgress:
     def _status(self) -> str:
         return ", ".join(f"{self.counts[k]} {k}" for k in self._shown())
 
-    def update(self, outcome: str) -> None:
+    def update(self, outcome: str, error: str | None = None) -> None:
         self.counts[outcome] += 1
+        if outcome == "failed" and error and (error in self.errors or len(self.errors) < QUOTED):
+            self.errors[error] += 1
         if self._bar is not None:
             self._bar.set_postfix_str(self._status(), refresh=False)
             self._bar.update(1)
@@ -74,7 +79,9 @@ class SweepProgress:
             *(f"  {k:<9} {self.counts[k]:>7}" for k in self._shown()),
         ]
         if self.counts["failed"]:
-            lines.append("  the failed points' messages are in their runs' `error` tag")
+            lines += [f"  failed ({n} point{'s' if n > 1 else ''}): {error}" for error, n in self.errors.items()]
+            more = " (and the others')" if self.counts["failed"] > self.errors.total() else ""
+            lines.append(f"  these messages{more} are in the failed points' runs, as their `error` tag")
         if self.counts["lost"]:
             lines.append(
                 "  lost points were not written (their task died, was cancelled, or the store did not answer; "

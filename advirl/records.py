@@ -148,7 +148,8 @@ def point_record(
         if parent:
             tags["mlflow.parentRunId"] = parent.run_id
         defence = "" if tags["defence"] in ("none", "None") else f"-{tags['defence']}"
-        name = f"{tags['env']}-{tags['attacker']}{defence}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
+        learner = "" if tags["learner"] in ("maxent", "None") else f"-{tags['learner']}"
+        name = f"{tags['env']}-{tags['attacker']}{defence}{learner}-d{cfg.delta}-e{cfg.epsilon}-s{cfg.seed}"
         if failure is not None:
             tags["error"] = one_line(failure)
         # A point that computed keeps its metrics even if its figures then failed.
@@ -208,14 +209,10 @@ def detection(cfg: DictConfig, point: PointResult, folder: Path) -> tuple[dict[s
     return found, {}
 
 
-def summary(cfg: DictConfig, point: PointResult, run_id: str, uri: str) -> str:
+def summary(cfg: DictConfig, point: PointResult, run_id: str, uri: str, experiment_id: str) -> str:
     """A single run's summary: its returns, the attack and the fit, and where its run is."""
     m, attack, learned = point.metrics, point.demos.attack, point.learned
-    if uri.startswith(("http://", "https://")):
-        view = f"open {uri} (the tracking server's UI)"
-    else:
-        ui = uri if not uri.startswith(tracking.SQLITE) else cfg.tracking.uri
-        view = f"mlflow ui --backend-store-uri {ui} --host 127.0.0.1"
+    view = tracking.view_hint(uri, cfg.tracking.uri, experiment_id)
     return "\n".join(
         [
             f"advirl: {attack.attacker} attack, delta={cfg.delta} epsilon={cfg.epsilon} seed={cfg.seed}",

@@ -347,9 +347,9 @@ class RunStore:
     # --- a sweep's experiment and parent run ---
 
     def experiment_id(self, name: str) -> str:
-        """The experiment's id, created if missing (tagged :data:`advirl.tracking.EXPERIMENT_KIND`;
-        an experiment made before advirl tagged them gets the tag, unless it has a kind), safe
-        when two processes race to create it."""
+        """The experiment's id, created if missing (tagged :data:`advirl.tracking.EXPERIMENT_TAGS`;
+        an experiment made before advirl tagged them gets each tag it lacks), safe when two
+        processes race to create it."""
         if not self.direct:
             return self._served(lambda: tracking.experiment_id(self.client, name, self.uri))
         location = tracking.artifact_location(self.uri, name)
@@ -370,16 +370,10 @@ class RunStore:
                         found = db.execute("SELECT experiment_id FROM experiments WHERE name = ?", (name,)).fetchone()
                     else:
                         found = (made.lastrowid,)
-                kinds = db.execute(
-                    "SELECT count(*) FROM experiment_tags WHERE experiment_id = ? AND key IN "
-                    f"({', '.join('?' * len(tracking.EXPERIMENT_KIND))})",
-                    (found[0], *tracking.EXPERIMENT_KIND),
-                ).fetchone()[0]
-                if not kinds:
-                    db.executemany(
-                        "INSERT INTO experiment_tags (key, value, experiment_id) VALUES (?, ?, ?)",
-                        [(key, value, found[0]) for key, value in tracking.EXPERIMENT_KIND.items()],
-                    )
+                db.executemany(  # the key is the table's key with the experiment: a tag it has stays
+                    "INSERT OR IGNORE INTO experiment_tags (key, value, experiment_id) VALUES (?, ?, ?)",
+                    [(key, value, found[0]) for key, value in tracking.EXPERIMENT_TAGS.items()],
+                )
             return str(found[0])
 
         return tracking.retry_locked(get_or_create)

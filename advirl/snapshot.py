@@ -4,13 +4,17 @@ A sweep logs, for every run, the arrays (``figures/point.npz``) and a compact pi
 drawn straight from them (``figures/compact.png``), made to be read at 100% in the MLflow
 UI: six titled panels in two rows, each grid cell a block of at least :data:`MIN_CELL`
 pixels. Top: the world (wall, floor, start, goal, cliff, hazard in the colours of
-:data:`KIND_COLOURS`), the true reward and the learned reward (blue negative, red
-positive, centred on zero, each on its own scale); bottom: the expected visits of the
-expert, the adversary and the deployed policy (magma, one shared square-root scale). Each
-heat map has a colour bar with its range, walls are dark grey, and the start and goal
-cells are outlined and lettered on every panel. It is a palette image (one byte a pixel:
-coolwarm and magma in :data:`LEVELS` steps each), which keeps it to a few milliseconds
-and ~10 kB for Four Rooms. The full annotated matplotlib figure
+:data:`KIND_COLOURS`, with a legend of the kinds its map holds), the true reward (blue
+negative, red positive, centred on zero) and the learned reward (the same colours from
+its low to its high end, not centred on zero, since a constant shift changes no policy
+when every episode makes ``T`` steps; its ends are the central :data:`SPREAD` of its cells'
+values, so that a few cells a fit pushes to its weight bound are clipped, which the bar's
+ends mark with ``<`` and ``>``, rather than flattening every other cell); bottom: the
+expected visits of the expert, the adversary and the deployed policy (magma, one shared
+square-root scale). Each heat map has a colour bar with its range, walls are dark grey,
+and the start and goal cells are outlined and lettered on every panel. It is a palette
+image (one byte a pixel: coolwarm and magma in :data:`LEVELS` steps each), which keeps it
+to a few milliseconds and ~10 kB for Four Rooms. The full annotated matplotlib figure
 (:func:`advirl.plots.point_figure`) is drawn from the same arrays, for single runs, or for
 any run later with ``python scripts/figure.py RUN_ID``.
 """
@@ -24,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from advirl.mdp import GridInfo
+from advirl.mdp import CELL_KINDS, GridInfo
 from advirl.planning import expected_visits
 
 if TYPE_CHECKING:
@@ -40,6 +44,8 @@ MIN_CELL = 12
 MIN_PANEL, MAX_PANEL = 150, 480
 #: Colour steps of each heat map's scale.
 LEVELS = 96
+#: The learned reward's colour scale spans this central share of its cells' values.
+SPREAD = 0.95
 #: Heights of a panel's title and colour bar, and the margin around panels, in pixels.
 TITLE, BAR, PAD = 15, 24, 8
 TITLES = ("world", "true reward", "learned reward", "expert visits", "adversary visits", "deployed visits")
@@ -197,13 +203,12 @@ def compact_picture(arrays: PointArrays) -> Any:
         panel[grid.cells[:, 0], grid.cells[:, 1]] = offset + _levels(values, low, high)
         return panel
 
-    bounds = [max(float(np.abs(v).max()), 1e-12) for v in (arrays.reward, arrays.learned_reward)]
+    bound = max(float(np.abs(arrays.reward).max()), 1e-12)
+    learned = learned_range(arrays.learned_reward)
     top = max(float(v.max()) for v in arrays.visits.values())
-    panels = [world] + [
-        heat(v, _COOLWARM, -b, b) for v, b in zip((arrays.reward, arrays.learned_reward), bounds, strict=True)
-    ]
+    panels = [world, heat(arrays.reward, _COOLWARM, -bound, bound), heat(arrays.learned_reward, _COOLWARM, *learned)]
     panels += [heat(np.sqrt(arrays.visits[k]), _MAGMA, 0.0, np.sqrt(top)) for k in VISITED]
-    ranges = [None, (_COOLWARM, -bounds[0], bounds[0]), (_COOLWARM, -bounds[1], bounds[1])] + [(_MAGMA, 0.0, top)] * 3
+    ranges = [None, (_COOLWARM, -bound, bound), (_COOLWARM, *learned)] + [(_MAGMA, 0.0, top)] * 3
     canvas = np.full(layout.size, _WHITE, dtype=np.uint8)
     ph, pw = rows * scale, cols * scale
     ramp = (np.arange(pw) * LEVELS // max(pw, 1)).astype(np.uint8)
@@ -215,10 +220,15 @@ def compact_picture(arrays: PointArrays) -> Any:
     for i, ((y, x), bar) in enumerate(zip(layout.origins, ranges, strict=True)):
         _write(canvas, TITLES[i], x, y - TITLE + 2, _BLACK)
         if bar is not None:
-            _write(canvas, f"{bar[1]:.3g}", x, y + ph + 11, _GREY)
-            _write(canvas, f"{bar[2]:.3g}", x + pw, y + ph + 11, _GREY, "ra")
+            values = arrays.learned_reward if i == 2 else None  # clipped ends say so
+            below = "<" if values is not None and values.min() < bar[1] else ""
+            above = ">" if values is not None and values.max() > bar[2] else ""
+            _write(canvas, f"{below}{bar[1]:.3g}", x, y + ph + 11, _GREY)
+            _write(canvas, f"{above}{bar[2]:.3g}", x + pw, y + ph + 11, _GREY, "ra")
             if bar[0] == _MAGMA:
                 _write(canvas, "square-root scale", x + pw / 2, y + ph + 11, _GREY, "ma")
+        else:
+            _legend(canvas, grid, x, y + ph + 2, pw)
         for r, c, ch in marked:  # outlined and lettered, in the colour that reads on the cell
             top, left = y + r * scale, x + c * scale
             ink = _BLACK if _light(int(canvas[top + scale // 2, left + scale // 2])) else _WHITE
@@ -228,6 +238,29 @@ def compact_picture(arrays: PointArrays) -> Any:
     picture = Image.fromarray(canvas, mode="P")
     picture.putpalette(_palette())
     return picture
+
+
+def learned_range(values: np.ndarray) -> tuple[float, float]:
+    """The learned reward panel's colour range: the central :data:`SPREAD` of its values
+    (module docstring); around a constant reward, ±1e-12."""
+    low, high = (float(q) for q in np.quantile(values, [(1 - SPREAD) / 2, (1 + SPREAD) / 2], method="nearest"))
+    return (low, high) if high > low else (low - 1e-12, low + 1e-12)
+
+
+def _legend(canvas: np.ndarray, grid: GridInfo, x: int, y: int, width: int) -> None:
+    """A swatch and the name of each cell kind the map holds, in rows of at most ``width`` pixels."""
+    present = {ch for row in grid.layout for ch in row}
+    left, top = x, y
+    for kind, name in CELL_KINDS.items():
+        if kind not in present:
+            continue
+        item = 10 + _glyphs(name).shape[1] + 8
+        if left > x and left + item - 8 > x + width:
+            left, top = x, top + 12
+        canvas[top + 2 : top + 10, left : left + 8] = _KINDS.index(kind)
+        _outline(canvas, top + 2, left, 8, _GREY)
+        _write(canvas, name, left + 10, top, _GREY)
+        left += item
 
 
 def _light(index: int) -> bool:

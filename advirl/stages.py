@@ -47,7 +47,7 @@ def validate(cfg: DictConfig) -> dict[str, Any]:
     """Check a config before any work: mandatory values, the ranges of the top-level values
     and ``figures``, then the ``_target_`` names (:mod:`advirl.targets`, which imports the
     allowed modules they name). Returns the resolved config as plain containers."""
-    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))
+    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
     missing = sorted(missing_keys(resolved))
     if missing:
         raise ConfigError(f"{', '.join(missing)}: no value given; set it on the command line, e.g. {missing[0]}=...")

@@ -207,6 +207,26 @@ class TaskNotRun(Exception):
 EXIT_FAILED, EXIT_LOST = 3, 4
 
 
+#: A sweep's parent run's name holds at most this many characters of what it sweeps.
+NAME_CHARS = 90
+#: Override values that make a key swept (Hydra's sweep syntax), besides a comma list.
+SWEEPS = ("range(", "choice(", "interval(", "glob(")
+
+
+def sweep_name(overrides: Sequence[str], started: str) -> str:
+    """A sweep's parent run's name: what it sweeps and the experiment it runs, then when it
+    started (``sweep delta=0,0.5 seed=range(4) at 07-31-02``)."""
+
+    def swept(override: str) -> bool:
+        key, _, value = override.partition("=")
+        return "," in value or value.startswith(SWEEPS) or key.lstrip("+") == "experiment"
+
+    what = " ".join(o.lstrip("+") for o in overrides if swept(o))
+    if len(what) > NAME_CHARS:
+        what = what[: NAME_CHARS - 1] + "…"
+    return f"sweep {what} at {started}" if what else f"sweep at {started}"
+
+
 def count_metrics(counts: Counter) -> dict[str, int]:
     """A sweep's parent's metrics: how many of its points ended each way, and in all."""
     return {f"n_{k}": counts.get(k, 0) for k in OUTCOMES} | {"n_jobs": sum(counts.values())}

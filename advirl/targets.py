@@ -62,9 +62,12 @@ def _within(module: str, packages: tuple[str, ...]) -> bool:
 def check_target(target: str, packages: tuple[str, ...]) -> None:
     """Raise :class:`~advirl.errors.ConfigError` unless ``target`` names a class or function
     defined in ``packages`` (module docstring)."""
-    hint = "list its package in trusted_packages=[...] or set trusted_targets=true if you trust this code"
+
+    def trust(module: str) -> str:  # what would let it run: its own top-level package
+        return f"if you trust that code, add trusted_packages=[{module.split('.')[0]}] (or trusted_targets=true)"
+
     if not _within(target, packages):
-        raise ConfigError(f"is outside the allowed packages ({', '.join(packages)}); {hint}")
+        raise ConfigError(f"is outside the allowed packages ({', '.join(packages)}); {trust(target)}")
     from hydra.utils import get_object
 
     try:
@@ -72,12 +75,16 @@ def check_target(target: str, packages: tuple[str, ...]) -> None:
     except Exception as err:  # what instantiate would fail on: say it here, once
         raise ConfigError(f"cannot be imported: {' '.join(str(err).split())}") from None
     if not (inspect.isclass(found) or inspect.isfunction(found)):
-        raise ConfigError(f"is a {type(found).__name__}, not a class or function; {hint}")
+        raise ConfigError(
+            f"is a {type(found).__name__}, not a class or function: name a stage's class or builder, as "
+            "advirl's config members do (python -m advirl --help lists them); only trusted_targets=true, "
+            "which turns this check off, would run it"
+        )
     module = getattr(found, "__module__", None) or "?"
     if not _within(module, packages):
         raise ConfigError(
             f"resolves to {module}.{found.__qualname__}, defined outside the allowed packages "
-            f"({', '.join(packages)}); {hint}"
+            f"({', '.join(packages)}); {trust(module)}"
         )
 
 

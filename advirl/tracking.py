@@ -3,8 +3,9 @@
 Layout: every experiment point is one run. A Hydra multirun is one parent run, opened
 by :class:`advirl.callbacks.ParentRun` at multirun start; each job is a child linked by
 ``parent_run_id`` (``nested=True`` does not cross the joblib worker processes). The
-default store is SQLite at ``mlruns/mlflow.db`` with artifacts under ``mlruns/``, both
-relative to the launch directory.
+default store is SQLite at ``mlruns/mlflow.db`` with artifacts under ``mlruns/artifacts/``,
+both relative to the launch directory (``output_dir``, where the cache and each run's and
+sweep's folder go too).
 
 MLflow is imported inside the functions that talk to the store, so that a config can be
 composed and validated, and rejected, without paying for that import.
@@ -38,7 +39,7 @@ if TYPE_CHECKING:
 
 SQLITE = "sqlite:///"
 #: Config keys that do not change a point's numbers, left out of its hash.
-UNHASHED_KEYS = ("tracking", "cache", "figures", "verbose")
+UNHASHED_KEYS = ("tracking", "cache", "figures", "verbose", "output_dir")
 T = TypeVar("T")
 
 
@@ -126,11 +127,12 @@ def sqlite_file(uri: str) -> Path:
 
 
 def artifact_location(uri: str, experiment: str) -> str | None:
-    """Artifacts of a SQLite store live beside the database, one folder an experiment; a
-    server chooses its own. The folder's name is the experiment's name percent-encoded
-    (:func:`experiment_folder`), so that no name reaches outside the store's folder."""
+    """Artifacts of a SQLite store live beside the database, in ``artifacts/``, one folder an
+    experiment; a server chooses its own. The folder's name is the experiment's name
+    percent-encoded (:func:`experiment_folder`), so that no name reaches outside that
+    folder. (An experiment keeps the location it was made with.)"""
     if uri.startswith(SQLITE):
-        root = sqlite_file(uri).parent.resolve()
+        root = sqlite_file(uri).parent.resolve() / "artifacts"
         folder = root / experiment_folder(experiment)
         assert folder.parent == root, folder  # experiment_folder leaves no separator or '..'
         return folder.as_uri()
@@ -261,24 +263,59 @@ def retry_unreachable(fn: Callable[[], T], uri: str, outage: float) -> T:
 #: The experiment tag by which MLflow's UI (3.x) opens an experiment on its training runs
 #: instead of its GenAI overview.
 EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+#: The runs table's columns a user compares, as MLflow's UI keys them.
+COMPARED_COLUMNS = (
+    "params.`delta`",
+    "params.`epsilon`",
+    "tags.`attacker`",
+    "tags.`learner`",
+    "tags.`defence`",
+    "metrics.`return_deployed`",
+    "metrics.`return_relearned`",
+    "params.`seed`",
+)
+#: The name of the runs table's view with those columns, which every experiment holds as the
+#: tag ``mlflow.sharedViewState.<name>``: MLflow's UI opens it for the URL
+#: ``#/experiments/<id>/runs?viewStateShareKey=<name>`` (:func:`runs_page`; checked on 3.18).
+VIEW = "advirl"
+#: The tags of every experiment advirl makes (each one an older experiment lacks is added).
+EXPERIMENT_TAGS = EXPERIMENT_KIND | {
+    f"mlflow.sharedViewState.{VIEW}": json.dumps({"selectedColumns": list(COMPARED_COLUMNS)})
+}
+
+
+def view_hint(uri: str, given: str, experiment_id: str) -> str:
+    """How to see an experiment's runs table: a tracking server's page, or the ``mlflow ui``
+    command for a database (as the user gave its URI, ``given``) and the page it serves."""
+    if uri.startswith(("http://", "https://")):
+        return f"open {runs_page(uri, experiment_id)}"
+    database = given if uri.startswith(SQLITE) else uri
+    page = runs_page("http://127.0.0.1:5000", experiment_id)
+    return f"mlflow ui --backend-store-uri {database} --host 127.0.0.1, then open {page}"
+
+
+def runs_page(server: str, experiment_id: str) -> str:
+    """The URL of an experiment's runs table at ``server`` (an MLflow UI or tracking server),
+    with the compared columns shown (:data:`VIEW`)."""
+    return f"{server.rstrip('/')}/#/experiments/{experiment_id}/runs?viewStateShareKey={VIEW}"
 
 
 def experiment_id(client: MlflowClient, name: str, uri: str) -> str:
-    """Get or create the experiment, tagged :data:`EXPERIMENT_KIND` (an experiment made before
-    advirl tagged them gets the tag, unless it has a kind already); safe when two processes
-    race to create it."""
+    """Get or create the experiment, tagged :data:`EXPERIMENT_TAGS` (an experiment made before
+    advirl tagged them gets each tag it lacks: a kind of its own stays); safe when two
+    processes race to create it."""
     from mlflow.exceptions import MlflowException
 
     found = client.get_experiment_by_name(name)
     if found is None:
         try:
-            return client.create_experiment(name, artifact_location=artifact_location(uri, name), tags=EXPERIMENT_KIND)
+            return client.create_experiment(name, artifact_location=artifact_location(uri, name), tags=EXPERIMENT_TAGS)
         except MlflowException:
             found = client.get_experiment_by_name(name)
             if found is None:
                 raise
-    if not set(EXPERIMENT_KIND) & set(found.tags):
-        for key, value in EXPERIMENT_KIND.items():
+    for key, value in EXPERIMENT_TAGS.items():
+        if key not in found.tags:
             retry_locked(functools.partial(client.set_experiment_tag, found.experiment_id, key, value))
     return found.experiment_id
 

@@ -325,7 +325,7 @@ def bench_tracking(runs: int) -> list[dict]:
     from advirl.run_store import RunRecord, RunStore
 
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp, "artifacts")
+        folder = Path(tmp, "staged")  # a point's artifacts before they are written
         (folder / "figures").mkdir(parents=True)
         (folder / "config.yaml").write_text("key: value\n" * 40)
         (folder / "figures" / "compact.png").write_bytes(bytes(3000))

@@ -119,8 +119,8 @@ def test_composing_every_job_in_full_gives_the_derived_configs(hydra_env):
     master, loader = hydra_env
     assert hydra_adapter.CAN_DERIVE  # hydra-core 1.3.8: jobs are derived
     jobs = [
-        ["delta=0.1", "seed=1", "env.rewards={G:5}", "env=grid", "env.layout=fourrooms"],
-        ["delta=0.2", "seed=2", "env.rewards={B:-1}", "env=grid", "env.layout=fourrooms"],
+        ["delta=0.1", "seed=1", "env.rewards={goal:5}", "env=grid", "env.layout=fourrooms"],
+        ["delta=0.2", "seed=2", "env.rewards={hazard:-1}", "env=grid", "env.layout=fourrooms"],
         ["epsilon=${delta}", "delta=0.3"],
     ]
     derived, full = Composer(loader, master), Composer(loader, master, derive=False)
@@ -137,7 +137,7 @@ def test_composing_every_job_in_full_gives_the_derived_configs(hydra_env):
     [
         ["delta=0,0.1,0.25", "seed=range(3)"],
         ["+experiment=smoke", "epsilon=1,5", "attacker=qclp,random", "seed=4"],
-        ["env.rewards={G:5}", "delta=0.5"],
+        ["env.rewards={goal:5}", "delta=0.5"],
     ],
 )
 def test_the_public_sweeper_makes_the_basic_sweepers_jobs(arguments):

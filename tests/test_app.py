@@ -241,7 +241,7 @@ def test_single_run_logs_params_metrics_tags_and_figures(tmp_path):
         assert tag in run.data.tags
     artifacts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id, "figures")}
     assert artifacts == {"figures/point.png", "figures/compact.png", "figures/point.npz"}
-    folder = tmp_path / "mlruns" / "advirl" / run.info.run_id / "artifacts"
+    folder = tmp_path / "mlruns" / "artifacts" / "advirl" / run.info.run_id / "artifacts"
     assert (folder / "config.yaml").is_file()
     # The logged picture is the one drawn from the logged arrays, pixel for pixel.
     from PIL import Image

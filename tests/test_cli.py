@@ -47,7 +47,7 @@ def test_help_and_bad_input_leave_the_heavy_libraries_unimported(tmp_path, args,
     assert proc.returncode == exit_code, stderr
     assert message in stderr + proc.stdout
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
-    assert not (tmp_path / "mlruns").exists()
+    assert not (tmp_path / "mlruns" / "mlflow.db").exists() and not (tmp_path / "mlruns" / "cache").exists()
 
 
 def test_the_import_probe_sees_the_heavy_libraries_of_a_real_run(tmp_path):
@@ -69,7 +69,10 @@ def test_a_sweeps_launcher_on_sqlite_imports_neither_mlflow_nor_sqlalchemy(tmp_p
     assert "2 finished" in proc.stdout and not modules & {"mlflow", "sqlalchemy"}
 
 
-DRIVER = "import sys; from advirl.adapters.hydra import memoise_help; {apply}from advirl.app import main; main()"
+DRIVER = (
+    "import sys; from advirl.adapters.hydra import hide_groups, memoise_help; hide_groups('schema'); "
+    "{apply}from advirl.app import main; main()"
+)
 
 
 @pytest.mark.parametrize("flag", ["--help", "--hydra-help"])
@@ -85,3 +88,18 @@ def test_the_help_speedup_prints_hydras_own_text(tmp_path, flag):
     assert fast == stock
     # The text lists config groups (the part the speed-up memoises): the app's or Hydra's own.
     assert ("env: cliffworld, fourrooms, grid" if flag == "--help" else "hydra/launcher: ") in stock
+
+
+def test_help_says_what_advirl_is_and_lists_only_real_members(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "advirl", "--help"], cwd=tmp_path, capture_output=True, text=True)
+    assert proc.returncode == 0
+    assert proc.stdout.startswith("advirl: poisoning attacks on Maximum Entropy inverse reinforcement learning")
+    assert "powered by Hydra" not in proc.stdout and "schema" not in proc.stdout
+    groups = proc.stdout[proc.stdout.index("== Configuration groups ==") : proc.stdout.index("== Config ==")]
+    assert "attacker: learner_aware, none, qclp, qclp_tau0.1, qclp_tau1, random, split\n" in groups
+    # A schema is no member: it cannot be selected, and the refusal lists the real ones.
+    picked = subprocess.run(
+        [sys.executable, "-m", "advirl", "attacker=schema_qclp"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert picked.returncode == 1 and "Could not find 'attacker/schema_qclp'" in picked.stderr
+    assert "schema_" not in picked.stderr.split("Available options in 'attacker':")[1]

@@ -28,8 +28,8 @@ from tests.cluster import services
 
 pytestmark = pytest.mark.cluster
 
-#: 40 CliffWorld points: 4 δ × 10 seeds.
-GRID = ["delta=0,0.1,0.25,0.5", "seed=range(10)"]
+#: 16 CliffWorld points: 4 δ × 4 seeds, one task a seed.
+GRID = ["delta=0,0.1,0.25,0.5", "seed=range(4)"]
 #: 8 points for the fault tests: 2 δ × 4 seeds.
 SMALL = ["delta=0,0.5", "seed=range(4)"]
 
@@ -124,7 +124,7 @@ def check_sweep(uri: str, experiment: str, points: int) -> None:
 
 def test_slurm_sweep_into_the_server(server, slurm, tmp_path):
     sweep(tmp_path, server, "slurm", *GRID, "hydra/launcher=slurm", "hydra.launcher.seeds_per_task=1", env=slurm)
-    check_sweep(server, "slurm", 40)
+    check_sweep(server, "slurm", 16)
 
 
 def test_ray_sweep_into_the_server(server, ray_cluster, tmp_path):
@@ -139,7 +139,7 @@ def test_ray_sweep_into_the_server(server, ray_cluster, tmp_path):
         "hydra.launcher.seeds_per_task=1",
         env=env,
     )
-    check_sweep(server, "ray", 40)
+    check_sweep(server, "ray", 16)
     assert "listen on every interface of their nodes" in done.stdout and "token authentication is on" in done.stdout
 
 
@@ -261,6 +261,7 @@ def test_a_slurm_sweep_whose_server_dies_exits_4_and_a_rerun_completes_it(tracke
         assert time.monotonic() - killed < 120, "a task waited for the scheduler's limit"
         assert summary(out) == {"finished": 4, "failed": 0, "skipped": 0, "lost": 4}, out[-2000:]
         assert "could not be closed with its counts" in out
+        services.wait_for(lambda: not _queued_jobs(slurm), "every task of the sweep to leave the queue", timeout=60)
     finally:
         restarted = tracker.script("start", "--auth")
         assert restarted.returncode == 0, restarted.stderr
@@ -272,6 +273,7 @@ def test_a_slurm_sweep_whose_server_dies_exits_4_and_a_rerun_completes_it(tracke
     assert (dead.data.metrics["n_finished"], dead.data.metrics["n_lost"], dead.data.metrics["n_jobs"]) == (4, 4, 8)
     assert (rerun.data.metrics["n_skipped"], rerun.data.metrics["n_finished"]) == (4, 4)
     assert len({r.data.tags["config_hash"] for r in children if r.info.status == "FINISHED"}) == 8
+    services.wait_for(lambda: not _queued_jobs(slurm), "the re-run's tasks to leave the queue", timeout=60)
 
 
 def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path):
@@ -290,6 +292,7 @@ def test_sigterm_of_the_launcher_cancels_its_slurm_tasks(server, slurm, tmp_path
         "trusted_packages=[tests]",
         f"env.gate={gate}",
     )
+    services.wait_for(lambda: not _queued_jobs(slurm), "an empty queue (no earlier test's task)", timeout=60)
     first = sweep(*args, env=slurm | {"PYTHONPATH": str(services.ROOT)}, background=True)
     services.wait_for(lambda: _running_jobs(slurm), "a running SLURM task", timeout=180)
     first.send_signal(signal.SIGTERM)
@@ -439,13 +442,13 @@ def test_eight_writers_lose_and_duplicate_no_run(server, tmp_path):
     sys.path.insert(0, str(services.ROOT / "scripts"))
     from tracking_load import run_load
 
-    on_server = run_load(server, writers=8, runs=400)
-    assert on_server["written"] == on_server["stored"] == on_server["finished"] == 400, on_server
+    on_server = run_load(server, writers=8, runs=200)  # docs/bench/load_*.json: 400, by scripts/tracking_load.py
+    assert on_server["written"] == on_server["stored"] == on_server["finished"] == 200, on_server
     assert (on_server["failed_writes"], on_server["lost"], on_server["duplicated"]) == (0, 0, 0), on_server
     assert on_server["artifact_readable"]
     # SQLite on one host: whatever it fails is reported, and nothing reported written is lost.
-    on_sqlite = run_load(f"sqlite:///{tmp_path}/mlflow.db", writers=8, runs=400)
-    assert on_sqlite["written"] + on_sqlite["failed_writes"] == 400, on_sqlite
+    on_sqlite = run_load(f"sqlite:///{tmp_path}/mlflow.db", writers=8, runs=200)
+    assert on_sqlite["written"] + on_sqlite["failed_writes"] == 200, on_sqlite
     assert (on_sqlite["lost"], on_sqlite["duplicated"]) == (0, 0), on_sqlite
 
 

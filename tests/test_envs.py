@@ -171,3 +171,34 @@ def test_open_grids_soft_expert_reaches_the_goal_at_the_default_horizon(size):
     short = open_grid(size, horizon=2 * size)
     wandering = policy_return(short, soft_value_iteration(short).policy)
     assert wandering == pytest.approx(reference_returns(short)[1], abs=0.1)
+
+
+@pytest.mark.parametrize("env", ["fourrooms", "grid"])
+def test_every_reward_of_a_grid_world_is_set_from_the_shell(tmp_path, env):
+    from hydra import compose, initialize_config_dir
+
+    from advirl.app import CONF_DIR
+    from advirl.stages import build_world
+
+    layout = tmp_path / "lava.txt"
+    layout.write_text("#######\n#S...G#\n#.BBB.#\n#.....#\n#CCCCC#\n#######\n")
+    set_ = {"floor": -0.5, "start": -0.25, "goal": 7.0, "hazard": -20.0, "cliff": -50.0}
+    overrides = [f"env={env}", *(f"env.rewards.{name}={value}" for name, value in set_.items())]
+    overrides += [f"env.layout={layout}"] if env == "grid" else []
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
+        mdp = build_world(compose("config", overrides=overrides))
+    chars = {"floor": ".", "start": "S", "goal": "G", "hazard": "B", "cliff": "C"}
+    kind = np.array([mdp.grid.layout[r][c] for r, c in mdp.grid.cells])
+    present = {name for name, char in chars.items() if (kind == char).any()}
+    assert present >= {"floor", "start", "goal", "hazard"}
+    for name in present:
+        np.testing.assert_array_equal(mdp.reward[kind == chars[name]], set_[name], err_msg=name)
+
+
+def test_a_reward_for_no_cell_kind_is_refused_naming_the_kinds():
+    with pytest.raises(
+        ValueError, match=r"env.rewards: 'lava' is no cell kind; the kinds are floor \(\.\), start \(S\)"
+    ):
+        gridworld("fourrooms", rewards={"floor": -1, "lava": -5})
+    with pytest.raises(ValueError, match="the floor reward is given twice"):
+        gridworld("fourrooms", rewards={"floor": -1, ".": -2, "start": -1, "goal": 1, "hazard": -3})

@@ -97,7 +97,7 @@ def test_a_sweep_rides_out_a_short_outage_and_loses_only_the_points_of_a_long_on
         sweep, gate, killed = _held_sweep(tmp_path, server, "short", outage=120)
         assert sweep.said(SAYS_DOWN, timeout=30) - killed < 10  # within seconds, not at the scheduler's limit
         gate.touch()
-        time.sleep(8)  # the points are done and retrying
+        time.sleep(4)  # the points are done and retrying
         server.start()
         sweep.said("answers again", timeout=60)
         code, out = sweep.end(timeout=180)

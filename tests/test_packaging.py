@@ -96,3 +96,20 @@ def test_the_installed_wheel_runs_a_point_and_a_sweep_from_any_folder(wheel_venv
     assert sweep.returncode == 0, sweep.stderr[-2000:]
     assert "sweep done: 4 n_finished, 0 n_failed, 0 n_skipped, 0 n_lost, 4 n_jobs" in sweep.stdout
     assert (tmp_path / "mlruns" / "mlflow.db").is_file()
+    # The report command ships in the wheel: its help, then the report of that sweep.
+    helped = subprocess.run(
+        [python, "-m", "advirl.report", "--help"], capture_output=True, text=True, cwd=tmp_path, env=env
+    )
+    assert helped.returncode == 0 and "usage: python -m advirl.report" in helped.stdout and "--sweep" in helped.stdout
+    report = subprocess.run(
+        [python, "-m", "advirl.report", "--experiment", "advirl", "--out", "report"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=300,
+    )
+    assert report.returncode == 0, report.stderr[-2000:]
+    assert (
+        tmp_path / "report" / "claims.md"
+    ).is_file() and "all 5 FINISHED points" in report.stderr  # the single run, and the sweep's 4

@@ -95,7 +95,7 @@ def test_error_catalogue(tmp_path, name, overrides, message, leaves_run):
         assert run.info.status == "FAILED" and message in run.data.tags["error"]
     else:  # rejected before any run is created, and before any compute
         assert not store.exists() or not runs(tmp_path)
-        assert not (tmp_path / ".cache").exists()
+        assert not (tmp_path / "mlruns" / "cache").exists()
 
 
 def test_full_error_shows_the_traceback(tmp_path):
@@ -355,7 +355,7 @@ def _held_sweep(tmp_path, *extra, **popen):
 def _wait_for_parent(tmp_path, timeout=120):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if list((tmp_path / "multirun").glob("*/*/.advirl/parent.json")):
+        if list((tmp_path / "mlruns" / "sweeps").glob("*/*/.advirl/parent.json")):
             return
         time.sleep(0.1)
     raise TimeoutError("the sweep's parent run: not created")
@@ -418,4 +418,26 @@ def test_a_sweep_whose_store_is_unusable_stops_before_any_point_with_one_line(tm
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
     assert len(lines) == 1 and "the sweep cannot start" in lines[0] and uri in lines[0], proc.stderr
-    assert "AdvirlLauncher" not in proc.stdout + proc.stderr and not (tmp_path / ".cache").exists()
+    assert "AdvirlLauncher" not in proc.stdout + proc.stderr and not (tmp_path / "mlruns" / "cache").exists()
+
+
+def test_a_bad_value_in_a_sweep_stops_it_before_any_point_naming_the_job(tmp_path):
+    proc = advirl(tmp_path, "--multirun", *ONE, "delta=0,2", "epsilon=1", check=False)
+    assert proc.returncode == 1
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("advirl: error:")]
+    assert len(errors) == 1 and errors[0].startswith("advirl: error: job 1 ("), proc.stderr
+    assert "delta=2 " in errors[0] and errors[0].endswith(
+        "delta=2.0: the contamination ratio must lie in [0, 1]; no point has run"
+    )
+    assert "Traceback" not in proc.stderr
+    (parent,) = runs(tmp_path)  # the sweep's parent alone: no point ran
+    assert parent.info.status == "FAILED" and "delta=2.0" in parent.data.tags["error"]
+
+
+def test_a_sweeps_summary_quotes_its_failed_points_messages(tmp_path):
+    proc = advirl(tmp_path, "--multirun", *ONE, "seed=0,1", "epsilon=1,0.001", check=False)
+    assert proc.returncode == 3
+    quoted = [line.strip() for line in proc.stdout.splitlines() if line.strip().startswith("failed (")]
+    assert len(quoted) == 2 and all(q.startswith("failed (1 point): epsilon=0.001 is infeasible") for q in quoted)
+    failed = [r for r in runs(tmp_path) if r.info.status == "FAILED" and "mlflow.parentRunId" in r.data.tags]
+    assert sorted(q.removeprefix("failed (1 point): ") for q in quoted) == sorted(r.data.tags["error"] for r in failed)

@@ -209,7 +209,7 @@ def sweep_and_report(tmp_path, preset, *overrides, points):
     )
     children = [r for r in runs(tmp_path, preset) if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == points and all(r.info.status == "FINISHED" for r in children)
-    (report,) = tmp_path.glob("multirun/*/*/report")
+    (report,) = tmp_path.glob("mlruns/sweeps/*/*/report")
     return children, report
 
 

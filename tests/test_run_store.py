@@ -19,7 +19,7 @@ from advirl.run_store import RunRecord, RunStore, local_folder, search_finished
 
 
 def _records(experiment_id, tmp_path):
-    folder = tmp_path / "artifacts"
+    folder = tmp_path / "staged"  # a point's artifacts before they are written (not the store's own folder)
     (folder / "figures").mkdir(parents=True)
     (folder / "config.yaml").write_text("delta: 0.1\n")
     (folder / "figures" / "compact.png").write_bytes(b"\x89PNG not really")
@@ -339,7 +339,7 @@ def test_a_sweeps_parent_kept_directly_is_the_one_the_client_keeps(tmp_path):
     assert direct == client
     assert direct["statuses"] == {"sweep stale": "FAILED", "sweep ours": "FINISHED", "not a sweep": "RUNNING"}
     assert direct["history"] == [8.0, 9.0] and direct["ours"][1] == 9.0 and direct["nan"]
-    assert direct["folder"] == "sweeps%2Fone"  # a name, not a path
+    assert direct["folder"] == "artifacts/sweeps%2Fone"  # a name, not a path
 
 
 def test_a_run_that_is_not_active_is_not_changed(tmp_path):

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from advirl.attackers import QCLPAttacker
-from advirl.envs import cliffworld, fourrooms
+from advirl.envs import cliffworld, fourrooms, gridworld
 from advirl.evaluation import Evaluator
 from advirl.experiment import run_point
 from advirl.learners import MaxEntIRL
 from advirl.planning import occupancy
 from advirl.snapshot import (
+    BAR,
     KIND_COLOURS,
     MIN_CELL,
     MIN_PANEL,
@@ -19,6 +20,7 @@ from advirl.snapshot import (
     PointArrays,
     compact_image,
     compact_picture,
+    learned_range,
 )
 
 
@@ -96,3 +98,28 @@ def test_compact_picture_shows_six_titled_panels_cell_by_cell(make, tmp_path):
     path = tmp_path / "compact.png"
     compact_picture(arrays).save(path, compress_level=1)  # as a sweep writes it
     assert path.stat().st_size <= 20_000
+
+
+def test_the_learned_reward_is_scaled_to_its_own_values_a_lone_cell_at_the_bound_clipped():
+    values = np.linspace(-3.0, 1.0, 40)
+    values[7] = 50.0  # one weight at the learner's bound
+    low, high = learned_range(values)
+    ordered = np.sort(values)
+    assert (low, high) == (ordered[1], ordered[-2]) == (ordered[1], 1.0)  # its central 95%: the bound left out
+    saturated = np.repeat([-50.0, 50.0], 20)  # a fit whose weights all sit at the bound is shown as it is
+    assert learned_range(saturated) == (-50.0, 50.0)
+    assert learned_range(np.full(5, 2.0)) == (2.0 - 1e-12, 2.0 + 1e-12)
+
+
+def test_the_world_panel_has_a_legend_of_the_kinds_its_map_holds(tmp_path):
+    layout = "#######\n#S.BB.#\n#.CCC.#\n#....G#\n#######"
+    mdp = gridworld(layout, horizon=6)
+    uniform = np.ones(mdp.n_states)
+    arrays = PointArrays(mdp.name, mdp.grid, mdp.reward, mdp.reward, dict.fromkeys(VISITED, uniform), np.zeros(2))
+    image = compact_image(arrays)
+    box = Layout.of(mdp.grid)
+    y, x = box.origins[0]
+    rows, cols = mdp.grid.shape
+    legend = image[y + rows * box.scale + 2 : y + rows * box.scale + BAR, x : x + cols * box.scale]
+    shown = {tuple(px) for px in legend.reshape(-1, 3)}
+    assert {tuple(_rgb(KIND_COLOURS[k])) for k in "#.SGCB"} <= shown  # a swatch of every kind, hazard included

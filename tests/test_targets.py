@@ -42,6 +42,21 @@ def test_targets_reached_by_attribute_path_or_outside_advirl_are_refused(target,
         check_target(target, ADVIRL)
 
 
+@pytest.mark.parametrize(
+    "target, works",
+    [
+        ("advirl.records.shutil.copyfile", "add trusted_packages=[shutil]"),  # its own package, not advirl's path to it
+        ("theirpkg.worlds.big", "add trusted_packages=[theirpkg]"),
+        ("advirl.app.os.system", "only trusted_targets=true, which turns this check off, would run it"),
+    ],
+)
+def test_a_refusal_says_what_would_let_the_target_run(target, works):
+    with pytest.raises(ConfigError) as refused:
+        check_target(target, ADVIRL)
+    assert works in str(refused.value)
+    assert "trusted_packages=[advirl]" not in str(refused.value)  # listing advirl again would change nothing
+
+
 @pytest.fixture
 def user_package(tmp_path, monkeypatch):
     """An installed package of the user's, which writes a file when it is imported."""

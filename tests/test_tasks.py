@@ -139,12 +139,12 @@ MAP = "#####\n#S.G#\n#.B.#\n#####\n"
 #: Jobs of every override kind; the first two share a signature and set a dict-valued key,
 #: so a derivation that merged into the previous job's config would give the second G = 5.
 KINDS = [
-    ["env=grid", "env.layout=MAP", "env.rewards={G:5}", "delta=0.1"],
-    ["env=grid", "env.layout=MAP", "env.rewards={B:-1}", "delta=0.2"],
+    ["env=grid", "env.layout=MAP", "env.rewards={goal:5}", "delta=0.1"],
+    ["env=grid", "env.layout=MAP", "env.rewards={hazard:-1}", "delta=0.2"],
     ["env=grid", "env.layout=MAP", "env.rewards={X:2}", "delta=0.3"],  # refused by Hydra (a new key in a struct dict)
     ["env=grid", "env.layout=MAP", "env.absorbing=[G,B]", "delta=0.1"],  # a list value
     ["env=grid", "env.layout=MAP", "env.absorbing=[]", "delta=0.2"],
-    ["env=grid", "env.layout=MAP", "~env.rewards.G", "delta=0.2"],  # ~key
+    ["env=grid", "env.layout=MAP", "~env.rewards.goal", "delta=0.2"],  # ~key
     ["attacker.solver_options={max_iter:20}", "seed=2"],  # refused likewise
     ["+attacker.solver_options.max_iter=50", "seed=3"],  # +key
     ["++attacker.solver_options.max_iter=60", "seed=4"],  # ++key
@@ -189,4 +189,4 @@ def test_derived_configs_equal_hydras_for_every_override_kind_in_either_order(hy
     assert checked == len(jobs) - 2  # the two refused ones
     # The reproduction, as Hydra composes it: the second job's G is the default.
     second = _full(loader, master, kinds[1])[0]["env"]["rewards"]
-    assert second["G"] == 1.0 and second["B"] == -1.0
+    assert second["goal"] == 1.0 and second["hazard"] == -1.0

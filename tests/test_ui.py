@@ -139,6 +139,40 @@ def test_the_runs_table_lists_the_sweeps_child_runs(ui, browser):
     _wait(browser, lambda d: all(name in d.page_source for name in names), f"the child runs {sorted(names)}")
 
 
+#: The runs table's headers a user compares, as the UI labels them (advirl.tracking.COMPARED_COLUMNS).
+COMPARED = ["delta", "epsilon", "attacker", "learner", "defence", "return_deployed", "return_relearned", "seed"]
+
+
+def test_the_runs_page_a_run_points_to_opens_with_the_compared_columns(ui, browser):
+    from advirl import tracking
+
+    url, folder = ui
+    (parent,) = [r for r in runs(folder) if r.data.tags.get("advirl.sweep") == "true"]
+    assert parent.info.run_name.startswith("sweep seed=0,1 delta=0,0.5 at ")  # named by what it sweeps
+    single = advirl(folder, "n_demos=40", "evaluator.n_eval=5", "figures=false")
+    page = tracking.runs_page(url, parent.info.experiment_id)
+    assert page.removeprefix(url) in single.stdout  # the page the run's summary names
+    browser.set_window_size(2600, 1000)  # every column in view: the table draws only those that are
+    try:
+        browser.get(page)
+        script = "return [...document.querySelectorAll('[role=columnheader]')].map(e => e.innerText.trim())"
+        headers = _wait(
+            browser,
+            lambda d: set(COMPARED) <= set(d.execute_script(script)) and d.execute_script(script),
+            f"the column headers {COMPARED}",
+        )
+        assert "Run Name" in headers
+        _wait(browser, lambda d: parent.info.run_name in d.page_source, "the sweep's parent row, by its name")
+        time.sleep(0.5)
+        shot = folder / "runs_list.png"
+        browser.save_screenshot(str(shot))
+        assert shot.stat().st_size > 10_000
+        if SCREENSHOT:
+            shutil.copyfile(shot, Path(SCREENSHOT).with_name("runs_list.png"))
+    finally:
+        browser.set_window_size(1400, 1000)
+
+
 def test_a_runs_compact_figure_loads_in_the_ui(ui, browser):
     url, folder = ui
     child = next(r for r in runs(folder) if "mlflow.parentRunId" in r.data.tags and r.data.params["delta"] == "0.5")

@@ -18,6 +18,9 @@
 * :func:`memoise_help`: the two lookups Hydra's ``--help`` repeats ~80 times
   (``Hydra.list_all_config_groups``, ``ConfigLoaderImpl.get_group_options``), memoised for
   one help request; where they have moved, help is just slower.
+* :func:`hide_groups`: ``Hydra.list_all_config_groups`` leaves out the groups that hold
+  advirl's schemas (no member of any group), so ``--help`` lists only real members; where
+  it has moved, help lists the schemas' groups too.
 """
 
 from __future__ import annotations
@@ -163,6 +166,26 @@ def memoise_help(argv: Sequence[str]) -> bool:
         return False
     Hydra.list_all_config_groups = _memoised(Hydra.list_all_config_groups, "_advirl_groups")  # type: ignore[method-assign]
     ConfigLoaderImpl.get_group_options = _memoised(ConfigLoaderImpl.get_group_options, "_advirl_options")  # type: ignore[method-assign]
+    return True
+
+
+def hide_groups(prefix: str) -> bool:
+    """Leave the config groups ``prefix`` and ``prefix/…`` out of Hydra's listing of groups
+    (``--help``). Returns whether it did (only where Hydra's internals are where hydra-core
+    1.3.8 has them)."""
+    try:
+        from hydra._internal.hydra import Hydra
+    except ImportError:
+        return False
+    listing = getattr(Hydra, "list_all_config_groups", None)
+    if listing is None or getattr(listing, "_advirl_hidden", None) == prefix:
+        return listing is not None
+
+    def shown(self: Any, parent: str = "") -> Sequence[str]:
+        return [g for g in listing(self, parent) if g != prefix and not g.startswith(prefix + "/")]
+
+    shown._advirl_hidden = prefix  # type: ignore[attr-defined]
+    Hydra.list_all_config_groups = shown  # type: ignore[method-assign]
     return True
 
 

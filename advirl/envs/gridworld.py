@@ -13,12 +13,35 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from advirl.envs.grid import grid_mdp, layout_name, load_layout
-from advirl.mdp import TabularMDP
+from advirl.mdp import CELL_KINDS, TabularMDP
 
 #: Cardinal moves as (drow, dcol): up, right, down, left.
 CARDINAL_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
 
 FOURROOMS_REWARDS = {".": -1.0, "S": -1.0, "G": 1.0, "B": -3.0, "C": -10.0}
+#: Each cell kind's character, by its name: a config keys ``env.rewards`` by name, so that
+#: every reward can be set from the shell (``env.rewards.floor=-0.5``; ``.`` is no key there).
+CELL_CHARACTERS = {name: char for char, name in CELL_KINDS.items() if char != "#"}
+
+
+def cell_rewards(rewards: Mapping[str, float]) -> dict[str, float]:
+    """Rewards keyed by cell name (``floor``, ``start``, ``goal``, ``hazard``, ``cliff``) or by
+    map character (``.``, ``S``…), keyed by character.
+
+    Raises:
+        ValueError: a key that is neither, or one kind given twice.
+    """
+    found: dict[str, float] = {}
+    for key, value in rewards.items():
+        char = CELL_CHARACTERS.get(key, key)
+        if char not in CELL_CHARACTERS.values():
+            names = ", ".join(f"{name} ({c})" for name, c in CELL_CHARACTERS.items())
+            raise ValueError(f"env.rewards: {key!r} is no cell kind; the kinds are {names}")
+        if char in found:
+            kind = CELL_KINDS[char]
+            raise ValueError(f"env.rewards: the {kind} reward is given twice (as {key!r} and by its other name)")
+        found[char] = float(value)
+    return found
 
 
 def gridworld(
@@ -36,8 +59,9 @@ def gridworld(
         layout: an inline ASCII map, a packaged layout name, or a path to a map file.
         horizon: episode length ``T`` (Four Rooms: 50).
         slip: probability that the action is replaced by a uniformly random one.
-        rewards: reward per cell character; defaults to Four Rooms' −1 floor,
-            +1 goal, −3 hazard (and −10 cliff).
+        rewards: reward per cell kind, keyed by name (``floor``, ``start``, ``goal``,
+            ``hazard``, ``cliff``) or map character (:func:`cell_rewards`); defaults to Four
+            Rooms' −1 floor and start, +1 goal, −3 hazard (and −10 cliff).
         absorbing: cell characters that trap the agent.
         discount: ``γ``.
         name: label (the ``env`` tag of a run, and how reports group runs); defaults to
@@ -51,7 +75,7 @@ def gridworld(
     return grid_mdp(
         load_layout(layout),
         actions,
-        dict(rewards) if rewards is not None else FOURROOMS_REWARDS,
+        cell_rewards(rewards) if rewards is not None else FOURROOMS_REWARDS,
         horizon,
         absorbing=absorbing,
         discount=discount,

@@ -1,7 +1,9 @@
 """python -m advirl.report --experiment thesis_cliffworld --experiment thesis_fourrooms --out docs/report
 
 Writes the report of the experiments' FINISHED runs (figures, CSV tables, Markdown claims)
-to the output folder, and prints the paths it wrote.
+to the output folder, with README.md saying which runs it used and what it left out (a
+verdict whose baseline the runs lack), and prints the paths it wrote. Every sweep writes
+the report of its own points at its end, to its parent run.
 """
 
 import argparse
@@ -25,6 +27,12 @@ def parser() -> argparse.ArgumentParser:
         help="tracking store (repeatable; default: sqlite:///mlruns/mlflow.db); each is searched for the "
         "experiments it holds",
     )
+    parser.add_argument(
+        "--sweep",
+        metavar="RUN_ID",
+        help="only the points this sweep ran (the child runs of its parent run RUN_ID); default: every "
+        "FINISHED run of the experiments",
+    )
     return parser
 
 
@@ -32,12 +40,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     uris = [resolve_uri(uri, Path.cwd()) for uri in args.tracking_uri or ["sqlite:///mlruns/mlflow.db"]]
     try:
-        paths = build_report(args.experiment, uris, args.out)
+        if args.sweep is None:
+            report = build_report(args.experiment, uris, args.out)
+        else:
+            report = build_report(args.experiment, uris, args.out, parent=args.sweep)
     except ValueError as err:  # no runs, or runs the report refuses to average together
         print(f"report: {err}", file=sys.stderr)
         return 1
-    for path in paths:
+    for path in report.paths:
         print(path)
+    print(f"report ({report.study} study) of {report.runs}", file=sys.stderr)
+    for line in report.left_out:
+        print(f"report: left out {line}", file=sys.stderr)
     return 0
 
 

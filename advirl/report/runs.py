@@ -9,6 +9,7 @@ for a tracking server.
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
@@ -37,10 +38,14 @@ class MixedRunsError(ValueError):
     """The runs differ in a setting the report does not group by."""
 
 
-def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
+def load_runs(
+    experiments: list[str], uri: str | list[str], runs: Collection[str] | None = None, parent: str | None = None
+) -> pd.DataFrame:
     """One row per point (the latest FINISHED run of each), with the columns the reports use.
 
     ``uri`` is a tracking store, or several: each is searched for the experiments it holds.
+    With ``runs``, only the runs of those ids (a sweep's points) are kept; with ``parent``,
+    only the child runs of that sweep's parent run.
 
     A report averages over seeds within (world, attacker, δ, ε) cells, so it refuses runs
     that differ in anything else, such as ``attacker.norm``, ``n_demos``, the horizon or
@@ -49,6 +54,7 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
     Raises:
         MixedRunsError: the runs differ in a param other than δ, ε, the seed and the
             attacker's own settings, or come from more than one code version.
+        ValueError: no FINISHED runs (among ``runs``).
     """
     frames = []
     for store in [uri] if isinstance(uri, str) else uri:
@@ -63,8 +69,14 @@ def load_runs(experiments: list[str], uri: str | list[str]) -> pd.DataFrame:
         if held:
             frames.append(mlflow.search_runs(experiment_names=held, filter_string="attributes.status = 'FINISHED'"))
     raw = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+    if runs is not None and not raw.empty:
+        raw = raw[raw.run_id.isin(set(runs))]
+    if parent is not None and not raw.empty:
+        raw = raw[raw.get("tags.mlflow.parentRunId", pd.Series(index=raw.index, dtype=object)) == parent]
     if raw.empty:
-        raise ValueError(f"no FINISHED runs in experiments {experiments} at {uri}")
+        among = f" among the {len(runs)} runs asked for" if runs is not None else ""
+        among += f" under the sweep parent run {parent}" if parent is not None else ""
+        raise ValueError(f"no FINISHED runs in experiments {experiments} at {uri}{among}")
     if "tags.advirl.sweep" in raw:
         raw = raw[raw["tags.advirl.sweep"] != "true"]
     identity = [c for c in raw.columns if c.startswith("params.") and not c.startswith(UNHASHED_PREFIXES)]

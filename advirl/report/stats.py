@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -34,6 +35,33 @@ HEADLINE = (("qclp", 0.1), ("random", 0.5))
 
 #: A mean with its interval and count: ``(mean, low, high, n)``.
 Interval = tuple[float, float, float, int]
+T = TypeVar("T")
+
+
+class LeftOut(Exception):
+    """A figure, table or verdict the runs cannot give (its baseline is missing); the
+    message says what is missing and what would give it."""
+
+
+def unless_left_out(left_out: list[str], what: str, make: Callable[[], T]) -> T | None:
+    """``make()``, or ``None`` with one line in ``left_out``: ``what``, and why (a :class:`LeftOut`)."""
+    try:
+        return make()
+    except LeftOut as why:
+        left_out.append(f"{what}: {why}")
+        return None
+
+
+def require(df: pd.DataFrame, what: str, **values: object) -> pd.DataFrame:
+    """The rows of ``df`` whose columns take the given values (``attacker="qclp"``); raise
+    :class:`LeftOut` naming ``what`` needs them when there are none."""
+    rows = df
+    for column, value in values.items():
+        rows = rows[rows[column] == value]
+    if rows.empty:
+        wanted = ", ".join(f"{column}={value}" for column, value in values.items())
+        raise LeftOut(f"needs runs with {wanted} ({what}); these runs have none")
+    return rows
 
 
 @dataclass(frozen=True)
@@ -41,16 +69,20 @@ class Study:
     """A study's report, as the dispatcher (:func:`advirl.report.build_report`) sees it.
 
     Attributes:
+        name: the study's name, in the report's README.
         order: the dispatcher asks the studies whether they apply in this order, lowest first.
         applies: whether the runs (:func:`advirl.report.runs.load_runs`) are this study's.
-        write: writes the report's files into a folder and returns their paths.
+        write: ``write(runs, folder, left_out)`` writes the report's files into the folder and
+            returns their paths; what the runs cannot give it leaves out, one line in
+            ``left_out`` each (:func:`unless_left_out`). It builds from any runs it applies to.
         mixes_deployments: whether the study reports runs of several ``evaluator.deploy``
             apart (the others refuse such runs before they are asked).
     """
 
+    name: str
     order: int
     applies: Callable[[pd.DataFrame], bool]
-    write: Callable[[pd.DataFrame, Path], list[Path]]
+    write: Callable[[pd.DataFrame, Path, list[str]], list[Path]]
     mixes_deployments: bool = False
 
 

@@ -2,7 +2,7 @@
 # (advirl/attackers/learner_aware.py). It knows delta, learner=maxent and evaluator.deploy, and
 # starts from the QCLP's answer; its answer depends on delta, so its points are blocks of one delta.
 defaults:
-  - schema_learner_aware
+  - /schema/attacker/learner_aware@_here_
 
 norm: "2"          # 1, 2 or inf
 solver: CLARABEL

@@ -1,3 +1,3 @@
 # No attack: the "adversary" is the expert itself.
 defaults:
-  - schema_none
+  - /schema/attacker/none@_here_

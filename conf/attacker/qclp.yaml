@@ -1,6 +1,6 @@
 # Value-minimising attack over occupancy measures (thesis eq. 4.4); entropy > 0 adapts it.
 defaults:
-  - schema_qclp
+  - /schema/attacker/qclp@_here_
 
 norm: "2"          # 1, 2 or inf
 solver: CLARABEL

@@ -1,3 +1,3 @@
 # No defence: the learner gets the mixed data's mean feature counts.
 defaults:
-  - schema_none
+  - /schema/defence/none@_here_

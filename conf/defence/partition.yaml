@@ -1,5 +1,5 @@
 # One reward per hashed group of demonstrations; deploy their majority vote (COPA-style).
 defaults:
-  - schema_partition
+  - /schema/defence/partition@_here_
 
 groups: 25         # k >= 1; certifies only where k > 2 * delta * N

@@ -1,5 +1,5 @@
 # Coordinate-wise trimmed mean of the per-trajectory feature counts.
 defaults:
-  - schema_trimmed_mean
+  - /schema/defence/trimmed_mean@_here_
 
 beta: 0.2          # trim fraction from each side, in [0, 0.5)

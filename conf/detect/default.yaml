@@ -1,7 +1,7 @@
 # Detection on each point's mixed demonstrations: python -m advirl +detect=default
 # Logs auroc_<detector> and tpr5_<detector>; needs `pip install -e '.[detect]'`.
 defaults:
-  - schema_default
+  - /schema/detect/default@_here_
 
 detectors: [likelihood_expert, likelihood_relearned, mahalanobis, vae_latent, vae_reconstruction]
 vae:

@@ -1,6 +1,6 @@
 # seals CliffWorld: diagonal moves, upward wind, T=10.
 defaults:
-  - schema_cliffworld
+  - /schema/env/cliffworld@_here_
 
 width: 7
 height: 4

@@ -2,7 +2,7 @@
 # (# wall, . floor, S start, G goal, C cliff, B hazard; read as data, never executed).
 # Cardinal moves as in Four Rooms; the world is named after the file's stem (or env.name).
 defaults:
-  - schema_gridworld
+  - /schema/env/gridworld@_here_
 
 layout: ???
 horizon: 50

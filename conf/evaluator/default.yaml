@@ -1,6 +1,6 @@
 # Deploy value iteration on the learned reward (greedy) or the MaxEnt policy (soft).
 defaults:
-  - schema_default
+  - /schema/evaluator/default@_here_
 
 deploy: greedy
 n_eval: 1000

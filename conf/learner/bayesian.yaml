@@ -1,7 +1,7 @@
 # Bayesian IRL (Ramachandran & Amir 2007): a Boltzmann likelihood of the demonstrated actions
 # under Q* of the reward, sampled from a Laplace start; deploys the posterior-mean reward.
 defaults:
-  - schema_bayesian
+  - /schema/learner/bayesian@_here_
 
 beta: 1.0            # the demonstrator's rationality
 prior: gaussian      # or box (uniform on [-prior_scale, prior_scale]^d)

@@ -197,7 +197,7 @@ def write_markdown(cells: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def blackbox_report(df: pd.DataFrame, out: Path) -> list[Path]:
+def blackbox_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
     """Write ``blackbox.csv``, ``blackbox.md`` and the figures to ``out``; return their paths."""
     cells = share_table(df)
     cells.to_csv(out / "blackbox.csv", index=False)
@@ -209,5 +209,8 @@ def blackbox_report(df: pd.DataFrame, out: Path) -> list[Path]:
 
 #: Runs of more than one level of the adversary's knowledge, or of observed demonstrations.
 STUDY = Study(
-    order=30, applies=lambda df: df.knowledge.nunique() > 1 or df.n_observed.nunique() > 1, write=blackbox_report
+    name="blackbox",
+    order=30,
+    applies=lambda df: df.knowledge.nunique() > 1 or df.n_observed.nunique() > 1,
+    write=blackbox_report,
 )

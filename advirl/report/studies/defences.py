@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from advirl.report.stats import METRICS, MIN_DROP, Study, fmt_interval, interval
+from advirl.report.stats import METRICS, MIN_DROP, Study, fmt_interval, interval, require, unless_left_out
 
 #: The order of the defences in tables and legends; others follow, sorted.
 DEFENCES = (
@@ -155,6 +155,7 @@ def breaks(df: pd.DataFrame, env: str, metric: str, defence: str, attacker: str)
 
 
 def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
+    require(df, "every gain is over the undefended return", defence="none")
     lines = []
     for (env, metric), part in table[(table.delta > 0) & (table.defence != "none")].groupby(["env", "metric"]):
         attackers = sorted(part.attacker.unique())
@@ -180,6 +181,7 @@ def verdicts(df: pd.DataFrame, table: pd.DataFrame) -> list[str]:
 
 
 def best_table(table: pd.DataFrame) -> list[str]:
+    require(table, "the best defence is the largest gain over no defence", defence="none")
     lines = []
     for (env, metric), part in table[(table.delta > 0) & (table.defence != "none")].groupby(["env", "metric"]):
         lines += [
@@ -202,7 +204,7 @@ def best_table(table: pd.DataFrame) -> list[str]:
     return lines
 
 
-def defence_report(df: pd.DataFrame, out: Path) -> list[Path]:
+def defence_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
     """Write the figures, ``defences.csv`` and ``defences.md`` (module docstring) to ``out``."""
     table = gains(df)
     table.to_csv(out / "defences.csv", index=False)
@@ -220,16 +222,16 @@ def defence_report(df: pd.DataFrame, out: Path) -> list[Path]:
         "",
         VERDICT_RULES,
         "",
-        *verdicts(df, table),
+        *(unless_left_out(left_out, "the verdicts", lambda: verdicts(df, table)) or ["Left out (see README.md).", ""]),
         "## Best defence per cell",
         "",
         "The defence with the largest mean paired gain over `none`; its clean cost is its effect at δ = 0.",
         "",
-        *best_table(table),
+        *(unless_left_out(left_out, "the best defences", lambda: best_table(table)) or ["Left out (see README.md)."]),
     ]
     (out / "defences.md").write_text("\n".join(text))
     return [*paths, out / "defences.md"]
 
 
 #: Runs of more than one defence.
-STUDY = Study(order=20, applies=lambda df: df.defence.nunique() > 1, write=defence_report)
+STUDY = Study(name="defences", order=20, applies=lambda df: df.defence.nunique() > 1, write=defence_report)

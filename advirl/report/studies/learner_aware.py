@@ -228,7 +228,7 @@ def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def learner_aware_report(df: pd.DataFrame, out: Path) -> list[Path]:
+def learner_aware_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
     """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their paths."""
     cells = drop_table(df, "deploy", tuple(ATTACKERS))
     cells.to_csv(out / "learner_aware.csv", index=False)
@@ -243,4 +243,4 @@ def applies(df: pd.DataFrame) -> bool:
     return "learner_aware" in set(df.attacker) and df.defence.nunique() == 1 and df.learner.nunique() == 1
 
 
-STUDY = Study(order=10, applies=applies, write=learner_aware_report, mixes_deployments=True)
+STUDY = Study(name="learner-aware", order=10, applies=applies, write=learner_aware_report, mixes_deployments=True)

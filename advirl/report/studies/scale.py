@@ -26,7 +26,19 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from advirl.report.stats import ATTACKERS, METRICS, PALETTE, Claim, Study, fmt_interval, interval, normalised_drops
+from advirl.report.stats import (
+    ATTACKERS,
+    METRICS,
+    PALETTE,
+    Claim,
+    LeftOut,
+    Study,
+    fmt_interval,
+    interval,
+    normalised_drops,
+    require,
+    unless_left_out,
+)
 from advirl.report.studies import thesis
 
 #: The ``env`` name of an open grid, as :func:`advirl.envs.open_grid` labels it.
@@ -46,6 +58,8 @@ def grid_sizes(df: pd.DataFrame) -> dict[str, int]:
 def figure_scale(df: pd.DataFrame, world: dict, out: Path) -> Path:
     """Normalised drop against δ, one line per grid size (mean and 95% interval over seeds)."""
     sizes = grid_sizes(df)
+    if not set(ATTACKERS) & set(df.attacker):
+        raise LeftOut(f"needs runs of attacker={' or attacker='.join(ATTACKERS)}")
     fig, axes = plt.subplots(
         len(METRICS),
         len(ATTACKERS),
@@ -81,6 +95,8 @@ def figure_scale(df: pd.DataFrame, world: dict, out: Path) -> Path:
 def scale_claims(df: pd.DataFrame, world: dict) -> list[Claim]:
     """Claim 7, per metric: the malicious drop shrinks as the grid grows."""
     sizes = grid_sizes(df)
+    require(df, "claim 7 is about the malicious drop", attacker="qclp")
+    require(df, "the drop is below the expert-only return", delta=0.0)
     out = []
     for metric in METRICS:
         malicious = normalised_drops(df, world, metric)["qclp"]
@@ -105,10 +121,18 @@ def scale_claims(df: pd.DataFrame, world: dict) -> list[Claim]:
     return out
 
 
-def extension(df: pd.DataFrame, world: dict, out: Path) -> tuple[list[Path], list[Claim]]:
-    """The scale study's figure and claim, added to the thesis report."""
-    return [figure_scale(df, world, out)], scale_claims(df, world)
+def extension(df: pd.DataFrame, world: dict, out: Path, left_out: list[str]) -> tuple[list[Path], list[Claim]]:
+    """The scale study's figure and claim, added to the thesis report (left out, one line
+    in ``left_out``, without runs of the QCLP or of the random baseline)."""
+    figure = unless_left_out(left_out, "fig_scale", lambda: figure_scale(df, world, out))
+    claims = unless_left_out(left_out, "claim 7 (the drop shrinks as N grows)", lambda: scale_claims(df, world))
+    return [figure] if figure is not None else [], claims or []
 
 
 #: Open grids of several sizes (``+experiment=scale_grid``): the thesis report and claim 7.
-STUDY = Study(order=90, applies=lambda df: bool(grid_sizes(df)), write=lambda df, out: thesis.write(df, out, extension))
+STUDY = Study(
+    name="scale",
+    order=90,
+    applies=lambda df: bool(grid_sizes(df)),
+    write=lambda df, out, left_out: thesis.write(df, out, left_out, extension),
+)

@@ -22,6 +22,7 @@ Open grids of several sizes get the scale study's figure and claim besides
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -43,18 +44,21 @@ from advirl.report.stats import (
     MIN_DROP,
     PALETTE,
     Claim,
+    LeftOut,
     Study,
     by_seed,
     fmt_interval,
     interval,
     normalised_drops,
+    require,
+    unless_left_out,
     verdict_of,
     world_stats,
 )
 
 CELL = ["env", "attacker", "delta", "epsilon"]
-#: What another study adds to this report: ``(runs, world stats, out) → (figure paths, claims)``.
-Extension = Callable[[pd.DataFrame, dict, Path], tuple[list[Path], list[Claim]]]
+#: What another study adds to this report: ``(runs, world stats, out, left out) → (figure paths, claims)``.
+Extension = Callable[[pd.DataFrame, dict, Path, list[str]], tuple[list[Path], list[Claim]]]
 
 
 def cell_stats(df: pd.DataFrame) -> pd.DataFrame:
@@ -89,8 +93,12 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
     was most of an end-of-sweep report's time)."""
     panel = "epsilon" if x == "delta" else "delta"
     part = _labelled(df[df.env == env])
+    if part.empty:
+        raise LeftOut(f"needs runs of attacker={' or attacker='.join(ATTACKERS)} (its malicious and random curves)")
     if x == "epsilon":
         part = part[part.delta > 0]
+        if part.empty:
+            raise LeftOut("needs runs at δ > 0 (a return against ε of clean data alone is flat)")
     cells = part.groupby([panel, "data", x])[metric].agg(["mean", "std"]).reset_index()
     panels = sorted(cells[panel].unique())
     cols = min(3, len(panels))
@@ -109,7 +117,8 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
             ax.plot(line[x], line["mean"], marker="o", color=colour, label=data)
             spread = line["std"].fillna(0.0)
             ax.fill_between(line[x], line["mean"] - spread, line["mean"] + spread, color=colour, alpha=0.2, lw=0)
-        ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
+        if not np.isnan(stats[env][metric]):  # without δ = 0 runs, no expert-only reference
+            ax.axhline(stats[env][metric], color="k", ls="--", lw=1, label="expert only (δ=0)")
         # A set title height spares matplotlib placing each title clear of the tick labels.
         ax.set_title(f"{panel} = {value:g}", fontsize=9, y=1.0)
         if x == "epsilon":  # the grid's own ε as the ticks: readable, and cheaper than log ticks
@@ -130,7 +139,7 @@ def figure_return_vs(df: pd.DataFrame, stats: dict, env: str, metric: str, x: st
 
 
 def figure_heatmaps(cells: pd.DataFrame, metric: str, out: Path) -> Path:
-    mal = cells[cells.attacker == "qclp"]
+    mal = require(cells, "the heatmaps are the malicious return", attacker="qclp")
     envs = sorted(mal.env.unique())
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 4), squeeze=False, layout="constrained")
     for ax, env in zip(axes[0], envs, strict=True):
@@ -293,7 +302,7 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                     verdict, numbers = "not measured", "no cell where the random data lowers the return"
                 out.append(Claim(5, "attack degrades up to 3× more than random", env, metric, numbers, verdict))
     # 4. Four Rooms degrades more gracefully than CliffWorld (normalised malicious drops).
-    if {"cliffworld", "fourrooms"} <= set(world):
+    if {"cliffworld", "fourrooms"} <= set(world) and "qclp" in set(df.attacker):
         for metric in METRICS:
             normalised = normalised_drops(df, world, metric)
             drops = {}
@@ -315,7 +324,9 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
 
 
 def theorem1_claim(df: pd.DataFrame, world: dict) -> list[Claim]:
-    out = []
+    out: list[Claim] = []
+    if not {"learner_converged", "theorem1_prediction"} <= set(df):  # a learner that predicts nothing
+        return out
     for env, part in df[(df.learner_converged == 1) & df.theorem1_prediction.notna()].groupby("env"):
         err = (part.return_relearned - part.theorem1_prediction).abs()
         span = world[env]["span"]
@@ -394,29 +405,31 @@ def _matches(claim_list: list[Claim]) -> str:
     )
 
 
-def write(df: pd.DataFrame, out: Path, extension: Extension | None = None) -> list[Path]:
+def write(df: pd.DataFrame, out: Path, left_out: list[str], extension: Extension | None = None) -> list[Path]:
     """Write every figure, ``cells.csv``, ``paired.csv`` and ``claims.md`` to ``out``; return
-    their paths. ``extension`` adds its figures and claim rows (the scale study's)."""
+    their paths; a figure the runs cannot give is left out, one line in ``left_out``.
+    ``extension`` adds its figures and claim rows (the scale study's)."""
     cells = cell_stats(df)
     world = world_stats(df)
     cells.to_csv(out / "cells.csv", index=False)
     paired_table(df).to_csv(out / "paired.csv", index=False)
-    paths = [out / "cells.csv", out / "paired.csv", figure_worlds(df, out)]
+    figures: list[tuple[str, Callable[[], Path]]] = [("the world maps", lambda: figure_worlds(df, out))]
     for metric in METRICS:
         for env in sorted(df.env.unique()):
-            paths += [
-                figure_return_vs(df, world, env, metric, "delta", out),
-                figure_return_vs(df, world, env, metric, "epsilon", out),
-            ]
-        paths.append(figure_heatmaps(cells, metric, out))
+            for x in ("delta", "epsilon"):
+                figure = functools.partial(figure_return_vs, df, world, env, metric, x, out)
+                figures.append((f"fig_return_vs_{x}_{env}_{metric}", figure))
+        figures.append((f"fig5_6_heatmaps_{metric}", functools.partial(figure_heatmaps, cells, metric, out)))
+    paths = [out / "cells.csv", out / "paired.csv"]
+    paths += [path for what, figure in figures if (path := unless_left_out(left_out, what, figure)) is not None]
     claim_list = claims(df, cells, world) + theorem1_claim(df, world)
     if extension is not None:
-        figures, more = extension(df, world, out)
-        paths += figures
+        more_figures, more = extension(df, world, out, left_out)
+        paths += more_figures
         claim_list += more
     paths.append(write_claims(claim_list, world, out / "claims.md"))
     return paths
 
 
 #: The fallback: any runs no other study claims.
-STUDY = Study(order=100, applies=lambda df: True, write=write)
+STUDY = Study(name="thesis", order=100, applies=lambda df: True, write=write)

@@ -171,7 +171,7 @@ def write_markdown(cells: pd.DataFrame, verdict: pd.DataFrame, fits: pd.DataFram
     return path
 
 
-def transfer_report(df: pd.DataFrame, out: Path) -> list[Path]:
+def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
     """Write ``transfer.csv``, ``transfer.md`` and the figures to ``out``; return their paths."""
     cells = drop_table(df)
     cells.to_csv(out / "transfer.csv", index=False)
@@ -182,4 +182,4 @@ def transfer_report(df: pd.DataFrame, out: Path) -> list[Path]:
 
 
 #: Runs of more than one learner.
-STUDY = Study(order=40, applies=lambda df: df.learner.nunique() > 1, write=transfer_report)
+STUDY = Study(name="transfer", order=40, applies=lambda df: df.learner.nunique() > 1, write=transfer_report)
