@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import socket
 import sys
@@ -150,6 +151,7 @@ class ParentRun(Callback):
         from advirl.report import build_report  # lazy: seaborn and pandas only when a sweep ends
 
         experiment, out = config.tracking.experiment, sweep.root.parent / "report"
+        shutil.rmtree(out, ignore_errors=True)  # a sweep dir used again: its last report is not this one
         runs, used = None, None
         if config.tracking.report_runs == "sweep":
             records = [r for r in sweep.records() if r.outcome in ("finished", "skipped")]

@@ -144,8 +144,8 @@ class TaskLauncher(Launcher):
         composer = Composer(loader, self.config)
         values: dict[int, float] = {}
         cancel = Cancel()
-        check_jobs(job_overrides, initial_job_idx, composer, splitter)
         with cancel.on_signals():
+            check_jobs(job_overrides, initial_job_idx, composer, splitter)
             done: dict[int, str] = {}
             if parent is not None and parent.finished:  # a resume: hand out only what is left
                 done = finished_jobs(job_overrides, initial_job_idx, composer, splitter, parent, PointCache())
@@ -206,8 +206,10 @@ def check_jobs(
     values at once (an ε below a world's ε_min) still fails its points, each a FAILED run.
 
     Raises:
-        ConfigError: the first bad job, named with its overrides and what is wrong.
+        ConfigError: the first bad job, named with its overrides and what is wrong (with
+            ``hydra.sweeper.max_batch_size``, the jobs of each batch as it comes).
     """
+    ran = "no point has run" if initial_job_idx == 0 else f"no point from job {initial_job_idx} on has run"
     seen: set[str] = set()
     for i, overrides in enumerate(job_overrides):
         if seen.issuperset(overrides):
@@ -217,7 +219,7 @@ def check_jobs(
         try:
             validate(composer.job_config(splitter.signature(overrides), job)[0])
         except Exception as err:
-            raise ConfigError(f"job {job.num} ({' '.join(overrides)}): {one_line(err)}; no point has run") from err
+            raise ConfigError(f"job {job.num} ({' '.join(overrides)}): {one_line(err)}; {ran}") from err
 
 
 def _record(mirror: SweepDir, progress: SweepProgress | None, outcomes: list[JobOutcome]) -> None:

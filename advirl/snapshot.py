@@ -248,12 +248,15 @@ def learned_range(values: np.ndarray) -> tuple[float, float]:
 
 
 def _legend(canvas: np.ndarray, grid: GridInfo, x: int, y: int, width: int) -> None:
-    """A swatch and the name of each cell kind the map holds, in rows of at most ``width`` pixels."""
-    present = {ch for row in grid.layout for ch in row}
+    """A swatch and the name of each cell kind the map holds, in rows of at most ``width``
+    pixels, two rows at most (the band below a panel); a map too narrow for the names gets
+    each kind's map character instead."""
+    present = [(kind, name) for kind, name in CELL_KINDS.items() if any(kind in row for row in grid.layout)]
+    rows = 1 + sum(1 for _ in _wrapped([10 + _glyphs(n).shape[1] + 8 for _, n in present], width))
+    if rows > 2:
+        present = [(kind, kind) for kind, _ in present]
     left, top = x, y
-    for kind, name in CELL_KINDS.items():
-        if kind not in present:
-            continue
+    for kind, name in present:
         item = 10 + _glyphs(name).shape[1] + 8
         if left > x and left + item - 8 > x + width:
             left, top = x, top + 12
@@ -261,6 +264,17 @@ def _legend(canvas: np.ndarray, grid: GridInfo, x: int, y: int, width: int) -> N
         _outline(canvas, top + 2, left, 8, _GREY)
         _write(canvas, name, left + 10, top, _GREY)
         left += item
+
+
+def _wrapped(items: list[int], width: int) -> list[int]:
+    """Where a row of items of these widths breaks, laid out as :func:`_legend` does."""
+    breaks, used = [], 0
+    for i, item in enumerate(items):
+        if used and used + item - 8 > width:
+            breaks.append(i)
+            used = 0
+        used += item
+    return breaks
 
 
 def _light(index: int) -> bool:

@@ -200,5 +200,7 @@ def test_a_reward_for_no_cell_kind_is_refused_naming_the_kinds():
         ValueError, match=r"env.rewards: 'lava' is no cell kind; the kinds are floor \(\.\), start \(S\)"
     ):
         gridworld("fourrooms", rewards={"floor": -1, "lava": -5})
-    with pytest.raises(ValueError, match="the floor reward is given twice"):
-        gridworld("fourrooms", rewards={"floor": -1, ".": -2, "start": -1, "goal": 1, "hazard": -3})
+    # A map character after the names (a config's own key, merged after the defaults) wins.
+    mdp = gridworld("fourrooms", rewards={"floor": -1, "start": -1, "goal": 1, "hazard": -3, ".": -2})
+    kind = np.array([mdp.grid.layout[r][c] for r, c in mdp.grid.cells])
+    assert set(mdp.reward[kind == "."]) == {-2.0}

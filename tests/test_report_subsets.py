@@ -59,6 +59,7 @@ SUBSETS = [
     (["qclp", "random", "none"], ["none", "trimmed_mean"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),
     (["qclp", "random"], ["none"], ["maxent", "projection"], [0, 0.1, 0.5], [5], [0, 1]),  # transfer
     (["random"], ["none"], ["maxent", "projection"], [0.5], [5], [0]),  # transfer, no clean, no QCLP
+    (["qclp", "random"], ["none"], ["maxent", "projection"], [0.1, 0.5], [5], [0, 1]),  # transfer, no clean
     (["qclp"], ["none"], ["projection"], [0, 0.1], [5], [0, 1]),
 ]
 
@@ -86,6 +87,10 @@ def test_a_report_builds_from_any_subset_and_says_what_it_left_out(runs, tmp_pat
     assert sorted(listed.run_id) == sorted(part.run_id)
     if "qclp" not in attackers and report.study == "thesis":
         assert any(line.startswith("fig5_6_heatmaps_") and "attacker=qclp" in line for line in report.left_out)
+    if report.study == "transfer" and 0 not in deltas:  # no clean return to drop from
+        assert any(
+            line.startswith("the transfer tables and figures: needs runs with delta=0.0") for line in report.left_out
+        )
     if report.study == "thesis" and 0 not in deltas:
         assert "expert-only" in (out / "claims.md").read_text()  # the table says so; no verdict needs it
 

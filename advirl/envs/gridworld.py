@@ -26,10 +26,11 @@ CELL_CHARACTERS = {name: char for char, name in CELL_KINDS.items() if char != "#
 
 def cell_rewards(rewards: Mapping[str, float]) -> dict[str, float]:
     """Rewards keyed by cell name (``floor``, ``start``, ``goal``, ``hazard``, ``cliff``) or by
-    map character (``.``, ``S``…), keyed by character.
+    map character (``.``, ``S``…), keyed by character. A kind given twice takes its later
+    value: a config's ``{".": -2}`` is merged after the schema's named defaults, and wins.
 
     Raises:
-        ValueError: a key that is neither, or one kind given twice.
+        ValueError: a key that is neither.
     """
     found: dict[str, float] = {}
     for key, value in rewards.items():
@@ -37,9 +38,6 @@ def cell_rewards(rewards: Mapping[str, float]) -> dict[str, float]:
         if char not in CELL_CHARACTERS.values():
             names = ", ".join(f"{name} ({c})" for name, c in CELL_CHARACTERS.items())
             raise ValueError(f"env.rewards: {key!r} is no cell kind; the kinds are {names}")
-        if char in found:
-            kind = CELL_KINDS[char]
-            raise ValueError(f"env.rewards: the {kind} reward is given twice (as {key!r} and by its other name)")
         found[char] = float(value)
     return found
 

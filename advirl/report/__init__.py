@@ -63,7 +63,9 @@ def build_report(
     """
     df = load_runs(experiments, uri, runs, parent)
     named = ", ".join(f"'{e}'" for e in experiments)
-    if used is None and parent is not None:
+    if used is None and runs is not None:
+        used = f"{len(df)} points of the {len(runs)} runs asked for, in {named}"
+    elif used is None and parent is not None:
         used = f"the {len(df)} points sweep {parent} ran (its parent run's FINISHED children) in {named}"
     elif used is None:
         used = f"all {len(df)} FINISHED points of experiment{'s' if len(experiments) > 1 else ''} {named}"

@@ -30,8 +30,9 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--sweep",
         metavar="RUN_ID",
-        help="only the points this sweep ran (the child runs of its parent run RUN_ID); default: every "
-        "FINISHED run of the experiments",
+        help="only the points this sweep ran itself (the child runs of its parent run RUN_ID; the "
+        "points it skipped as already FINISHED are earlier sweeps' children, which its end-of-sweep report "
+        "includes); default: every FINISHED run of the experiments",
     )
     return parser
 

@@ -29,7 +29,16 @@ import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from advirl.report.stats import METRICS, MIN_DROP, Study, fmt_interval, interval
+from advirl.report.stats import (
+    METRICS,
+    MIN_DROP,
+    LeftOut,
+    Study,
+    fmt_interval,
+    interval,
+    require,
+    unless_left_out,
+)
 
 LEVELS = ("white", "dynamics", "reward", "black")
 BOOTSTRAP = 4000
@@ -198,8 +207,20 @@ def write_markdown(cells: pd.DataFrame, path: Path) -> Path:
 
 
 def blackbox_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
-    """Write ``blackbox.csv``, ``blackbox.md`` and the figures to ``out``; return their paths."""
-    cells = share_table(df)
+    """Write ``blackbox.csv``, ``blackbox.md`` and the figures to ``out``; return their paths
+    (none, with one line in ``left_out``, without the white box or the clean points it is measured against)."""
+
+    def cells_of() -> pd.DataFrame:
+        require(df, "each share is of the white box's damage", knowledge="white")
+        require(df, "a damage is below the clean return", delta=0.0)
+        found = share_table(df)
+        if found.empty:
+            raise LeftOut("needs runs at δ > 0 beside the clean ones")
+        return found
+
+    cells = unless_left_out(left_out, "the black-box tables and figures", cells_of)
+    if cells is None:
+        return []
     cells.to_csv(out / "blackbox.csv", index=False)
     paths = [out / "blackbox.csv", write_markdown(cells, out / "blackbox.md")]
     for env in sorted(cells.env.unique()):

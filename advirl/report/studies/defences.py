@@ -204,6 +204,11 @@ def best_table(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def _or_left_out(lines: list[str] | None, after: list[str] | None = None) -> list[str]:
+    """A section's lines, or the line that says it was left out."""
+    return lines if lines is not None else ["Left out (see README.md).", *(after or [])]
+
+
 def defence_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
     """Write the figures, ``defences.csv`` and ``defences.md`` (module docstring) to ``out``."""
     table = gains(df)
@@ -222,12 +227,12 @@ def defence_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pat
         "",
         VERDICT_RULES,
         "",
-        *(unless_left_out(left_out, "the verdicts", lambda: verdicts(df, table)) or ["Left out (see README.md).", ""]),
+        *_or_left_out(unless_left_out(left_out, "the verdicts", lambda: verdicts(df, table)), [""]),
         "## Best defence per cell",
         "",
         "The defence with the largest mean paired gain over `none`; its clean cost is its effect at δ = 0.",
         "",
-        *(unless_left_out(left_out, "the best defences", lambda: best_table(table)) or ["Left out (see README.md)."]),
+        *_or_left_out(unless_left_out(left_out, "the best defences", lambda: best_table(table))),
     ]
     (out / "defences.md").write_text("\n".join(text))
     return [*paths, out / "defences.md"]

@@ -30,6 +30,7 @@ import pandas as pd
 
 from advirl.report.stats import (
     METRICS,
+    LeftOut,
     Study,
     drop_table,
     fmt_interval,
@@ -37,6 +38,8 @@ from advirl.report.stats import (
     interval,
     paired_intervals,
     per_group,
+    require,
+    unless_left_out,
 )
 
 ATTACKERS = {"learner_aware": "learner-aware", "qclp": "QCLP", "random": "random"}
@@ -229,8 +232,20 @@ def write_markdown(df: pd.DataFrame, cells: pd.DataFrame, path: Path) -> Path:
 
 
 def learner_aware_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
-    """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their paths."""
-    cells = drop_table(df, "deploy", tuple(ATTACKERS))
+    """Write ``learner_aware.csv``, ``learner_aware.md`` and the figures to ``out``; return their
+    paths (none, with one line in ``left_out``, without the clean and the poisoned points a drop needs)."""
+
+    def cells_of() -> pd.DataFrame:
+        require(df, "a drop is below the seed's clean return", delta=0.0)
+        require(df, "the attack is measured beside the QCLP it starts from", attacker="qclp")
+        found = drop_table(df, "deploy", tuple(ATTACKERS))
+        if found.empty:
+            raise LeftOut("needs runs at δ > 0")
+        return found
+
+    cells = unless_left_out(left_out, "the learner-aware tables and figures", cells_of)
+    if cells is None:
+        return []
     cells.to_csv(out / "learner_aware.csv", index=False)
     paths = [out / "learner_aware.csv", write_markdown(df, cells, out / "learner_aware.md")]
     for deploy in sorted(df.deploy.unique()):

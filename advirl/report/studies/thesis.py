@@ -302,16 +302,27 @@ def claims(df: pd.DataFrame, cells: pd.DataFrame, world: dict) -> list[Claim]:
                     verdict, numbers = "not measured", "no cell where the random data lowers the return"
                 out.append(Claim(5, "attack degrades up to 3× more than random", env, metric, numbers, verdict))
     # 4. Four Rooms degrades more gracefully than CliffWorld (normalised malicious drops).
-    if {"cliffworld", "fourrooms"} <= set(world) and "qclp" in set(df.attacker):
+    if {"cliffworld", "fourrooms"} <= set(world):
+        both = ("cliffworld", "fourrooms")
+        measured = all(
+            ((df.env == env) & (df.delta == 0)).any()
+            and ((df.env == env) & (df.delta > 0) & (df.attacker == "qclp")).any()
+            for env in both
+        )
         for metric in METRICS:
+            claim = "Four Rooms degrades more gracefully"
+            if not measured:
+                numbers = "not measured (needs δ = 0 runs and attacker=qclp runs at δ > 0 in both worlds)"
+                out.append(Claim(4, claim, "both", metric, numbers, "not measured"))
+                continue
             normalised = normalised_drops(df, world, metric)
-            drops = {}
-            for env in ("cliffworld", "fourrooms"):
-                drops[env] = interval(normalised.xs(env, level="env")["qclp"].groupby(level="seed").mean())
+            drops = {
+                env: interval(normalised.xs(env, level="env")["qclp"].groupby(level="seed").mean()) for env in both
+            }
             out.append(
                 Claim(
                     4,
-                    "Four Rooms degrades more gracefully",
+                    claim,
                     "both",
                     metric,
                     "mean normalised malicious drop over (δ > 0, ε) cells, mean [95% interval over "

@@ -33,12 +33,15 @@ from advirl.report.stats import (
     ATTACKERS,
     METRICS,
     PALETTE,
+    LeftOut,
     Study,
     drop_table,
     fmt_interval,
     headline,
     paired_intervals,
     per_group,
+    require,
+    unless_left_out,
 )
 
 #: Diagnostics a learner may log, shown in the fits table where present.
@@ -172,8 +175,19 @@ def write_markdown(cells: pd.DataFrame, verdict: pd.DataFrame, fits: pd.DataFram
 
 
 def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Path]:
-    """Write ``transfer.csv``, ``transfer.md`` and the figures to ``out``; return their paths."""
-    cells = drop_table(df)
+    """Write ``transfer.csv``, ``transfer.md`` and the figures to ``out``; return their paths
+    (none, with one line in ``left_out``, without the clean and the poisoned points a drop needs)."""
+
+    def cells_of() -> pd.DataFrame:
+        require(df, "a drop is below the seed's clean return", delta=0.0)
+        found = drop_table(df)
+        if found.empty:
+            raise LeftOut("needs runs of attacker=qclp or attacker=random at δ > 0")
+        return found
+
+    cells = unless_left_out(left_out, "the transfer tables and figures", cells_of)
+    if cells is None:
+        return []
     cells.to_csv(out / "transfer.csv", index=False)
     paths = [out / "transfer.csv", write_markdown(cells, verdicts(df), fit_table(df), out / "transfer.md")]
     for env in sorted(df.env.unique()):
