@@ -182,6 +182,8 @@ def hide_groups(prefix: str) -> bool:
         return listing is not None
 
     def shown(self: Any, parent: str = "") -> Sequence[str]:
+        if parent == prefix or parent.startswith(prefix + "/"):  # not walked at all: no lookups spent on it
+            return []
         return [g for g in listing(self, parent) if g != prefix and not g.startswith(prefix + "/")]
 
     shown._advirl_hidden = prefix  # type: ignore[attr-defined]
