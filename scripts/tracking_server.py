@@ -304,22 +304,7 @@ class Server:
         password = secrets.token_urlsafe(24)
         # On standard input, not the command line (which other users see in /proc).
         sql = f"SET password_encryption = 'scram-sha-256';\nALTER ROLE {USER} WITH PASSWORD '{password}';\n"
-        psql = [
-            pg_bin("psql"),
-            "-h",
-            "127.0.0.1",
-            "-p",
-            str(self.pg_port),
-            "-U",
-            USER,
-            "-d",
-            "postgres",
-            "-w",
-            "-v",
-            "ON_ERROR_STOP=1",
-            "-f",
-            "-",
-        ]
+        psql = self._psql("postgres", "-v", "ON_ERROR_STOP=1", "-f", "-")
         altered = subprocess.run(psql, input=sql, capture_output=True, text=True)
         if altered.returncode != 0:
             sys.exit(f"tracking-server: could not set the password of role {USER}: {altered.stderr.strip()}")
@@ -331,21 +316,9 @@ class Server:
         self._hba().write_text("\n".join(secured) + "\n")  # the file keeps its owner (postgres under root)
         run(as_pg_user([pg_bin("pg_ctl"), "reload", "-D", str(self.pgdata)]))
 
-    def _psql(self, database: str, sql: str) -> list[str]:
-        return [
-            pg_bin("psql"),
-            "-h",
-            "127.0.0.1",
-            "-p",
-            str(self.pg_port),
-            "-U",
-            USER,
-            "-d",
-            database,
-            "-w",
-            "-tAc",
-            sql,
-        ]
+    def _psql(self, database: str, *args: str) -> list[str]:
+        """psql as the server's user over TCP, with its password from the pgpass file, and ``args``."""
+        return [pg_bin("psql"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-d", database, "-w", *args]
 
     # --- the MLflow server ---
 
@@ -453,7 +426,9 @@ class Server:
             log = self.pgdata / "postgres.log"
             run(as_pg_user([pg_bin("pg_ctl"), "start", "-w", "-D", str(self.pgdata), "-l", str(log), "-o", options]))
         self._secure_legacy_cluster()
-        exists = run(self._psql("postgres", f"SELECT 1 FROM pg_database WHERE datname = '{DATABASE}'"), env=self.env())
+        exists = run(
+            self._psql("postgres", "-tAc", f"SELECT 1 FROM pg_database WHERE datname = '{DATABASE}'"), env=self.env()
+        )
         if exists.stdout.strip() != "1":
             run(
                 [pg_bin("createdb"), "-h", "127.0.0.1", "-p", str(self.pg_port), "-U", USER, "-w", DATABASE],

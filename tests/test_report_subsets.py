@@ -13,6 +13,7 @@ import pytest
 
 from advirl.report import write_report
 from advirl.report.runs import load_runs
+from tests.test_app import advirl
 
 pytestmark = pytest.mark.slow
 
@@ -20,15 +21,7 @@ FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false", "tracking.experime
 
 
 def _sweep(cwd, *overrides: str) -> subprocess.CompletedProcess:
-    done = subprocess.run(
-        [sys.executable, "-m", "advirl", "--multirun", *FAST, *overrides],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
-    return done
+    return advirl(cwd, "--multirun", *FAST, *overrides)
 
 
 @pytest.fixture(scope="module")

@@ -52,6 +52,13 @@ def unless_left_out(left_out: list[str], what: str, make: Callable[[], T]) -> T 
         return None
 
 
+def nonempty(table: pd.DataFrame, needs: str) -> pd.DataFrame:
+    """``table``, or :class:`LeftOut` saying what it ``needs`` when it has no rows."""
+    if table.empty:
+        raise LeftOut(needs)
+    return table
+
+
 def require(df: pd.DataFrame, what: str, **values: object) -> pd.DataFrame:
     """The rows of ``df`` whose columns take the given values (``attacker="qclp"``); raise
     :class:`LeftOut` naming ``what`` needs them when there are none."""

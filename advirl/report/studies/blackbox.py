@@ -32,10 +32,10 @@ import seaborn as sns
 from advirl.report.stats import (
     METRICS,
     MIN_DROP,
-    LeftOut,
     Study,
     fmt_interval,
     interval,
+    nonempty,
     require,
     unless_left_out,
 )
@@ -213,10 +213,7 @@ def blackbox_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
     def cells_of() -> pd.DataFrame:
         require(df, "each share is of the white box's damage", knowledge="white")
         require(df, "a damage is below the clean return", delta=0.0)
-        found = share_table(df)
-        if found.empty:
-            raise LeftOut("needs runs at δ > 0 beside the clean ones")
-        return found
+        return nonempty(share_table(df), "needs runs at δ > 0 beside the clean ones")
 
     cells = unless_left_out(left_out, "the black-box tables and figures", cells_of)
     if cells is None:

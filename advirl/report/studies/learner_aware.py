@@ -30,12 +30,12 @@ import pandas as pd
 
 from advirl.report.stats import (
     METRICS,
-    LeftOut,
     Study,
     drop_table,
     fmt_interval,
     headline,
     interval,
+    nonempty,
     paired_intervals,
     per_group,
     require,
@@ -238,10 +238,7 @@ def learner_aware_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> li
     def cells_of() -> pd.DataFrame:
         require(df, "a drop is below the seed's clean return", delta=0.0)
         require(df, "the attack is measured beside the QCLP it starts from", attacker="qclp")
-        found = drop_table(df, "deploy", tuple(ATTACKERS))
-        if found.empty:
-            raise LeftOut("needs runs at δ > 0")
-        return found
+        return nonempty(drop_table(df, "deploy", tuple(ATTACKERS)), "needs runs at δ > 0")
 
     cells = unless_left_out(left_out, "the learner-aware tables and figures", cells_of)
     if cells is None:

@@ -33,11 +33,11 @@ from advirl.report.stats import (
     ATTACKERS,
     METRICS,
     PALETTE,
-    LeftOut,
     Study,
     drop_table,
     fmt_interval,
     headline,
+    nonempty,
     paired_intervals,
     per_group,
     require,
@@ -180,10 +180,7 @@ def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
 
     def cells_of() -> pd.DataFrame:
         require(df, "a drop is below the seed's clean return", delta=0.0)
-        found = drop_table(df)
-        if found.empty:
-            raise LeftOut("needs runs of attacker=qclp or attacker=random at δ > 0")
-        return found
+        return nonempty(drop_table(df), "needs runs of attacker=qclp or attacker=random at δ > 0")
 
     cells = unless_left_out(left_out, "the transfer tables and figures", cells_of)
     if cells is None:
