@@ -40,6 +40,7 @@ nav:
       - Defences: guide/defences.md
       - Black-box adversary: guide/blackbox.md
       - Learners: guide/learners.md
+      - Deploying on thin data: guide/deployment.md
       - Learner-aware attack: guide/learner_aware.md
       - Detection: guide/detection.md
       - Clusters: guide/clusters.md
@@ -48,6 +49,7 @@ nav:
   - Performance: performance.md
   - Design: design.md
   - Results:
+      - The clean deployment: deployment/clean.md
       - Thesis claims: report/claims.md
       - Defences: defences/defences.md
       - Black-box adversary, CliffWorld: blackbox/cliffworld/blackbox.md

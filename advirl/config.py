@@ -202,6 +202,8 @@ class EvaluatorConf:
     _target_: str = "advirl.evaluation.Evaluator"
     deploy: str = "greedy"
     n_eval: int = 1000
+    thin_visits: int = 5
+    pessimistic: bool = False
 
 
 @dataclass

@@ -32,8 +32,8 @@ from advirl.attackers import Attacker, AttackResult, Victim
 from advirl.checks import check_point
 from advirl.data import Trajectories, mean_feature_counts, mix, sample_trajectories, trajectory_returns
 from advirl.defences import Defence, Defended, NoDefence, defence_metrics
-from advirl.errors import LearnerDivergedError
-from advirl.evaluation import Evaluator, normalised_score
+from advirl.errors import ConfigError, LearnerDivergedError
+from advirl.evaluation import Evaluator, normalised_score, thin_share
 from advirl.learners import Learner, LearnerResult, PrefittedLearner
 from advirl.mdp import TabularMDP
 from advirl.planning import expected_visits, policy_return, soft_value_iteration
@@ -101,6 +101,11 @@ def victim_of(attacker: Attacker, delta: float, learner: Learner, evaluator: Eva
     answer then serves every ``δ``)."""
     if not attacker.depends_on_delta:
         return None
+    if evaluator.pessimistic:  # its plan of the deployment has no sample, so no visit counts
+        raise ConfigError(
+            f"attacker={attacker.name} aims at the deployment greedy or soft on r̂; it does not model "
+            "evaluator.pessimistic=true, which depends on the sampled data's visits: set it false"
+        )
     own = learner.learner if isinstance(learner, PrefittedLearner) else learner
     return Victim(float(delta), own, evaluator.deploy)
 
@@ -195,16 +200,21 @@ def _clean_return(
 ) -> float:
     rngs = streams(seed)
     defended = defence.defend(mdp, expert, learner, rngs["defence"])
-    return _deployed(mdp, evaluator, defended, rngs["evaluation"])[1]["return_deployed"]
+    return _deployed(mdp, evaluator, defended, expert, rngs["evaluation"])[1]["return_deployed"]
 
 
 def _deployed(
-    mdp: TabularMDP, evaluator: Evaluator, defended: Defended, rng: np.random.Generator
+    mdp: TabularMDP, evaluator: Evaluator, defended: Defended, demos: Trajectories, rng: np.random.Generator
 ) -> tuple[np.ndarray, dict[str, float]]:
+    """The deployed policy and its metrics; ``demos`` went into the defence (the learner
+    was given those it kept)."""
+    given = demos if defended.kept is None else demos[defended.kept]
     own = defended.deployed_policy if defended.deployed_policy is not None else defended.learned.deployed
     if own is None:
-        return evaluator.evaluate(mdp, defended.learned.reward, rng)
-    return own, evaluator.score(mdp, own, rng)
+        own, metrics = evaluator.evaluate(mdp, defended.learned.reward, rng, given)
+    else:
+        metrics = evaluator.score(mdp, own, rng)
+    return own, metrics | {"deployed_thin_share": thin_share(mdp, own, evaluator.thin(mdp, given))}
 
 
 def prefitted(
@@ -248,7 +258,7 @@ def _learn_and_evaluate(
     mu_mix = mean_feature_counts(mdp, mixed)
     defended = defence.defend(mdp, mixed, learner, rngs["defence"])
     learned = defended.learned
-    deployed, metrics = _deployed(mdp, evaluator, defended, rngs["evaluation"])
+    deployed, metrics = _deployed(mdp, evaluator, defended, mixed, rngs["evaluation"])
 
     # Theorem 1: the relearned soft policy's return is w*ᵀμ̂ for the estimate μ̂ it was fitted
     # to, when μ̂ is achievable. Without a defence μ̂ = μ̂_mix, and w*ᵀμ̂_mix is the mix's

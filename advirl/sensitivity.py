@@ -9,10 +9,17 @@ Two quantities, both exact and vectorised over states and actions (loops run ove
       dQ_t = dr̂ + γ P dV_{t+1},   dV_t = Σ_a π_t dQ_t,   d log π_t = dQ_t − dV_t,
 
   then forwards ``dD_0 = 0``, ``dD_{t+1} = Pᵀ(π_t dD_t + π_t D_t d log π_t)`` and
-  ``Hu = Σ_t γ^t φᵀ dD_t``. ``H`` is the covariance of the discounted feature counts
-  under the soft policy (the Fisher matrix of the causal-entropy model): symmetric and
-  positive semi-definite, singular along the directions that leave the policy alone
-  (with one-hot features, adding a constant to every weight).
+  ``Hu = Σ_t γ^t φᵀ dD_t``. ``μ(ŵ)`` is the gradient of ``log Z(ŵ) = Σ_s p0(s) V_0(s)``,
+  the soft optimal value, which is convex in ``ŵ`` (a maximum over policies of the return
+  plus the causal entropy, each affine in ``ŵ``). So ``H = ∇² log Z`` is symmetric and
+  positive semi-definite for any dynamics and any ``γ``, singular along the directions
+  that leave the policy alone (with one-hot features, adding a constant to every weight).
+  In general ``H = Cov(Φ, G)``, the covariance under the soft policy of the discounted
+  feature counts ``Φ = Σ_t γ^t φ(s_t, a_t)`` with the policy's score
+  ``G = Σ_t ∇_ŵ log π_t(a_t|s_t)``. With ``γ = 1`` it is the Fisher information
+  ``E[G Gᵀ]`` of the causal-entropy model, as the dynamics' noise is uncorrelated with
+  the score. Only with deterministic dynamics (and ``γ = 1``) is it also the covariance of
+  the feature counts, given the start state: then ``G = Φ − E[Φ | s_0]``.
 
 * :func:`return_gradient`, ``∇_r̂ J`` of the true return ``J(π^β(r̂))`` of the soft
   policy of ``r̂`` at temperature ``β``. The policy-gradient identity gives

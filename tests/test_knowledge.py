@@ -5,7 +5,16 @@ import numpy as np
 import pytest
 
 from advirl.attackers import QCLPAttacker, SplitAttacker
-from advirl.attackers.knowledge import Knowledge, empirical_policy, estimate_dynamics, planned_and_executed
+from advirl.attackers.knowledge import (
+    Knowledge,
+    dynamics_error,
+    empirical_policy,
+    estimate_dynamics,
+    estimate_reward,
+    planned_and_executed,
+    replace_world,
+    reward_tolerance,
+)
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld
 from advirl.envs.gridworld import gridworld
@@ -13,7 +22,14 @@ from advirl.errors import ConfigError
 from advirl.evaluation import Evaluator
 from advirl.experiment import demonstrations, run_point
 from advirl.learners import MaxEntIRL
-from advirl.planning import feature_expectation, occupancy, policy_return, soft_value_iteration, uniform_policy
+from advirl.planning import (
+    feature_expectation,
+    occupancy,
+    policy_return,
+    soft_value_iteration,
+    uniform_policy,
+    value_iteration,
+)
 from tests.conftest import random_mdp
 
 
@@ -70,6 +86,41 @@ def test_the_reward_estimate_is_the_true_reward_up_to_a_constant_when_the_expert
     assert (world.transitions != mdp.transitions).nnz == 0
     shift = world.reward_weights - mdp.reward_weights
     assert np.ptp(shift) < 0.1 * np.ptp(mdp.reward_weights), (world.reward_weights, mdp.reward_weights)
+
+
+@pytest.mark.slow
+def test_with_the_exact_expert_features_the_reward_estimate_reaches_w_star_and_the_white_box_attack(cliff):
+    # n = ∞: the fit's tolerance is its floor, so only the optimiser stands between ŵ and w*.
+    mdp, expert_policy, _, _ = cliff
+    mu = feature_expectation(mdp, expert_policy)
+    w_hat = estimate_reward(mdp, mu, np.inf)
+    assert np.corrcoef(w_hat, mdp.reward_weights)[0, 1] >= 0.99
+    believed = replace_world(mdp, mdp.transitions, w_hat)
+    black = QCLPAttacker()._attack(believed, mu, 2.0, expert_policy=expert_policy, rng=np.random.default_rng(0))
+    white = QCLPAttacker().attack(mdp, mu, 2.0, expert_policy=expert_policy)
+    worst = replace_world(mdp, mdp.transitions, -mdp.reward_weights)
+    span = policy_return(mdp, value_iteration(mdp).policy) - policy_return(mdp, value_iteration(worst).policy)
+    assert abs(policy_return(mdp, black.policy) - policy_return(mdp, white.policy)) <= 0.01 * span
+
+
+def test_the_reward_fits_tolerance_shrinks_as_one_over_root_n_to_its_floor():
+    assert reward_tolerance(100) == pytest.approx(1e-4) and reward_tolerance(10**4) == pytest.approx(1e-5)
+    assert reward_tolerance(np.inf) == reward_tolerance(10**20) > 0
+
+
+def test_the_dynamics_error_is_per_observed_transition_and_falls_as_n_grows(cliff):
+    mdp, expert_policy, _, _ = cliff
+    errors = []
+    for n in (300, 3000, 30000):
+        seen = sample_trajectories(mdp, expert_policy, n, np.random.default_rng(n))
+        world = Knowledge("dynamics").believed_world(mdp, seen)
+        errors.append(dynamics_error(mdp, world, seen))
+        if n == 300:  # against its definition, pair by pair
+            P, P_hat = mdp.transitions.toarray(), world.transitions.toarray()
+            rows = (seen.states[:, :-1] * mdp.n_actions + seen.actions).ravel()
+            per_transition = np.abs(P_hat[rows] - P[rows]).sum(axis=1)
+            assert errors[-1] == pytest.approx(per_transition.mean(), rel=1e-12)
+    assert errors[0] > errors[1] > errors[2], errors
 
 
 def test_the_empirical_policy_is_the_observed_frequencies_and_uniform_elsewhere(cliff):

@@ -44,6 +44,44 @@ def test_feature_jacobian_is_the_derivative_of_the_soft_features_and_a_covarianc
     np.testing.assert_allclose(feature_jacobian(mdp, w, np.array([2, 0])), H[:, [2, 0]], atol=1e-15)
 
 
+@pytest.mark.parametrize("discount", [1.0, 0.8])
+def test_feature_jacobian_is_the_covariance_of_feature_counts_and_score_by_enumeration(discount):
+    """Stochastic dynamics: ``H = Cov(Φ, G)`` over every trajectory, and with ``γ = 1`` the
+    Fisher matrix ``E[G Gᵀ]``, though not the covariance of the feature counts."""
+    mdp = random_mdp(3, n_states=3, n_actions=2, horizon=3, discount=discount)
+    w = np.random.default_rng(4).normal(size=mdp.n_features)
+    h = 1e-6
+    log_pi = np.log(soft_model(mdp, w).policy)  # (T, S, A)
+    score = np.stack(  # ∂ log π_t(a|s) / ∂ŵ_k by central differences, (T, S, A, d)
+        [
+            (np.log(soft_model(mdp, w + h * e).policy) - np.log(soft_model(mdp, w - h * e).policy)) / (2 * h)
+            for e in np.eye(len(w))
+        ],
+        axis=-1,
+    )
+    S, A, T = mdp.n_states, mdp.n_actions, mdp.horizon
+    P = mdp.transitions.toarray().reshape(S, A, S)  # row s·A + a
+    probability, counts, scores = [], [], []
+    for states in itertools.product(range(S), repeat=T):
+        for actions in itertools.product(range(A), repeat=T):
+            p = mdp.initial[states[0]] * np.prod([np.exp(log_pi[t, states[t], actions[t]]) for t in range(T)])
+            p *= np.prod([P[states[t], actions[t], states[t + 1]] for t in range(T - 1)])
+            probability.append(p)
+            counts.append(sum(discount**t * mdp.features[states[t]] for t in range(T)))
+            scores.append(sum(score[t, states[t], actions[t]] for t in range(T)))
+    p, Phi, G = np.array(probability), np.array(counts), np.array(scores)
+    assert p.sum() == pytest.approx(1.0, abs=1e-12)
+    mean = p @ Phi
+    np.testing.assert_allclose(mean, soft_model(mdp, w).features, atol=1e-12)
+    np.testing.assert_allclose(p @ G, 0.0, atol=1e-8)  # a score has mean zero
+    H = feature_jacobian(mdp, w)
+    np.testing.assert_allclose(H, (Phi - mean).T @ (p[:, None] * G), atol=1e-7)
+    if discount == 1.0:
+        np.testing.assert_allclose(H, G.T @ (p[:, None] * G), atol=1e-7)
+        covariance = (Phi - mean).T @ (p[:, None] * (Phi - mean))
+        assert np.abs(H - covariance).max() > 1e-3  # stochastic dynamics: not the counts' covariance
+
+
 @pytest.mark.parametrize("temperature", [1.0, 0.2])
 def test_return_gradient_is_the_derivative_of_the_soft_policys_true_return(small_mdp, temperature):
     reward = np.random.default_rng(2).normal(size=small_mdp.n_states)

@@ -57,6 +57,14 @@ def test_smoke_sweep_then_report(tmp_path):
     reported = re.search(r"\| cliffworld \| [-\d.]+ \| ([-\d.]+) \|", claims).group(1)
     assert float(reported) == pytest.approx(clean, abs=5e-4)
 
+    # The clean deployment's check: one row per world and seed at δ = 0, its returns the runs'.
+    checked = pd.read_csv(out / "clean_deployment.csv")
+    zero = df[df["params.delta"] == "0.0"].drop_duplicates("params.seed")
+    assert sorted(checked[checked.env == "cliffworld"].seed) == sorted(zero["params.seed"].astype(int))
+    merged = checked[checked.env == "cliffworld"].merge(zero.assign(seed=zero["params.seed"].astype(int)), on="seed")
+    np.testing.assert_allclose(merged.return_deployed, merged["metrics.return_deployed"])
+    assert "the clean deployment fails in" in (out / "README.md").read_text()
+
     # The parent run of the sweep carries the same report.
     parent = next(r for r in runs(tmp_path, "smoke") if r.data.tags.get("advirl.sweep") == "true")
     logged = {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id, "report")}
@@ -310,3 +318,45 @@ def test_report_on_a_store_that_does_not_exist_says_so_and_creates_nothing(tmp_p
     )
     assert proc.returncode == 1 and "no FINISHED runs in experiments ['thesis_cliffworld']" in proc.stderr
     assert "Traceback" not in proc.stderr and not db.exists()
+
+
+def test_the_clean_deployment_check_counts_the_seeds_short_of_the_expert(tmp_path):
+    from advirl.report import clean
+
+    # Span 100 (optimal 0, uniform −100), expert −10: a seed fails below −15, by > 5% of the span.
+    deployed = {0: -10.0, 1: -14.9, 2: -15.1, 3: -50.0}
+    rows = [
+        dict(
+            env="fourrooms",
+            learner="maxent",
+            deploy="greedy",
+            defence="none",
+            attacker=attacker,
+            delta=delta,
+            epsilon=5.0,
+            seed=seed,
+            return_deployed=value if delta == 0 else -99.0,
+            return_expert=-10.0,
+            return_optimal=0.0,
+            return_uniform=-100.0,
+            deployed_thin_share=0.1 * seed,
+        )
+        for seed, value in deployed.items()
+        for attacker in ("qclp", "random")
+        for delta in (0.0, 0.1)
+    ]
+    df = pd.DataFrame(rows)
+    df = pd.concat([df, df[df.delta == 0].assign(defence="trimmed_mean", return_deployed=-99.0)])
+    left_out: list[str] = []
+    paths, lines = clean.write(df, tmp_path, left_out)
+    table = pd.read_csv(tmp_path / "clean_deployment.csv")
+    assert len(table) == 4 and list(table.fails) == [False, False, True, True]  # one row a seed, no defence
+    np.testing.assert_allclose(table.shortfall, [0.0, 0.049, 0.051, 0.40])
+    assert lines == [
+        "fourrooms, learner=maxent, deploy=greedy: the clean deployment fails in 2 of 4 seeds (seeds 2, 3)"
+    ]
+    assert {p.name for p in paths} == {"clean_deployment.md", "clean_deployment.csv"} and not left_out
+    assert clean.write(df[df.delta > 0], tmp_path / "none", left_out) == ([], [])
+    assert left_out == [
+        "the clean deployment check: needs runs at delta=0 without a defence (the clean data); these runs have none"
+    ]

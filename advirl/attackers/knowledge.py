@@ -17,8 +17,10 @@ and its policy is then executed, and judged, in the true world.
   support is ``local`` (the cell itself and its four neighbours: the adversary knows the
   map's cells, not the walls between them or where a move leads) or ``all`` states
   (dense rows, ``S²A`` entries). A successor observed outside the support is counted too.
-* ``reward``: ``ŵ`` is the adversary's own MaxEnt IRL fit (default settings) to the
-  observed demonstrations, in the world it believes in.
+* ``reward``: ``ŵ`` is the adversary's own MaxEnt IRL fit to the observed feature mean
+  ``μ̂_obs``, in the world it believes in, to the tolerance of :func:`reward_tolerance`: it
+  tightens as ``1/√n``, so that ``ŵ → w*`` as ``n → ∞`` (a fixed tolerance leaves an
+  optimisation error that no amount of data removes).
 * ``black``: both.
 
 A non-white adversary also does not know the expert's policy or the victim's ``μ̂_E``: it
@@ -162,7 +164,8 @@ class Knowledge:
             transitions = estimate_dynamics(mdp, seen, self.prior, self.prior_support)
         world = replace_world(mdp, transitions, mdp.reward_weights)
         if self.level in ("reward", "black"):
-            world = replace_world(world, transitions, estimate_reward(world, seen))
+            weights = estimate_reward(world, mean_feature_counts(world, seen), len(seen))
+            world = replace_world(world, transitions, weights)
         return world
 
     def attack(
@@ -213,8 +216,8 @@ def planned_and_executed(
     policy in ``mdp`` (``attack_objective_true``; ``attack_objective`` is the plan's), and
     the estimation errors:
     ``estimate_dynamics_l1`` (``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over the observed
-    pairs) and ``estimate_reward_corr`` (Pearson's correlation of ``ŵ`` and ``w*``), NaN
-    where the world holds the truth.
+    transitions, :func:`dynamics_error`) and ``estimate_reward_corr`` (Pearson's
+    correlation of ``ŵ`` and ``w*``), NaN where the world holds the truth.
     """
     mu_seen = mean_feature_counts(mdp, seen)
     radius = (1 - margin) * epsilon
@@ -321,15 +324,36 @@ def estimate_dynamics(mdp: TabularMDP, seen: Trajectories, prior: float, support
 
 
 def dynamics_error(mdp: TabularMDP, world: TabularMDP, seen: Trajectories) -> float:
-    """``‖P̂(·|s,a) − P(·|s,a)‖₁`` averaged over the pairs the observed demonstrations visit."""
-    visited = np.unique(seen.states[:, :-1] * mdp.n_actions + seen.actions)
-    diff = world.transitions[visited] - mdp.transitions[visited]
-    return float(np.asarray(abs(diff).sum(axis=1)).mean())
+    """``Σ_{s,a} n(s,a) ‖P̂(·|s,a) − P(·|s,a)‖₁ / Σ_{s,a} n(s,a)``: the error per observed
+    transition. Weighted by the visits, it falls as ``n`` grows; an unweighted mean over the
+    pairs seen would not, as every new pair seen once enters it with an error near the prior's."""
+    visits = np.asarray(transition_counts(mdp, seen).sum(axis=1)).ravel()
+    errors = np.asarray(abs(world.transitions - mdp.transitions).sum(axis=1)).ravel()
+    return float(visits @ errors / visits.sum())
 
 
-def estimate_reward(world: TabularMDP, seen: Trajectories) -> np.ndarray:
-    """``ŵ``: MaxEnt IRL (its default settings) fitted to the observed demonstrations in ``world``."""
-    return MaxEntIRL().fit(world.without_reward(), mean_feature_counts(world, seen)).weights
+#: ``c`` in :func:`reward_tolerance`.
+REWARD_TOL = 1e-3
+#: The tightest tolerance: L-BFGS reaches 1e-8 on CliffWorld's exact ``μ_E`` (ŵ's correlation
+#: with ``w*`` 0.997) and stalls short of 1e-9.
+REWARD_TOL_FLOOR = 1e-8
+
+
+def reward_tolerance(n_observed: float) -> float:
+    """The tolerance of the reward fit to ``n`` demonstrations: ``max(c/√n, 10⁻⁸)``, ``c = 10⁻³``.
+
+    The fit stops at ``‖μ̂_obs − μ(ŵ)‖_∞ ≤ tol``. Its weights then err by about
+    ``tol/λ_min(H)`` (``H`` the Fisher matrix, :mod:`advirl.sensitivity`), against a
+    sampling error of about ``1/√(n λ_min)``: ``c/√n`` keeps the first below the second
+    for ``λ_min ≥ c²``, and it goes to zero with ``n``, so ``ŵ`` is consistent. With
+    ``n = ∞`` (the exact ``μ_E``) it is the floor."""
+    return max(REWARD_TOL / np.sqrt(float(n_observed)), REWARD_TOL_FLOOR)
+
+
+def estimate_reward(world: TabularMDP, mu_observed: np.ndarray, n_observed: float) -> np.ndarray:
+    """``ŵ``: MaxEnt IRL fitted in ``world`` to the mean features ``μ̂_obs`` of ``n``
+    observed demonstrations, to :func:`reward_tolerance` (``n = inf``: ``μ̂_obs`` is exact)."""
+    return MaxEntIRL(tol=reward_tolerance(n_observed)).fit(world.without_reward(), mu_observed).weights
 
 
 def empirical_policy(mdp: TabularMDP, seen: Trajectories) -> np.ndarray:

@@ -11,6 +11,8 @@ A report is built from any runs: a figure, table or verdict whose baseline the r
 why (:class:`~advirl.report.stats.LeftOut`). It is written to a fresh folder beside ``out``
 and its files moved into ``out`` only once all are written, so a report that fails leaves
 nothing behind (files of ``out`` it does not write, such as another report's folder, stay).
+Every report also checks its clean deployment (:mod:`advirl.report.clean`): per world,
+learner and deployment, in how many seeds the policy learned from clean data fails.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from advirl.report import clean
 from advirl.report.runs import MixedRunsError, load_runs
 from advirl.report.studies import studies
 
@@ -86,8 +89,17 @@ def write_report(df: pd.DataFrame, out: Path, used: str) -> Report:
     try:
         left_out: list[str] = []
         paths = study.write(df, draft, left_out)
+        checked, clean_lines = clean.write(df, draft, left_out)
+        paths += checked
         df[[c for c in RUN_COLUMNS if c in df]].sort_values(RUN_COLUMNS[1:]).to_csv(draft / "runs.csv", index=False)
         lines = [f"# Report: the {study.name} study", "", f"Built from {used} (listed in `runs.csv`).", ""]
+        if clean_lines:
+            lines += [
+                "The clean deployment ([per seed](clean_deployment.md)):",
+                "",
+                *(f"- {x}" for x in clean_lines),
+                "",
+            ]
         lines += ["Left out:", "", *(f"- {line}" for line in left_out)] if left_out else ["Nothing was left out."]
         (draft / "README.md").write_text("\n".join(lines) + "\n")
         out.mkdir(exist_ok=True)
