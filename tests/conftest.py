@@ -3,6 +3,9 @@ import pytest
 
 from advirl.mdp import TabularMDP
 
+#: The `cluster` tests' tracking server and sweeps (each module that uses the server starts its own).
+pytest_plugins = ["tests.cluster.fixtures"]
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _user_cache(tmp_path_factory):

@@ -1,6 +1,6 @@
 """The launchers' configs: each composes, takes its settings from the shell, and says what is wrong.
 
-The sweeps themselves run in tests/test_reliability.py (local) and tests/test_cluster.py
+The sweeps themselves run in tests/test_reliability.py (local) and tests/test_cluster_slurm.py / _ray.py
 (a real SLURM cluster, Ray cluster and tracking server).
 """
 

@@ -5,7 +5,7 @@ Within seconds the sweep says in one line that the store does not answer. Its po
 their writes for ``tracking.outage`` seconds. After a short outage the sweep completes as
 if nothing had happened. After a long one, it exits 4 with the unwritten points lost, and a
 re-run runs just those and writes the dead sweep's counts to its parent. The SLURM variant
-is in tests/test_cluster.py.
+is in tests/test_cluster_slurm.py.
 """
 
 from __future__ import annotations
