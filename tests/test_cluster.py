@@ -11,16 +11,14 @@ import os
 import socket
 import subprocess
 import sys
-import tempfile
 import urllib.error
 import urllib.parse
 import urllib.request
-from pathlib import Path
 
 import pytest
 
 from tests.cluster import services
-from tests.cluster.fixtures import check_sweep, sweep
+from tests.cluster.fixtures import sweep
 
 pytestmark = pytest.mark.cluster
 
@@ -132,5 +130,9 @@ def test_the_server_answers_other_hosts_by_the_name_it_prints(tracker):
     port = urllib.parse.urlparse(uri).port
     request = urllib.request.Request(f"http://127.0.0.1:{port}/health", headers={"Host": f"{socket.getfqdn()}:{port}"})
     assert urllib.request.urlopen(request, timeout=10).status == 200  # MLflow's host check lets it through
-    sweep(Path(tempfile.mkdtemp()), uri, "by-name", "seed=0", "delta=0", env=tracker.env)
-    check_sweep(uri, "by-name", 1)
+    from mlflow.tracking import MlflowClient  # a client addressing it by that name writes and reads a run
+
+    client = MlflowClient(uri)
+    run = client.create_run(client.create_experiment("by-name"))
+    client.log_metric(run.info.run_id, "return_deployed", 1.5)
+    assert client.get_run(run.info.run_id).data.metrics == {"return_deployed": 1.5}

@@ -60,6 +60,10 @@ class Server:
         self.proc.wait()
         wait_for(lambda: not self.answers(), "the killed server to stop answering", timeout=10)
 
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+
     def runs(self, experiment: str) -> tuple[list, list]:
         """The experiment's sweep parents (oldest first) and its points' runs."""
         from mlflow.tracking import MlflowClient
@@ -88,12 +92,12 @@ def _held_sweep(tmp_path: Path, server: Server, experiment: str, outage: float) 
     return sweep, gate, time.monotonic()
 
 
-def test_a_sweep_rides_out_a_short_outage_and_loses_only_the_points_of_a_long_one(tmp_path):
+def test_a_sweep_rides_out_a_short_outage(tmp_path):
+    # The held points compute while the server is down, their writes retry, and the server
+    # is back long before tracking.outage runs out.
     server = Server(tmp_path)
     server.start()
     try:
-        # A short outage: the held points compute while the server is down, their writes
-        # retry, and the server is back long before tracking.outage runs out.
         sweep, gate, killed = _held_sweep(tmp_path, server, "short", outage=120)
         assert sweep.said(SAYS_DOWN, timeout=30) - killed < 10  # within seconds, not at the scheduler's limit
         gate.touch()
@@ -107,9 +111,16 @@ def test_a_sweep_rides_out_a_short_outage_and_loses_only_the_points_of_a_long_on
         assert parents[0].data.metrics["n_finished"] == 8 and parents[0].data.metrics["n_lost"] == 0
         assert len(children) == 8 and {r.info.status for r in children} == {"FINISHED"}
         assert len({r.data.tags["config_hash"] for r in children}) == 8  # no point written twice
+    finally:
+        server.stop()
 
-        # A long outage: after tracking.outage seconds the held points are lost, every task
-        # is collected, and the launcher exits 4 long before the server comes back.
+
+def test_after_a_long_outage_the_sweep_loses_its_held_points_and_a_rerun_runs_just_those(tmp_path):
+    # After tracking.outage seconds the held points are lost, every task is collected, and
+    # the launcher exits 4 long before the server comes back.
+    server = Server(tmp_path)
+    server.start()
+    try:
         sweep, gate, killed = _held_sweep(tmp_path, server, "long", outage=4)
         assert sweep.said(SAYS_DOWN, timeout=30) - killed < 10
         gate.touch()
@@ -135,5 +146,4 @@ def test_a_sweep_rides_out_a_short_outage_and_loses_only_the_points_of_a_long_on
         assert (second.data.metrics["n_skipped"], second.data.metrics["n_finished"]) == (4, 4)
         assert len(children) == 8 and len({r.data.tags["config_hash"] for r in children}) == 8
     finally:
-        if server.proc is not None and server.proc.poll() is None:
-            os.killpg(server.proc.pid, signal.SIGKILL)
+        server.stop()
