@@ -10,8 +10,8 @@ package), creates the ``mlflow`` database, runs ``mlflow db upgrade`` on it, and
 ``mlflow server`` with that backend store and proxied artifacts in ``ROOT/artifacts``:
 workers send their artifacts through the server and need no shared storage. It then
 prints the ``tracking.uri`` to pass to ``python -m advirl``. A running server is left
-alone. The first start initialises both stores: 15 s on this 2-core machine, later
-starts a few seconds.
+alone. MLflow's job runner (GenAI scorer jobs, eight processes) is left off
+(:func:`server_env`).
 
 **Who may connect.** PostgreSQL listens on 127.0.0.1 only and asks every connection, TCP
 or Unix socket, for the password of its one role (``scram-sha-256``; never ``trust``). The
@@ -105,6 +105,13 @@ def run(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
     if result.returncode != 0:
         sys.exit(f"tracking-server: {' '.join(cmd)} failed:\n{result.stdout}{result.stderr}")
     return result
+
+
+def server_env(env: dict[str, str]) -> dict[str, str]:
+    """``env`` for ``mlflow server``, without MLflow's job runner unless the caller asks for it
+    (``MLFLOW_SERVER_ENABLE_JOB_EXECUTION=true``): its eight huey consumers run GenAI scorer
+    jobs, which advirl never submits, and took 17 of the 22 s of a start on this machine."""
+    return {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"} | env
 
 
 def write_private(path: Path, text: str) -> None:
@@ -460,7 +467,12 @@ class Server:
             ]
             log = open(self.root / "mlflow-server.log", "ab")  # noqa: SIM115 (the server's, for its life)
             server = subprocess.Popen(
-                command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=self.env(), umask=0o077
+                command,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env=server_env(self.env()),
+                umask=0o077,
             )
             record = self._settings(pid=server.pid, started=start_ticks(server.pid), command=command)
             self.state.write_text(json.dumps(record))

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from tests.background import SAYS_DOWN, Sweep, summary
-from tests.cluster.services import free_port, wait_for
+from tests.cluster.services import free_port, mlflow_server_env, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -51,7 +51,9 @@ class Server:
         command += ["--backend-store-uri", f"sqlite:///{self.root / 'mlflow.db'}", "--workers", "1"]
         command += ["--artifacts-destination", (self.root / "artifacts").as_uri()]
         with open(self.root / "server.log", "ab") as log:
-            self.proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.proc = subprocess.Popen(
+                command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=mlflow_server_env()
+            )
         wait_for(self.answers, "mlflow server to answer", timeout=120)
 
     def kill(self) -> None:

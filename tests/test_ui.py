@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.cluster.services import free_port
+from tests.cluster.services import free_port, mlflow_server_env
 from tests.test_app import advirl, runs
 
 #: The README's picture of a run's figure in the UI is this test's screenshot, saved where
@@ -77,6 +77,7 @@ def ui(tmp_path_factory):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
+        env=mlflow_server_env(),
     )
     url = f"http://127.0.0.1:{port}"
     try:

@@ -46,6 +46,15 @@ def require(*commands: str, modules: tuple[str, ...] = ()) -> None:
         pytest.skip(message)
 
 
+def mlflow_server_env() -> dict[str, str]:
+    """The environment scripts/tracking_server.py starts ``mlflow server`` in (its job runner off),
+    for the tests that start one of their own."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from tracking_server import server_env
+
+    return server_env(dict(os.environ))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
