@@ -3,11 +3,13 @@ integration on a 2-state world, the chain diagnostics against closed forms, and 
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
+from advirl.envs import cliffworld
 from advirl.errors import LearnerInputError
 from advirl.learners import BayesianIRL
-from advirl.learners.bayesian import action_counts
+from advirl.learners.bayesian import action_counts, fold, reflected
 from advirl.learners.mcmc import effective_sample_size, split_rhat
 from advirl.mdp import TabularMDP
 from advirl.planning import soft_value_iteration
@@ -74,6 +76,48 @@ def test_the_posterior_mean_matches_numerical_integration_on_two_states(prior, s
     )  # mixed enough for the standard error to mean something
     assert np.all(np.abs(fit.weights - mean) < 5 * standard_error), (fit.weights, mean, standard_error)
     assert 0.1 < fit.metrics["acceptance"] < 0.95
+
+
+@pytest.mark.slow
+def test_a_box_prior_whose_mode_is_on_its_faces_does_not_freeze_the_chains():
+    # CliffWorld, prior_scale = 3: most coordinates of the posterior mode lie on the box's
+    # faces. Rejecting every proposal outside the box froze chains started there.
+    mdp = cliffworld()
+    demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 300, np.random.default_rng(0))
+    learner = BayesianIRL(prior="box", prior_scale=3.0, samples=300, warmup=300)
+    counts = action_counts(mdp, demos)
+
+    def negative(w):
+        value, grad = learner.log_likelihood_gradient(mdp.without_reward(), counts, w[None])
+        return -value[0], -grad[0]
+
+    mode = minimize(negative, np.zeros(mdp.n_features), jac=True, method="L-BFGS-B", bounds=[(-3.0, 3.0)] * 28).x
+    assert np.mean(np.abs(mode) > 3.0 - 1e-6) > 0.5  # the posterior mode lies on the faces
+    fit = learner.fit(mdp, mean_feature_counts(mdp, demos), demos)
+    assert np.all(np.abs(fit.weights) < 3.0)
+    # Moving (rejection left a step of 2e-16, R̂ 1e14, an ESS of 1), though not yet mixed at
+    # this length (docs/guide/learners.md): what the converged flag then says.
+    assert fit.metrics["step_size"] > 1e-2 and 0.5 < fit.metrics["acceptance"] < 0.99, fit.metrics
+    assert fit.metrics["rhat"] < 1.2 and fit.metrics["ess"] > 10, fit.metrics
+    assert fit.converged == (fit.metrics["rhat"] <= 1.05 and fit.metrics["ess"] >= 200)
+
+
+def test_a_reflected_path_stays_in_the_box_keeps_its_speed_and_retraces_itself_reversed():
+    # One dimension, by hand: from 0.5 at speed 1 for time 1 in [−1, 1], off the face at 1, back to 0.5.
+    w, v = reflected(np.array([[0.5]]), np.array([[1.0]]), np.eye(1), 1.0)
+    np.testing.assert_allclose([w[0, 0], v[0, 0]], [0.5, -1.0])
+    rng = np.random.default_rng(5)
+    d = 4
+    root = np.linalg.cholesky(np.cov(rng.normal(size=(d, 50))))  # a dense metric
+    start = rng.uniform(-1, 1, size=(6, d))
+    velocity = 5 * rng.normal(size=(6, d))  # long enough to meet several faces
+    end, final = reflected(start, velocity, root, 1.0, np.linspace(0.5, 2.0, 6))
+    assert np.all(np.abs(end) <= 1.0 + 1e-12)
+    np.testing.assert_allclose(np.linalg.norm(final, axis=1), np.linalg.norm(velocity, axis=1))
+    back, returned = reflected(end, -final, root, 1.0, np.linspace(0.5, 2.0, 6))
+    np.testing.assert_allclose(back, start, atol=1e-10)
+    np.testing.assert_allclose(-returned, velocity, atol=1e-10)
+    np.testing.assert_allclose(fold(np.array([0.5, 1.5, -1.5, 3.5, 4.5]), 1.0), [0.5, 0.5, -0.5, -0.5, 0.5])
 
 
 def test_the_likelihood_gradient_matches_central_differences():

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from advirl.report.stats import drop_table
-from advirl.report.studies.transfer import verdicts
+from advirl.report.studies.transfer import mixed_only, verdicts
 from tests.test_report import sweep_and_report
 
 SPAN = 100.0
@@ -88,6 +88,25 @@ def test_the_headline_and_malicious_against_random_per_learner():
 def test_without_the_headlines_cells_it_says_so():
     df = _frame({"a": {("qclp", 0.25): [1.0] * 3, ("random", 0.25): [1.0] * 3}})
     assert verdicts(df).iloc[0]["eps1_verdict"].startswith("not measured")
+
+
+def test_a_samplers_points_whose_chains_did_not_mix_are_left_out_and_counted():
+    df = _frame({"maxent": {("qclp", 0.1): [1.0] * 3}, "bayesian": {("qclp", 0.1): [5.0, 6.0, 7.0]}})
+    sampled = df.learner == "bayesian"
+    df["learner_rhat"] = np.where(sampled, 1.0, np.nan)
+    df["learner_converged"] = 1.0
+    df.loc[sampled & (df.seed == 2), ["learner_rhat", "learner_converged"]] = [3.8, 0.0]  # seed 2 did not mix
+    left_out: list[str] = []
+    kept = mixed_only(df, left_out)
+    assert len(kept) == len(df) - 3 and not ((kept.learner == "bayesian") & (kept.seed == 2)).any()
+    assert left_out == [
+        "w, learner=bayesian: 3 of 9 points whose chains did not mix (split-R̂ > 1.05 or ESS < 200 in some "
+        "weight) are left out of the tables, figures and verdicts"
+    ]
+    cells = drop_table(kept)
+    row = cells[(cells.learner == "bayesian") & (cells.metric == "return_deployed")].iloc[0]
+    assert (row.mean_drop, row.seeds) == pytest.approx((5.5, 2))  # seeds 0 and 1 only
+    assert mixed_only(df[~sampled].drop(columns="learner_rhat"), left_out) is not None and len(left_out) == 1
 
 
 @pytest.mark.slow

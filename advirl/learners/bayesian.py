@@ -14,12 +14,24 @@ Priors: ``gaussian`` (``w ~ N(0, σ²I)``) or ``box`` (``w`` uniform on ``[−σ
 for every action, and the rewards of states no policy reaches within the horizon move no
 ``Q*`` the data see, so along those directions only the prior speaks.
 
+Inside the box HMC moves by :func:`reflected`: a straight path that meets a face is
+reflected off it, as a billiard ball, instead of the move being rejected. The map is
+volume-preserving and reversible, so the accept test keeps the posterior exact (Neal,
+"MCMC using Hamiltonian dynamics", 2011, §5.1; Afshar & Domke, "Reflection, refraction,
+and Hamiltonian Monte Carlo", NeurIPS 2015). With rejection, a posterior whose mode lies
+on the faces froze the chains started there (CliffWorld, ``prior_scale=3``: 19 of 28
+coordinates of the mode on a face, almost every proposal rejected, HMC's step size tuned
+to 2e-16). Random-walk MH rejects a proposal outside the box: its scale adapts down
+instead (a reflected walk's scale grew across a near-flat box until it bounced a hundred
+times a move).
+
 Start and metric. Both samplers start from a Laplace approximation: the posterior mode
 ``ŵ_MAP`` (L-BFGS-B on the log posterior and its gradient, below) and the Hessian ``H`` of
 the negative log posterior there, by central differences of the gradient, its eigenvalues
 floored at the prior's precision (``1/σ²``; ``3/σ²`` for the box), so that ``Σ = H⁻¹`` is
 positive definite and no wider than the prior. Each chain starts from its own draw of
-the approximation ``N(ŵ_MAP, Σ)`` (clipped into a box prior), so that R̂ can tell chains
+the approximation ``N(ŵ_MAP, Σ)`` (folded into a box prior by reflection at its faces, so
+a start lies inside it, not on a face), so that R̂ can tell chains
 that have not mixed (from twice as far, HMC's step sizes collapsed on Four Rooms).
 
 Samplers (``sampler``), ``chains`` chains whose value iterations run as one batch; during
@@ -32,9 +44,8 @@ from each chain are an exact Markov chain for the posterior:
   acceptance probability of 0.8. Two warmup windows (15–40% and 40–85%) may replace the
   metric by their draws' within-chain covariance (shrunk towards the current metric),
   when a window holds more draws than coordinates and ``WINDOW_ESS`` effective draws of
-  each. Inside the box prior the dynamics follow the likelihood alone and a
-  proposal outside the box is rejected (a leapfrog step is volume-preserving and
-  reversible whatever potential it follows, so the MH test keeps the posterior exact).
+  each. Inside the box prior the dynamics follow the likelihood alone, and each
+  leapfrog position step is reflected at the faces.
 * ``mh``, random-walk Metropolis–Hastings, the continuous form of PolicyWalk's walk on a
   grid: proposals ``N(0, s² Σ)``, ``log s`` adapted towards an acceptance rate of 0.234.
 
@@ -49,9 +60,11 @@ What it hands back: ``ŵ``, the posterior mean over every chain's kept draws, wh
 (or soft) policy the evaluator deploys; the relearned policy is the model's own,
 ``π^β`` of ``ŵ``. Metrics: the acceptance rate after warmup (HMC: the mean acceptance
 probability), the largest split-R̂ and the smallest effective sample size over the
-coordinates (:mod:`advirl.learners.mcmc`), and the frozen step size (MH: the proposal's
-scale ``s``); ``converged`` is split-R̂ ≤ 1.01, and the trace is the chains' mean log
-posterior per kept draw.
+weights (:mod:`advirl.learners.mcmc`), and the frozen step size (MH: the proposal's
+scale ``s``); ``converged`` is :func:`~advirl.learners.mcmc.mixed` (split-R̂ ≤ 1.05 and an
+ESS ≥ 200 in every weight), and the trace is the chains' mean log posterior per kept draw.
+A fit whose chains did not mix is flagged so (``learner_converged = 0``), and the transfer
+report leaves it out of its tables and verdicts, counting it.
 
 Randomness: the chains draw from a generator seeded by ``seed`` and a hash of the data,
 so the same data give the same chains in any process, and different data other chains.
@@ -67,7 +80,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from advirl.learners.base import Learner, LearnerResult, check_mu_hats
-from advirl.learners.mcmc import effective_sample_size, split_rhat
+from advirl.learners.mcmc import effective_sample_size, mixed, split_rhat
 from advirl.mdp import TabularMDP
 from advirl.planning import feature_expectation, optimal_q_values
 
@@ -98,6 +111,8 @@ TARGET_ACCEPTANCE = {"mh": 0.234, "hmc": 0.8}
 #: coordinate a window needs before its covariance replaces the metric.
 WINDOWS = ((0.15, 0.4), (0.4, 0.85))
 WINDOW_ESS = 20
+#: A reflected path that meets more faces than this times ``d`` in one move is rejected.
+REFLECTIONS = 50
 #: How far the chains start from the mode, in the Laplace approximation's standard deviations.
 DISPERSION = 1.0
 
@@ -190,7 +205,7 @@ class BayesianIRL(Learner):
             policy=policy,
             iterations=self.samples,
             gap=float(np.abs(mu_hat - feature_expectation(mdp, policy)).max()),
-            converged=rhat <= 1.01,
+            converged=mixed(draws),
             trace=chains.trace,
             seconds=time.perf_counter() - start,
             metrics={
@@ -296,8 +311,17 @@ class BayesianIRL(Learner):
         mode, root = self._laplace(mdp, counts)
         start = mode + DISPERSION * rng.standard_normal((self.chains, mdp.n_features)) @ root.T
         if self.prior == "box":
-            start = np.clip(start, -self.prior_scale, self.prior_scale)
+            start = fold(start, self.prior_scale)
         return start, root
+
+    def _move(
+        self, w: np.ndarray, velocity: np.ndarray, duration: np.ndarray, root: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """HMC's position step ``w + t R v`` for each chain, reflected at a box prior's faces
+        (:func:`reflected`), and the velocity at the end."""
+        if self.prior == "box":
+            return reflected(w, velocity, root, self.prior_scale, duration)
+        return w + duration * (velocity @ root.T), velocity
 
     def _hmc(self, mdp: TabularMDP, counts: np.ndarray) -> Chains:
         rng = self._rng(counts)
@@ -315,7 +339,7 @@ class BayesianIRL(Learner):
             energy = -log_post + 0.5 * np.sum(p**2, axis=1)
             x, momentum = w, p + 0.5 * step * (grad @ root)
             for leap in range(self.leapfrog_steps):
-                x = x + step * (momentum @ root.T)
+                x, momentum = self._move(x, momentum, step, root)
                 proposed, g = self._posterior(mdp, counts, x)
                 momentum = momentum + (0.5 if leap == self.leapfrog_steps - 1 else 1.0) * step * (g @ root)
             gain = energy - (-proposed + 0.5 * np.sum(momentum**2, axis=1))
@@ -369,6 +393,56 @@ class BayesianIRL(Learner):
                 kept[:, slot] = current
                 trace.append(float(log_post.mean()))
         return Chains(kept, accepted / (self.chains * self.samples * self.thin), trace, float(np.exp(log_scale).mean()))
+
+
+def reflected(
+    w: np.ndarray, velocity: np.ndarray, root: np.ndarray, bound: float, duration: np.ndarray | float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Move each row of ``w`` ``(K, d)`` along ``R v`` for ``duration`` (a scalar, or one per
+    row) inside the box ``|w_k| ≤ bound``, reflecting off every face it meets; return the end
+    and the final ``v``.
+
+    In the whitened coordinates ``q`` (``w = R q``) the path is straight with velocity ``v``,
+    and the face ``w_k = ±bound`` is the hyperplane with normal ``a = R[k]``: at the time the
+    path meets it, ``v ← v − 2 (a·v / a·a) a`` (a specular reflection, ``|v|`` kept), and the
+    path goes on for the time left. The map ``(q, v) → (q', v')`` is volume-preserving, and
+    reversed by flipping ``v'``: so a sampler's accept test stays exact. A path that meets
+    more than ``REFLECTIONS · d`` faces (a step far too long, early in a warmup) ends at NaN,
+    a move the samplers reject; its reverse would be rejected alike, so that keeps them exact.
+    """
+    w, v = w.copy(), velocity.copy()
+    left = np.broadcast_to(np.asarray(duration, dtype=float).reshape(-1), (len(w),)).copy()
+    for _ in range(REFLECTIONS * w.shape[1]):
+        moving = left > 0
+        if not moving.any():
+            break
+        speed = v[moving] @ root.T  # dw/dt
+        with np.errstate(divide="ignore", invalid="ignore"):
+            until = np.where(
+                speed > 0, (bound - w[moving]) / speed, np.where(speed < 0, (-bound - w[moving]) / speed, np.inf)
+            )
+        face = until.argmin(axis=1)
+        first = np.maximum(until[np.arange(len(face)), face], 0.0)
+        hits = first < left[moving]
+        step = np.where(hits, first, left[moving])
+        w[moving] += step[:, None] * speed
+        rows = np.flatnonzero(moving)[hits]
+        normal = root[face[hits]]  # (n, d): row k of R
+        v[rows] -= (
+            2 * np.sum(normal * v[rows], axis=1, keepdims=True) / np.sum(normal**2, axis=1, keepdims=True) * normal
+        )
+        w[rows, face[hits]] = np.sign(w[rows, face[hits]]) * bound  # on the face, not a rounding past it
+        left[moving] -= step
+    w[left > 0] = np.nan  # a path still bouncing: no end, and the sampler rejects the move
+    return w, v
+
+
+def fold(w: np.ndarray, bound: float) -> np.ndarray:
+    """``w`` folded into ``[−bound, bound]`` coordinate by coordinate, as a path reflected
+    at the faces would end."""
+    period = 4 * bound
+    shifted = np.mod(w + bound, period)
+    return np.where(shifted <= 2 * bound, shifted, period - shifted) - bound
 
 
 class Chains(NamedTuple):

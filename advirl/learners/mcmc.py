@@ -8,6 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+#: When chains count as mixed: split-R̂ at most this, and at least :data:`ESS_MIN` effective
+#: draws, in every coordinate.
+RHAT_MAX = 1.05
+ESS_MIN = 200.0
+
 
 def _between_within(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(var⁺, W)``: the pooled variance estimate and the mean within-chain variance."""
@@ -46,3 +51,9 @@ def effective_sample_size(samples: np.ndarray) -> np.ndarray:
     monotone = np.minimum.accumulate(np.where(positive, pairs, np.inf), axis=0)
     tau = -1.0 + 2.0 * np.where(positive, monotone, 0.0).sum(axis=0)
     return np.where(pooled > 0, m * n / np.maximum(tau, 1.0 / np.log10(m * n)), float(m * n))
+
+
+def mixed(samples: np.ndarray) -> bool:
+    """Whether every coordinate's split-R̂ is at most :data:`RHAT_MAX` and its effective
+    sample size at least :data:`ESS_MIN`."""
+    return bool(split_rhat(samples).max() <= RHAT_MAX and effective_sample_size(samples).min() >= ESS_MIN)

@@ -178,6 +178,9 @@ def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
     """Write ``transfer.csv``, ``transfer.md`` and the figures to ``out``; return their paths
     (none, with one line in ``left_out``, without the clean and the poisoned points a drop needs)."""
 
+    fits = fit_table(df)
+    df = mixed_only(df, left_out)
+
     def cells_of() -> pd.DataFrame:
         require(df, "a drop is below the seed's clean return", delta=0.0)
         return nonempty(drop_table(df), "needs runs of attacker=qclp or attacker=random at δ > 0")
@@ -186,10 +189,28 @@ def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
     if cells is None:
         return []
     cells.to_csv(out / "transfer.csv", index=False)
-    paths = [out / "transfer.csv", write_markdown(cells, verdicts(df), fit_table(df), out / "transfer.md")]
+    paths = [out / "transfer.csv", write_markdown(cells, verdicts(df), fits, out / "transfer.md")]
     for env in sorted(df.env.unique()):
         paths += [figure(df, env, metric, out) for metric in METRICS]
     return paths
+
+
+def mixed_only(df: pd.DataFrame, left_out: list[str]) -> pd.DataFrame:
+    """``df`` less the points of a sampling learner (one that logs ``learner_rhat``) whose
+    chains did not mix (``learner_converged = 0``: :func:`advirl.learners.mcmc.mixed`), with
+    one line in ``left_out`` per (world, learner) that had any: its estimate is then not
+    the posterior's, and its drop not the learner's."""
+    if "learner_rhat" not in df:
+        return df
+    unmixed = df.learner_rhat.notna() & (df.learner_converged == 0)
+    for (env, learner), part in df[df.learner_rhat.notna()].groupby(["env", "learner"]):
+        bad = int((part.learner_converged == 0).sum())
+        if bad:
+            left_out.append(
+                f"{env}, learner={learner}: {bad} of {len(part)} points whose chains did not mix "
+                "(split-R̂ > 1.05 or ESS < 200 in some weight) are left out of the tables, figures and verdicts"
+            )
+    return df[~unmixed]
 
 
 #: Runs of more than one learner.
