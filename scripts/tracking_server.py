@@ -107,6 +107,11 @@ def run(cmd: list[str], **kwargs) -> subprocess.CompletedProcess:
     return result
 
 
+#: Seconds ``start`` waits for ``mlflow server`` to answer: 16 s on an idle 2-core machine,
+#: more than 60 under a full test suite.
+START_WAIT = 180
+
+
 def server_env(env: dict[str, str]) -> dict[str, str]:
     """``env`` for ``mlflow server``, without MLflow's job runner unless the caller asks for it
     (``MLFLOW_SERVER_ENABLE_JOB_EXECUTION=true``): its eight huey consumers run GenAI scorer
@@ -476,7 +481,7 @@ class Server:
             )
             record = self._settings(pid=server.pid, started=start_ticks(server.pid), command=command)
             self.state.write_text(json.dumps(record))
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + START_WAIT
             while not (self.healthy() and self.answers_for_itself(server.pid)):
                 taken = [listener for listener in self.listeners() if _process_group(listener.pid) != server.pid]
                 if server.poll() is not None or time.monotonic() > deadline or taken:

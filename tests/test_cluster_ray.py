@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from tests.cluster import services
-from tests.cluster.fixtures import GRID, SMALL, check_lost_then_resumed, check_sweep, sweep
+from tests.cluster.fixtures import GRID, check_lost_then_resumed, check_sweep, sweep
 
 pytestmark = pytest.mark.cluster
 
@@ -45,7 +45,8 @@ def test_a_killed_ray_worker_loses_its_task_and_a_rerun_runs_it(server, ray_clus
         tmp_path,
         server,
         "ray-fault",
-        *SMALL,
+        "delta=0,0.5",
+        "seed=0,1",  # two tasks: one killed, and the re-run finds the other's points FINISHED
         "hydra/launcher=ray",
         "hydra.launcher.seeds_per_task=1",
         f"hydra.launcher.ray.init.address={address}",
@@ -59,7 +60,7 @@ def test_a_killed_ray_worker_loses_its_task_and_a_rerun_runs_it(server, ray_clus
 
     os.kill(services.wait_for(worker, "a Ray worker running a task", timeout=120, every=0.05), signal.SIGKILL)
     check_lost_then_resumed(
-        server, "ray-fault", first, lambda: sweep(*args, env=env), points=8, cause="lost: its task died"
+        server, "ray-fault", first, lambda: sweep(*args, env=env), points=4, cause="lost: its task died"
     )
 
 

@@ -14,9 +14,12 @@ import pytest
 
 from tests.background import SAYS_DOWN, Sweep, summary
 from tests.cluster import services
-from tests.cluster.fixtures import GRID, SMALL, check_lost_then_resumed, check_sweep, parents_and_children, sweep
+from tests.cluster.fixtures import GRID, check_lost_then_resumed, check_sweep, parents_and_children, sweep
 
 pytestmark = pytest.mark.cluster
+
+#: 8 points for the fault tests: 2 δ × 4 seeds.
+SMALL = ["delta=0,0.5", "seed=range(4)"]
 
 
 @pytest.fixture(scope="module")

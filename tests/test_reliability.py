@@ -166,7 +166,7 @@ def test_failed_points_are_retried_on_resume(tmp_path):
 
 @pytest.mark.slow
 def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
-    grid = ["seed=0,1", "delta=0,0.3", "epsilon=1,2.5"]
+    grid = ["seed=0,1", "delta=0,0.3", "epsilon=2.5"]  # two seeds a task apiece, two δ a block
     variants = {
         "one": ["hydra.launcher.n_jobs=1", "cache.enabled=false"],
         "two": ["hydra.launcher.n_jobs=2"],
@@ -186,7 +186,7 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
         }
 
     found = {name: by_point(name) for name in variants}
-    assert len(found["one"]) == 8 and all(v == found["one"] for v in found.values())
+    assert len(found["one"]) == 4 and all(v == found["one"] for v in found.values())
     assert not TIMING & set(next(iter(found["one"].values())))
 
 

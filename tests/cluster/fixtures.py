@@ -23,10 +23,6 @@ from tests.cluster import services
 GRID = ["delta=0,0.1,0.25,0.5", "seed=range(4)"]
 
 
-#: 8 points for the fault tests: 2 δ × 4 seeds.
-SMALL = ["delta=0,0.5", "seed=range(4)"]
-
-
 @pytest.fixture(scope="module")
 def tracker():
     with services.tracking_server() as running:
