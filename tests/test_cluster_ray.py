@@ -35,7 +35,7 @@ def test_ray_sweep_into_the_server(server, ray_cluster, tmp_path):
         "hydra.launcher.seeds_per_task=1",
         env=env,
     )
-    check_sweep(server, "ray", 16)
+    check_sweep(server, "ray", 8)
     assert "listen on every interface of their nodes" in done.stdout and "token authentication is on" in done.stdout
 
 

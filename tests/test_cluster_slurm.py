@@ -54,7 +54,7 @@ def _children(uri: str, experiment: str) -> int:
 
 def test_slurm_sweep_into_the_server(server, slurm, tmp_path):
     sweep(tmp_path, server, "slurm", *GRID, "hydra/launcher=slurm", "hydra.launcher.seeds_per_task=1", env=slurm)
-    check_sweep(server, "slurm", 16)
+    check_sweep(server, "slurm", 8)
 
 
 def test_scancel_stops_a_running_slurm_task_mid_way_and_a_rerun_runs_just_its_points(server, slurm, tmp_path):

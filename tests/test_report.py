@@ -17,7 +17,7 @@ REPORT = [sys.executable, "-m", "advirl.report"]
 
 @pytest.mark.slow
 def test_smoke_sweep_then_report(tmp_path):
-    advirl(tmp_path, "--multirun", "+experiment=smoke", "figures=false")
+    advirl(tmp_path, "--multirun", "+experiment=smoke", "figures=false", "hydra.launcher.n_jobs=1")
     children = [r for r in runs(tmp_path, "smoke") if "mlflow.parentRunId" in r.data.tags]
     assert len(children) == 16 and all(r.info.status == "FINISHED" for r in children)
 

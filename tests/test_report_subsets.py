@@ -17,7 +17,8 @@ from tests.test_app import advirl
 
 pytestmark = pytest.mark.slow
 
-FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false", "tracking.experiment=subsets"]
+#: Tasks in the launching process: the subject is the reports, not the workers.
+FAST = ["n_demos=30", "evaluator.n_eval=10", "figures=false", "tracking.experiment=subsets", "hydra.launcher.n_jobs=1"]
 
 
 def _sweep(cwd, *overrides: str) -> subprocess.CompletedProcess:

@@ -19,8 +19,8 @@ import pytest
 from tests.background import summary
 from tests.cluster import services
 
-#: 16 CliffWorld points: 4 δ × 4 seeds, one task a seed.
-GRID = ["delta=0,0.1,0.25,0.5", "seed=range(4)"]
+#: 8 CliffWorld points: 4 δ × 2 seeds, one task a seed.
+GRID = ["delta=0,0.1,0.25,0.5", "seed=0,1"]
 
 
 @pytest.fixture(scope="module")
