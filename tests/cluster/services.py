@@ -186,6 +186,9 @@ def ray_head() -> Iterator[tuple[str, dict[str, str]]]:
     token.write_text(uuid.uuid4().hex + uuid.uuid4().hex)
     token.chmod(0o600)
     env = os.environ | {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    # Ray runs its workers at nice 15, so on a machine the rest of the suite keeps busy a
+    # task waited minutes for a core (a killed worker's test: 18 s alone, 250 s beside it).
+    env["RAY_worker_niceness"] = "0"
     cmd = [
         str(BIN / "ray"),
         "start",
