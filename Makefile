@@ -29,9 +29,10 @@ lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-# Three pytest workers on two cores: many tests wait on a server, a scheduler or a browser
-# (13 min against 15 with two); tests that share a module's fixtures run in one (xdist_group).
-PYTEST_ARGS ?= -n 3 --dist loadgroup
+# Four pytest workers on two cores: many tests wait on a server, a scheduler or a browser
+# (CI's suite 11:24-12:49 with four, 12:47 with three, nothing else running); tests that share
+# a module's fixtures run in one (xdist_group), so each cluster module starts its own server.
+PYTEST_ARGS ?= -n 4 --dist loadgroup
 test: lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 

@@ -75,6 +75,7 @@ def test_every_run_logs_the_thin_share_and_a_clean_run_deploys_as_before():
     mdp = cliffworld()
     args = dict(delta=0.0, epsilon=1.0, n_demos=50, seed=0)
     point = run_point(mdp, NoAttacker(), MaxEntIRL(), Evaluator(), **args)
+    np.testing.assert_array_equal(point.deployed_policy, value_iteration(mdp, point.learned.reward).policy)
     thin = Evaluator().thin(mdp, point.mixed)
     assert point.metrics["deployed_thin_share"] == pytest.approx(thin_share(mdp, point.deployed_policy, thin))
     pessimistic = run_point(mdp, NoAttacker(), MaxEntIRL(), Evaluator(pessimistic=True), **args)

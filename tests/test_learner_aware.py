@@ -48,7 +48,9 @@ def test_feature_jacobian_is_the_derivative_of_the_soft_features_and_a_covarianc
 def test_feature_jacobian_is_the_covariance_of_feature_counts_and_score_by_enumeration(discount):
     """Stochastic dynamics: ``H = Cov(Φ, G)`` over every trajectory, and with ``γ = 1`` the
     Fisher matrix ``E[G Gᵀ]``, though not the covariance of the feature counts."""
-    mdp = random_mdp(3, n_states=3, n_actions=2, horizon=3, discount=discount)
+    base = random_mdp(3, n_states=3, n_actions=2, horizon=3, discount=discount)
+    start = np.eye(3)[0]  # one start state: with deterministic dynamics H would be Cov(Φ)
+    mdp = TabularMDP(base.transitions, start, 3, base.features, base.reward_weights, discount=discount)
     w = np.random.default_rng(4).normal(size=mdp.n_features)
     h = 1e-6
     log_pi = np.log(soft_model(mdp, w).policy)  # (T, S, A)

@@ -19,8 +19,9 @@ and its policy is then executed, and judged, in the true world.
   (dense rows, ``S²A`` entries). A successor observed outside the support is counted too.
 * ``reward``: ``ŵ`` is the adversary's own MaxEnt IRL fit to the observed feature mean
   ``μ̂_obs``, in the world it believes in, to the tolerance of :func:`reward_tolerance`: it
-  tightens as ``1/√n``, so that ``ŵ → w*`` as ``n → ∞`` (a fixed tolerance leaves an
-  optimisation error that no amount of data removes).
+  tightens as ``1/√n``, so that ``ŵ → w*`` as ``n → ∞`` up to what the data cannot see (with
+  one-hot features, a constant; a fixed tolerance leaves an optimisation error that no
+  amount of data removes).
 * ``black``: both.
 
 A non-white adversary also does not know the expert's policy or the victim's ``μ̂_E``: it
@@ -344,8 +345,9 @@ def reward_tolerance(n_observed: float) -> float:
 
     The fit stops at ``‖μ̂_obs − μ(ŵ)‖_∞ ≤ tol``. Its weights then err by about
     ``tol/λ_min(H)`` (``H`` the Fisher matrix, :mod:`advirl.sensitivity`), against a
-    sampling error of about ``1/√(n λ_min)``: ``c/√n`` keeps the first below the second
-    for ``λ_min ≥ c²``, and it goes to zero with ``n``, so ``ŵ`` is consistent. With
+    sampling error of about ``1/√(n λ_min)``, ``λ_min`` the smallest eigenvalue on the
+    directions the data identify: ``c/√n`` keeps the first below the second for
+    ``λ_min ≥ c²``, and it goes to zero with ``n``, so ``ŵ`` is consistent there. With
     ``n = ∞`` (the exact ``μ_E``) it is the floor."""
     return max(REWARD_TOL / np.sqrt(float(n_observed)), REWARD_TOL_FLOOR)
 

@@ -111,7 +111,7 @@ TARGET_ACCEPTANCE = {"mh": 0.234, "hmc": 0.8}
 #: coordinate a window needs before its covariance replaces the metric.
 WINDOWS = ((0.15, 0.4), (0.4, 0.85))
 WINDOW_ESS = 20
-#: A reflected path that meets more faces than this times ``d`` in one move is rejected.
+#: A reflected path that meets this many faces times ``d`` in one move, or more, is rejected.
 REFLECTIONS = 50
 #: How far the chains start from the mode, in the Laplace approximation's standard deviations.
 DISPERSION = 1.0
@@ -407,7 +407,7 @@ def reflected(
     path meets it, ``v ← v − 2 (a·v / a·a) a`` (a specular reflection, ``|v|`` kept), and the
     path goes on for the time left. The map ``(q, v) → (q', v')`` is volume-preserving, and
     reversed by flipping ``v'``: so a sampler's accept test stays exact. A path that meets
-    more than ``REFLECTIONS · d`` faces (a step far too long, early in a warmup) ends at NaN,
+    ``REFLECTIONS · d`` faces or more (a step far too long, early in a warmup) ends at NaN,
     a move the samplers reject; its reverse would be rejected alike, so that keeps them exact.
     """
     w, v = w.copy(), velocity.copy()

@@ -24,7 +24,7 @@ def _between_within(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def split_rhat(samples: np.ndarray) -> np.ndarray:
     """Split-R̂ per coordinate: each chain cut in halves, ``sqrt(var⁺ / W)`` over the ``2M``
-    half-chains. Near 1 when the chains agree; above ~1.01 they have not mixed."""
+    half-chains. Near 1 when the chains agree; above :data:`RHAT_MAX` they have not mixed."""
     half = samples.shape[1] // 2
     halves = np.concatenate([samples[:, :half], samples[:, half : 2 * half]])
     pooled, within = _between_within(halves)

@@ -31,7 +31,7 @@ def clean_seeds(df: pd.DataFrame) -> pd.DataFrame:
         df[(df.delta == 0) & (df.defence == "none")],
         "needs runs at delta=0 without a defence (the clean data); these runs have none",
     )
-    rows = clean.sort_values([*KEYS, "seed", "attacker", "epsilon"]).groupby([*KEYS, "seed"], as_index=False).first()
+    rows = clean.sort_values([*KEYS, "seed", "attacker", "epsilon"]).drop_duplicates([*KEYS, "seed"])
     span = rows.return_optimal - rows.return_uniform
     table = rows[[*KEYS, "seed", "return_deployed", "return_expert"]].copy()
     table["shortfall"] = (rows.return_expert - rows.return_deployed) / span

@@ -29,6 +29,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 import seaborn as sns
 
+from advirl.learners.mcmc import ESS_MIN, RHAT_MAX
 from advirl.report.stats import (
     ATTACKERS,
     METRICS,
@@ -196,21 +197,24 @@ def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
 
 
 def mixed_only(df: pd.DataFrame, left_out: list[str]) -> pd.DataFrame:
-    """``df`` less the points of a sampling learner (one that logs ``learner_rhat``) whose
-    chains did not mix (``learner_converged = 0``: :func:`advirl.learners.mcmc.mixed`), with
-    one line in ``left_out`` per (world, learner) that had any: its estimate is then not
-    the posterior's, and its drop not the learner's."""
+    """``df`` less every point of a (world, sampling learner, seed) with a fit whose chains did
+    not mix (``learner_converged = 0`` where ``learner_rhat`` is logged:
+    :func:`advirl.learners.mcmc.mixed`): its estimate is not the posterior's, and a seed is
+    left out whole, so that every drop kept has its own clean baseline. One line in
+    ``left_out`` per (world, learner) that lost any seed."""
     if "learner_rhat" not in df:
         return df
-    unmixed = df.learner_rhat.notna() & (df.learner_converged == 0)
-    for (env, learner), part in df[df.learner_rhat.notna()].groupby(["env", "learner"]):
-        bad = int((part.learner_converged == 0).sum())
-        if bad:
-            left_out.append(
-                f"{env}, learner={learner}: {bad} of {len(part)} points whose chains did not mix "
-                "(split-R̂ > 1.05 or ESS < 200 in some weight) are left out of the tables, figures and verdicts"
-            )
-    return df[~unmixed]
+    sampled = df.learner_rhat.notna()
+    unmixed = df[sampled & (df.learner_converged == 0)][["env", "learner", "seed"]].drop_duplicates()
+    for (env, learner), part in unmixed.groupby(["env", "learner"]):
+        seeds = df[(df.env == env) & (df.learner == learner)].seed.nunique()
+        left_out.append(
+            f"{env}, learner={learner}: {len(part)} of {seeds} seeds with a fit whose chains did not mix "
+            f"(split-R̂ > {RHAT_MAX:g} or ESS < {ESS_MIN:g} in some weight) are left out of the tables, "
+            "figures and verdicts"
+        )
+    dropped = df.merge(unmixed, on=["env", "learner", "seed"], how="left", indicator=True)._merge == "both"
+    return df[~dropped.to_numpy()]
 
 
 #: Runs of more than one learner.
