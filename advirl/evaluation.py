@@ -102,10 +102,11 @@ class Evaluator:
             raise ValueError(f"evaluator.thin_visits: must be an integer >= 1, got {self.thin_visits}")
 
     def evaluate(
-        self, mdp: TabularMDP, learned_reward: np.ndarray, rng: np.random.Generator, demos: Trajectories
+        self, mdp: TabularMDP, learned_reward: np.ndarray, rng: np.random.Generator, thin: np.ndarray
     ) -> tuple[np.ndarray, dict[str, float]]:
-        """Deploy on ``learned_reward``, learned from ``demos``; return the policy and its metrics."""
-        reward = pessimistic_reward(learned_reward, self.thin(mdp, demos)) if self.pessimistic else learned_reward
+        """Deploy on ``learned_reward``, learned from data whose ``thin`` cells (:meth:`thin`) the
+        pessimistic deployment lowers; return the policy and its metrics."""
+        reward = pessimistic_reward(learned_reward, thin) if self.pessimistic else learned_reward
         policy = deploy(mdp, reward, self.deploy)
         return policy, self.score(mdp, policy, rng)
 

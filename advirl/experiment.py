@@ -208,13 +208,13 @@ def _deployed(
 ) -> tuple[np.ndarray, dict[str, float]]:
     """The deployed policy and its metrics; ``demos`` went into the defence (the learner
     was given those it kept)."""
-    given = demos if defended.kept is None else demos[defended.kept]
+    thin = evaluator.thin(mdp, demos if defended.kept is None else demos[defended.kept])
     own = defended.deployed_policy if defended.deployed_policy is not None else defended.learned.deployed
     if own is None:
-        own, metrics = evaluator.evaluate(mdp, defended.learned.reward, rng, given)
+        own, metrics = evaluator.evaluate(mdp, defended.learned.reward, rng, thin)
     else:
         metrics = evaluator.score(mdp, own, rng)
-    return own, metrics | {"deployed_thin_share": thin_share(mdp, own, evaluator.thin(mdp, given))}
+    return own, metrics | {"deployed_thin_share": thin_share(mdp, own, thin)}
 
 
 def prefitted(

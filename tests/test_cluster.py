@@ -10,7 +10,6 @@ import base64
 import os
 import socket
 import subprocess
-import sys
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -82,23 +81,15 @@ def test_the_servers_artifacts_and_user_store_are_private_to_its_owner(tracker, 
 
 def test_the_server_is_the_listener_status_and_stop_prove(tracker):
     # The recorded process leads its own group, with its start time and command line, and owns the port.
-    server = tracking_server_module().Server(tracker.root, urllib.parse.urlparse(tracker.uri).port, tracker.pg_port)
+    port = urllib.parse.urlparse(tracker.uri).port
+    server = services.script("tracking_server").Server(tracker.root, port, tracker.pg_port)
     pid = server.server_pid()
     assert pid is not None and server.answers_for_itself(pid)
     assert tracker.script("status").returncode == 0
 
 
-def tracking_server_module():
-    sys.path.insert(0, str(services.ROOT / "scripts"))
-    import tracking_server
-
-    return tracking_server
-
-
 def test_eight_writers_lose_and_duplicate_no_run(server, tmp_path):
-    sys.path.insert(0, str(services.ROOT / "scripts"))
-    from tracking_load import run_load
-
+    run_load = services.script("tracking_load").run_load
     on_server = run_load(server, writers=8, runs=200)  # docs/bench/load_*.json: 400, by scripts/tracking_load.py
     assert on_server["written"] == on_server["stored"] == on_server["finished"] == 200, on_server
     assert (on_server["failed_writes"], on_server["lost"], on_server["duplicated"]) == (0, 0, 0), on_server

@@ -36,7 +36,7 @@ def test_a_cell_seen_once_draws_the_unregularised_greedy_policy_and_the_remedies
     mu = mean_feature_counts(mdp, demos)
     plain = MaxEntIRL().fit(mdp, mu)
     rng = np.random.default_rng(0)
-    policy, metrics = Evaluator().evaluate(mdp, plain.reward, rng, demos)
+    policy, metrics = Evaluator().evaluate(mdp, plain.reward, rng, Evaluator().thin(mdp, demos))
     D = occupancy(mdp, policy)[0]
     assert D[-1, thin_cell] == 1.0 and metrics["return_deployed"] < optimal  # it walks there and stays
     assert thin_share(mdp, policy, Evaluator().thin(mdp, demos)) > 0.5
@@ -45,7 +45,7 @@ def test_a_cell_seen_once_draws_the_unregularised_greedy_policy_and_the_remedies
         (Evaluator(pessimistic=True), plain.reward),  # the same fit, deployed pessimistically
     ]
     for evaluator, reward in remedies:
-        policy, metrics = evaluator.evaluate(mdp, reward, rng, demos)
+        policy, metrics = evaluator.evaluate(mdp, reward, rng, evaluator.thin(mdp, demos))
         assert occupancy(mdp, policy)[0][:, thin_cell].sum() == 0.0
         assert metrics["return_deployed"] == pytest.approx(optimal)
 

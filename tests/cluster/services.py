@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 import os
 import shutil
 import signal
@@ -21,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import types
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,13 +48,17 @@ def require(*commands: str, modules: tuple[str, ...] = ()) -> None:
         pytest.skip(message)
 
 
+def script(name: str) -> types.ModuleType:
+    """The module of ``scripts/<name>.py``."""
+    if str(ROOT / "scripts") not in sys.path:
+        sys.path.insert(0, str(ROOT / "scripts"))
+    return importlib.import_module(name)
+
+
 def mlflow_server_env() -> dict[str, str]:
     """The environment scripts/tracking_server.py starts ``mlflow server`` in (its job runner off),
     for the tests that start one of their own."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from tracking_server import server_env
-
-    return server_env(dict(os.environ))
+    return script("tracking_server").server_env(dict(os.environ))
 
 
 def free_port() -> int:
