@@ -1,0 +1,222 @@
+"""The sensitivity study: every verdict at the settings the thesis fixes, side by side.
+
+    python scripts/sensitivity.py run [--what thesis headlines] [--headline-seeds-fourrooms 3]
+    python scripts/sensitivity.py report [--out docs/sensitivity]
+
+``run`` sweeps, with ``python -m advirl --multirun`` into ``mlruns/`` of the working folder,
+one experiment per setting:
+
+* the thesis grids (``+experiment=thesis_<world>``, every seed) at every ``learner.l2`` in
+  :data:`L2` × ``n_demos`` in :data:`N_DEMOS`;
+* the learner-aware, transfer and black-box presets at ``learner.l2`` ∈ :data:`HEADLINE_L2`.
+  The transfer preset's other learners have no ``l2``; at ``l2 > 0`` only its ``maxent`` row
+  is swept. Four Rooms' presets take 33–53 min at 10 seeds, so they run
+  ``--headline-seeds-fourrooms`` seeds (both settings the same seeds).
+
+``report`` reads those runs back (:func:`advirl.report.runs.load_runs`), computes each
+setting's verdicts with the studies' own code, and writes ``README.md`` (claim × setting →
+verdict, and whether it survives every setting; :mod:`advirl.report.settings`), one
+``claims.md`` per thesis setting with the paired intervals, and the headlines' tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from advirl.report import clean, settings
+from advirl.report.runs import load_runs
+from advirl.report.stats import HEADLINE, METRICS, world_stats
+from advirl.report.studies import blackbox, learner_aware, thesis
+
+WORLDS = ("cliffworld", "fourrooms")
+L2 = (0, 0.01, 0.1)
+N_DEMOS = (100, 1000, 10000)
+HEADLINE_L2 = (0, 0.01)
+PRESETS = ("learner_aware", "transfer", "blackbox")
+#: The thesis's own setting, first in every table.
+THESIS = "l2=0, n=1000"
+
+
+def label(l2: float, n_demos: int | None = None) -> str:
+    return f"l2={l2:g}" + ("" if n_demos is None else f", n={n_demos}")
+
+
+def experiment(world: str, l2: float, n_demos: int | None = None, preset: str = "thesis") -> str:
+    """The experiment of one setting's runs: ``sens_<world>[_<preset>]_l2_<l2>[_n_<n_demos>]``."""
+    study = "" if preset == "thesis" else f"_{preset}"
+    return f"sens_{world}{study}_l2_{l2:g}" + ("" if n_demos is None else f"_n_{n_demos}")
+
+
+def sweeps(headline_seeds: int) -> dict[str, list[list[str]]]:
+    """The study's sweeps, as ``python -m advirl --multirun`` arguments, by part."""
+    fixed = ["tracking.report=false", "figures=false"]
+    thesis_runs = [
+        [f"+experiment=thesis_{w}", f"learner.l2={l2}", f"n_demos={n}", f"tracking.experiment={experiment(w, l2, n)}"]
+        for w in WORLDS
+        for l2 in L2
+        for n in N_DEMOS
+    ]
+    headline_runs = []
+    for w in WORLDS:
+        seeds = [] if w == "cliffworld" else [f"seed=range({headline_seeds})"]
+        for preset in PRESETS:
+            for l2 in HEADLINE_L2:
+                # The transfer preset's other learners have no l2: at l2 > 0 its MaxEnt row alone.
+                learner = ["learner=maxent", f"learner.l2={l2}"] if l2 else []
+                headline_runs.append(
+                    [
+                        f"+experiment={preset}_{w}",
+                        *(learner if preset == "transfer" else [f"learner.l2={l2}"]),
+                        *seeds,
+                        f"tracking.experiment={experiment(w, l2, preset=preset)}",
+                    ]
+                )
+    return {
+        "thesis": [[*r, *fixed] for r in thesis_runs],
+        "headlines": [[*r, *fixed] for r in headline_runs],
+    }
+
+
+def run(what: list[str], headline_seeds: int) -> None:
+    for part in what:
+        for args in sweeps(headline_seeds)[part]:
+            start = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", *args], capture_output=True, text=True)
+            print(f"{' '.join(args)}: exit {proc.returncode}, {time.perf_counter() - start:.0f} s", flush=True)
+            if proc.returncode:
+                print(proc.stderr[-2000:], file=sys.stderr)
+
+
+def thesis_part(uri: str, out: Path) -> list[str]:
+    """The thesis claims at every (l2, n_demos): a summary table, then each setting's numbers."""
+    by_setting, clean_lines, numbers = {}, [], {}
+    for l2 in L2:
+        for n in N_DEMOS:
+            df = load_runs([experiment(w, l2, n) for w in WORLDS], uri)
+            cells, world = thesis.cell_stats(df), world_stats(df)
+            claims = thesis.claims(df, cells, world) + thesis.theorem1_claim(df, world)
+            key = label(l2, n)
+            by_setting[key] = claims
+            folder = out / "thesis" / f"l2_{l2:g}_n_{n}"
+            folder.mkdir(parents=True, exist_ok=True)
+            thesis.write_claims(claims, world, folder / "claims.md")
+            clean_lines += [f"{key}: {line}" for line in clean.summary(clean.clean_seeds(df))]
+            for c in claims:
+                numbers.setdefault((c.number, c.claim, c.world, c.metric), []).append((key, c.numbers, c.verdict))
+    order = [THESIS] + [s for s in by_setting if s != THESIS]
+    table = settings.verdict_table({s: by_setting[s] for s in order})
+    lines = [
+        "## The thesis claims",
+        "",
+        "Verdicts of `+experiment=thesis_<world>` (every seed: 30 CliffWorld, 24 Four Rooms) at each "
+        "`learner.l2` × `n_demos`, by the thesis report's own rules ([the thresholds](../report/claims.md)). "
+        f"`{THESIS}` is the thesis's setting. Each setting's numbers, with the paired intervals, are in "
+        "`thesis/l2_<l2>_n_<n>/claims.md` and below.",
+        "",
+        *settings.markdown(table, order),
+        "",
+        "The clean deployment at each setting:",
+        "",
+        *(f"- {line}" for line in clean_lines),
+        "",
+        "### Each claim's numbers",
+        "",
+    ]
+    for (number, claim, world, metric), rows in sorted(numbers.items()):
+        lines += [
+            f"**{number}. {claim}** ({world}, `{metric}`)",
+            "",
+            "| setting | numbers | verdict |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {key} | {text} | {verdict} |" for key, text, verdict in rows]
+        lines.append("")
+    return lines
+
+
+def _headline_text(h: dict) -> str:
+    if "malicious" not in h:
+        return h["verdict"]
+    return f"{settings.verdict_word(h['verdict'])}: {h['malicious']:.2f} vs {h['random']:.2f}, diff {h['difference']}"
+
+
+def headline_part(uri: str) -> list[str]:
+    """The learner-aware, transfer (MaxEnt row) and black-box headlines at each l2."""
+    lines = ["## The headlines of the other studies", ""]
+    rows = []
+    for w in WORLDS:
+        for l2 in HEADLINE_L2:
+            key = label(l2)
+            df = load_runs([experiment(w, l2, preset="learner_aware")], uri)
+            seeds = df.seed.nunique()
+            for attacker, cells in learner_aware.HEADLINES.items():
+                for h in settings.headline_rows(df, "deploy", cells):
+                    rows.append(
+                        (f"learner-aware: 10% {attacker} vs 50% random", w, f"deploy={h['deploy']}", h, key, seeds)
+                    )
+            df = load_runs([experiment(w, l2, preset="transfer")], uri)
+            for h in settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
+                rows.append(("transfer (maxent): 10% qclp vs 50% random", w, "", h, key, df.seed.nunique()))
+    lines += [
+        "Drops from the clean return (mean over seeds) at 10% poison against 50% random data, their paired "
+        "difference with its 95% interval, and the verdict (the headline's rule: it holds when the first drop "
+        "is at least 90% of the second).",
+        "",
+        "| headline | world | | metric | ε | setting | seeds | verdict |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, w, extra, h, key, seeds in rows:
+        cell = f"`{h['metric']}` | {h['epsilon']:g} | {key} | {seeds}"
+        lines.append(f"| {name} | {w} | {extra} | {cell} | {_headline_text(h)} |")
+    lines += [
+        "",
+        "The black-box adversary: median share of the white-box damage over the (n_observed, δ, ε) cells "
+        "(1: as harmful as the white box, 0: no harm).",
+        "",
+        "| world | metric | setting | seeds | `dynamics` | `reward` | `black` |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for w in WORLDS:
+        for l2 in HEADLINE_L2:
+            df = load_runs([experiment(w, l2, preset="blackbox")], uri)
+            shares = blackbox.share_table(df)
+            for metric in METRICS:
+                part = shares[shares.metric == metric].groupby("knowledge").share.median()
+                said = " | ".join(f"{part.get(level, np.nan):.2f}" for level in blackbox.LEVELS[1:])
+                lines.append(f"| {w} | `{metric}` | {label(l2)} | {df.seed.nunique()} | {said} |")
+    return lines
+
+
+def report(uri: str, out: Path, parts: list[str]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["# The sensitivity study", "", f"Built by `python scripts/sensitivity.py report` from {uri}.", ""]
+    if "thesis" in parts:
+        lines += thesis_part(uri, out)
+    if "headlines" in parts:
+        lines += headline_part(uri)
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'README.md'}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("command", choices=["run", "report"])
+    parser.add_argument("--what", nargs="+", choices=["thesis", "headlines"], default=["thesis", "headlines"])
+    parser.add_argument("--headline-seeds-fourrooms", type=int, default=3)
+    parser.add_argument("--tracking-uri", default=f"sqlite:///{Path('mlruns/mlflow.db').resolve()}")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "sensitivity")
+    args = parser.parse_args()
+    if args.command == "run":
+        run(args.what, args.headline_seeds_fourrooms)
+    else:
+        report(args.tracking_uri, args.out, args.what)
+
+
+if __name__ == "__main__":
+    main()
