@@ -179,6 +179,7 @@ class RobustMaxEntConf(MaxEntConf):
 class BayesianConf:
     _target_: str = "advirl.learners.BayesianIRL"
     beta: float = 1.0
+    likelihood: str = "optimal"
     prior: str = "gaussian"
     prior_scale: float = 1.0
     sampler: str = "hmc"

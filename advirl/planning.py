@@ -100,6 +100,17 @@ def optimal_q_values(mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
     return _backward_induction(mdp, np.asarray(rewards, dtype=float)[None], keep_q, mdp.discount).policy
 
 
+def soft_q_values(mdp: TabularMDP, rewards: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+    """The soft ``Q_t(s, a)`` at temperature ``α`` (:func:`soft_value_iteration`'s) of a batch of
+    state rewards ``(S, K)``, shape ``(T, A, S, K)``, as :func:`optimal_q_values` gives ``Q*``."""
+    soft = _soft_backup(alpha)
+
+    def keep_q(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the "policy" slot stores Q itself
+        return soft(q.copy())[0], q
+
+    return _backward_induction(mdp, np.asarray(rewards, dtype=float)[None], keep_q, mdp.discount).policy
+
+
 def soft_value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None, alpha: float = 1.0) -> Plan:
     """Soft (maximum causal entropy) planning at temperature ``α > 0``.
 

@@ -47,12 +47,18 @@ LEARNER_SETTINGS = {
     "robust_maxent_r0.5": ("robust_maxent", "norm", "inf"),
     "robust_maxent_r2": ("robust_maxent", "tol", 0.002),
     "bayesian": ("bayesian", "samples", 33),
+    "bayesian_maxent": ("bayesian", "warmup", 44),
     "projection": ("projection", "tol", 0.02),
 }
 
 
 def test_every_learner_member_has_a_setting():
     assert sorted(LEARNER_SETTINGS) == members("learner")
+
+
+def test_bayesian_maxent_is_bayesian_irl_under_maxents_likelihood():
+    assert build_stages(compose_cfg(["learner=bayesian_maxent"])).learner.likelihood == "soft"
+    assert build_stages(compose_cfg(["learner=bayesian"])).learner.likelihood == "optimal"
 
 
 def all_pairs(*groups: list[str]) -> list[tuple[str, ...]]:

@@ -7,8 +7,9 @@ from scipy.optimize import minimize
 
 from advirl.data import Trajectories, mean_feature_counts, sample_trajectories
 from advirl.envs import cliffworld
+from advirl.envs.gridworld import gridworld
 from advirl.errors import LearnerInputError
-from advirl.learners import BayesianIRL
+from advirl.learners import BayesianIRL, MaxEntIRL
 from advirl.learners.bayesian import action_counts, fold, reflected
 from advirl.learners.mcmc import effective_sample_size, split_rhat
 from advirl.mdp import TabularMDP
@@ -16,15 +17,16 @@ from advirl.planning import soft_value_iteration
 from tests.conftest import random_mdp
 
 
-def brute_log_likelihood(mdp, demos, weights, beta):
-    """``Σ_n Σ_t log π^β_t(a | s)`` for each row of ``weights``, with ``Q*`` by explicit backward
-    induction and the demonstrations walked one step at a time."""
+def brute_log_likelihood(mdp, demos, weights, beta, soft=False):
+    """``Σ_n Σ_t log π^β_t(a | s)`` for each row of ``weights``, with ``Q*`` (``soft``: the soft
+    ``Q`` at temperature ``1/β``) by explicit backward induction and the demonstrations walked
+    one step at a time."""
     P = mdp.transitions.toarray().reshape(mdp.n_states, mdp.n_actions, mdp.n_states)  # row s·A + a
     r = np.atleast_2d(weights) @ mdp.features.T  # (K, S)
     q, v = [None] * mdp.horizon, np.zeros_like(r)
     for t in reversed(range(mdp.horizon)):
         q[t] = r[:, :, None] + mdp.discount * np.einsum("sap,kp->ksa", P, v)
-        v = q[t].max(axis=2)
+        v = np.log(np.exp(beta * q[t]).sum(axis=2)) / beta if soft else q[t].max(axis=2)
     total = np.zeros(len(r))
     for states, actions in zip(demos.states, demos.actions, strict=True):
         for t, (s, a) in enumerate(zip(states[:-1], actions, strict=True)):
@@ -33,13 +35,37 @@ def brute_log_likelihood(mdp, demos, weights, beta):
     return total
 
 
-def test_the_batched_likelihood_is_the_brute_force_one():
+@pytest.mark.parametrize("likelihood", ["optimal", "soft"])
+def test_the_batched_likelihood_is_the_brute_force_one(likelihood):
     mdp = random_mdp(4, n_states=5, n_actions=3, horizon=4, discount=0.9)
     demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 7, np.random.default_rng(0))
-    learner = BayesianIRL(beta=1.7)
+    learner = BayesianIRL(beta=1.7, likelihood=likelihood)
     weights = np.random.default_rng(1).normal(size=(3, mdp.n_features))
     found = learner.log_likelihood(mdp.without_reward(), action_counts(mdp, demos), weights)
-    np.testing.assert_allclose(found, brute_log_likelihood(mdp, demos, weights, 1.7), rtol=1e-12)
+    brute = brute_log_likelihood(mdp, demos, weights, 1.7, soft=likelihood == "soft")
+    np.testing.assert_allclose(found, brute, rtol=1e-12)
+
+
+def test_the_soft_policy_is_soft_value_iterations_at_temperature_one_over_beta():
+    mdp = random_mdp(3, n_states=5, n_actions=3, horizon=4, discount=0.9)
+    w = np.random.default_rng(2).normal(size=mdp.n_features)
+    found = BayesianIRL(beta=2.5, likelihood="soft").boltzmann_policy(mdp, w)
+    np.testing.assert_allclose(found, soft_value_iteration(mdp, mdp.features @ w, alpha=0.4).policy, rtol=1e-12)
+
+
+def test_the_soft_posteriors_mode_is_maxents_fit_with_l2_one_over_n_sigma_squared():
+    # A deterministic corridor with one start: there the soft log-likelihood is N (w·μ̂ − log Z(w)).
+    mdp = gridworld("#######\n#S...G#\n#.#...#\n#######\n", horizon=6)
+    demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 40, np.random.default_rng(3))
+    sigma = 0.7
+    learner = BayesianIRL(likelihood="soft", prior_scale=sigma)
+    world, counts = mdp.without_reward(), action_counts(mdp, demos)
+    fit = MaxEntIRL(l2=1 / (len(demos) * sigma**2), tol=1e-9).fit(mdp, mean_feature_counts(mdp, demos))
+    # The log posterior's gradient vanishes at MaxEnt's fit: N times MaxEnt's own gradient.
+    _, grad = learner.log_likelihood_gradient(world, counts, fit.weights[None])
+    np.testing.assert_allclose(grad[0] - fit.weights / sigma**2, 0.0, atol=len(demos) * 1e-8)
+    mode, _ = learner._laplace(world, counts)  # L-BFGS-B's mode, to its tolerance
+    np.testing.assert_allclose(mode, fit.weights, atol=1e-3)
 
 
 def two_state_world():
@@ -49,21 +75,36 @@ def two_state_world():
     return TabularMDP(P, np.array([1.0, 0.0]), 2, np.eye(2), np.zeros(2), name="two_states")
 
 
-@pytest.mark.parametrize("sampler, samples", [("hmc", 3000), ("mh", 20000)])
-@pytest.mark.parametrize("prior", ["gaussian", "box"])
-def test_the_posterior_mean_matches_numerical_integration_on_two_states(prior, sampler, samples):
+@pytest.mark.parametrize(
+    "prior, sampler, samples, likelihood",
+    [
+        ("gaussian", "hmc", 3000, "optimal"),
+        ("box", "hmc", 3000, "optimal"),
+        ("gaussian", "mh", 20000, "optimal"),
+        ("box", "mh", 20000, "optimal"),
+        ("gaussian", "hmc", 3000, "soft"),
+    ],
+)
+def test_the_posterior_mean_matches_numerical_integration_on_two_states(prior, sampler, samples, likelihood):
     mdp = two_state_world()
     demos = Trajectories(
         np.array([[0, 1, 1], [0, 1, 1], [0, 0, 1], [0, 1, 0]]), np.array([[1, 0], [1, 0], [1, 1], [1, 0]])
     )
     learner = BayesianIRL(
-        beta=1.0, prior=prior, prior_scale=2.0, sampler=sampler, chains=4, samples=samples, warmup=1000
+        beta=1.0,
+        likelihood=likelihood,
+        prior=prior,
+        prior_scale=2.0,
+        sampler=sampler,
+        chains=4,
+        samples=samples,
+        warmup=1000,
     )
     # Numerical integration on a grid over the prior's support (±5σ for the Gaussian).
     edge = 10.0 if prior == "gaussian" else 2.0
     axis = np.linspace(-edge, edge, 401)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
-    log_post = brute_log_likelihood(mdp, demos, grid, 1.0) + learner.log_prior(grid)
+    log_post = brute_log_likelihood(mdp, demos, grid, 1.0, soft=likelihood == "soft") + learner.log_prior(grid)
     density = np.exp(log_post - log_post.max())
     density /= density.sum()
     mean = density @ grid
@@ -120,10 +161,11 @@ def test_a_reflected_path_stays_in_the_box_keeps_its_speed_and_retraces_itself_r
     np.testing.assert_allclose(fold(np.array([0.5, 1.5, -1.5, 3.5, 4.5]), 1.0), [0.5, 0.5, -0.5, -0.5, 0.5])
 
 
-def test_the_likelihood_gradient_matches_central_differences():
+@pytest.mark.parametrize("likelihood", ["optimal", "soft"])
+def test_the_likelihood_gradient_matches_central_differences(likelihood):
     mdp = random_mdp(4, n_states=5, n_actions=3, horizon=4, discount=0.9).without_reward()
     demos = sample_trajectories(mdp, soft_value_iteration(mdp, np.ones(5)).policy, 7, np.random.default_rng(0))
-    learner, counts = BayesianIRL(beta=1.7), action_counts(mdp, demos)
+    learner, counts = BayesianIRL(beta=1.7, likelihood=likelihood), action_counts(mdp, demos)
     weights = np.random.default_rng(1).normal(size=(3, mdp.n_features))  # Q* has no ties here
     _, grad = learner.log_likelihood_gradient(mdp, counts, weights)
     h = 1e-6
@@ -182,6 +224,7 @@ def test_a_feature_estimate_alone_is_refused():
         ({"prior": "laplace"}, "learner.prior"),
         ({"beta": 0}, "learner.beta"),
         ({"samples": 0}, "learner.samples"),
+        ({"likelihood": "maxent"}, "learner.likelihood"),
     ],
 )
 def test_bad_settings_are_refused_by_name(settings, message):

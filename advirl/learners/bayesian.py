@@ -9,6 +9,15 @@ with ``Q*`` from finite-horizon value iteration on ``φw`` under the known dynam
 
     log p(D | w) = β Σ_{t,s,a} n_t(s,a) Q*_t(s,a; w) − Σ_{t,s} n_t(s) log Σ_b exp(β Q*_t(s,b; w)).
 
+``likelihood="soft"`` (``learner=bayesian_maxent``) takes the demonstrator to be MaxEnt
+IRL's own model instead: the same formula with the *soft* values of temperature ``1/β``,
+``Q_t(s,a) = r(s) + γ Σ_s' P(s'|s,a) V_{t+1}(s')``, ``V_t(s) = (1/β) log Σ_a exp(β Q_t(s,a))``,
+so that ``π^β`` is soft value iteration's policy at ``α = 1/β``. It is smooth in ``w``, and on
+deterministic worlds with one start state it is ``N (w·μ̂ − log Z(w))`` at ``β = 1``, MaxEnt's
+own (concave) objective: the posterior is log-concave, and its mode under the Gaussian prior
+is MaxEnt's fit with ``l2 = 1/(N σ²)``. ``Q*``'s likelihood is piecewise linear in ``w`` and
+its posterior can have many modes: on Four Rooms its chains do not mix (docs/guide/learners.md).
+
 Priors: ``gaussian`` (``w ~ N(0, σ²I)``) or ``box`` (``w`` uniform on ``[−σ, σ]^d``), with
 ``σ`` = ``prior_scale``. A constant added to every reward shifts ``Q*_t`` by the same amount
 for every action, and the rewards of states no policy reaches within the horizon move no
@@ -54,7 +63,9 @@ The gradient. ``Q*`` is piecewise linear in ``w``; away from ties (almost everyw
 through ``Q*_t(s,a) = r(s) + γ Σ_s' P(s'|s,a) Q*_{t+1}(s', a*_{t+1}(s'))`` pushes these
 weights forward in time like an occupancy: ``F_0 = c_0``,
 ``F_t(s,a) = c_t(s,a) + 1[a = a*_t(s)] · γ Σ_{s',a'} P(s|s',a') F_{t−1}(s',a')``, and
-``∇_r = Σ_t Σ_a F_t(·, a)``, ``∇_w = Φᵀ∇_r``: one forward pass after the backward one.
+``∇_r = Σ_t Σ_a F_t(·, a)``, ``∇_w = Φᵀ∇_r``: one forward pass after the backward one. The
+soft likelihood's gradient is the same pass with ``π^β_t(a|s)`` in place of ``1[a = a*_t(s)]``
+(``∂V_t(s)/∂Q_t(s,a) = π^β_t(a|s)``), exact everywhere.
 
 What it hands back: ``ŵ``, the posterior mean over every chain's kept draws, whose greedy
 (or soft) policy the evaluator deploys; the relearned policy is the model's own,
@@ -82,12 +93,14 @@ from scipy.optimize import minimize
 from advirl.learners.base import Learner, LearnerResult, check_mu_hats
 from advirl.learners.mcmc import effective_sample_size, mixed, split_rhat
 from advirl.mdp import TabularMDP
-from advirl.planning import feature_expectation, optimal_q_values
+from advirl.planning import feature_expectation, optimal_q_values, soft_q_values
 
 if TYPE_CHECKING:
     from advirl.data import Trajectories
 
 PRIORS = ("gaussian", "box")
+#: The demonstrator's model: Boltzmann in ``Q*`` (Ramachandran & Amir), or in the soft ``Q`` (MaxEnt's).
+LIKELIHOODS = ("optimal", "soft")
 
 
 #: Columns of one batched value iteration while the Hessian is differenced.
@@ -137,6 +150,7 @@ class BayesianIRL(Learner):
 
     Args:
         beta: ``β > 0``, the demonstrator's rationality.
+        likelihood: ``"optimal"`` (Boltzmann in ``Q*``) or ``"soft"`` (in the soft ``Q``).
         prior: ``"gaussian"`` or ``"box"``.
         prior_scale: ``σ > 0``.
         sampler: ``"hmc"`` or ``"mh"``.
@@ -153,6 +167,7 @@ class BayesianIRL(Learner):
     def __init__(
         self,
         beta: float = 1.0,
+        likelihood: str = "optimal",
         prior: str = "gaussian",
         prior_scale: float = 1.0,
         sampler: str = "hmc",
@@ -163,6 +178,8 @@ class BayesianIRL(Learner):
         thin: int = 1,
         seed: int = 0,
     ):
+        if likelihood not in LIKELIHOODS:
+            raise ValueError(f"learner.likelihood: must be one of {LIKELIHOODS}, got {likelihood!r}")
         if prior not in PRIORS:
             raise ValueError(f"learner.prior: must be one of {PRIORS}, got {prior!r}")
         if sampler not in SAMPLERS:
@@ -182,7 +199,7 @@ class BayesianIRL(Learner):
                 raise ValueError(f"learner.{key}: must be >= 1, got {value}")
         self.beta, self.prior, self.prior_scale, self.sampler = float(beta), prior, float(prior_scale), sampler
         self.chains, self.samples, self.warmup, self.thin = int(chains), int(samples), int(warmup), int(thin)
-        self.leapfrog_steps, self.seed = int(leapfrog_steps), int(seed)
+        self.leapfrog_steps, self.seed, self.likelihood = int(leapfrog_steps), int(seed), likelihood
 
     def fit(self, mdp: TabularMDP, mu_hat: np.ndarray, demos: Trajectories | None = None) -> LearnerResult:
         if demos is None:
@@ -193,8 +210,7 @@ class BayesianIRL(Learner):
         start = time.perf_counter()
         mdp = mdp.without_reward()
         mu_hat = check_mu_hats(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
-        counts = action_counts(mdp, demos)
-        chains = (self._hmc if self.sampler == "hmc" else self._mh)(mdp, counts)
+        chains = self.sample(mdp, demos)
         draws = chains.draws
         w = draws.reshape(-1, mdp.n_features).mean(axis=0)
         policy = self.boltzmann_policy(mdp, w)
@@ -216,9 +232,22 @@ class BayesianIRL(Learner):
             },
         )
 
+    def q_values(self, mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
+        """The likelihood's ``Q_t(s, a)`` of a batch of state rewards ``(S, K)``: ``Q*``, or the
+        soft ``Q`` at temperature ``1/β``; shape ``(T, A, S, K)``."""
+        if self.likelihood == "soft":
+            return soft_q_values(mdp, rewards, alpha=1.0 / self.beta)
+        return optimal_q_values(mdp, rewards)
+
+    def sample(self, mdp: TabularMDP, demos: Trajectories) -> Chains:
+        """The chains of the posterior of ``w`` given ``demos`` (module docstring); ``fit``
+        hands back their mean."""
+        counts = action_counts(mdp, demos)
+        return (self._hmc if self.sampler == "hmc" else self._mh)(mdp.without_reward(), counts)
+
     def boltzmann_policy(self, mdp: TabularMDP, w: np.ndarray) -> np.ndarray:
         """``π^β`` of ``w``, shape ``(T, S, A)``."""
-        z = self.beta * optimal_q_values(mdp, (mdp.features @ w)[:, None])[..., 0]  # (T, A, S)
+        z = self.beta * self.q_values(mdp, (mdp.features @ w)[:, None])[..., 0]  # (T, A, S)
         return _softmax(z)[1].transpose(0, 2, 1)
 
     def log_likelihood(self, mdp: TabularMDP, counts: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -236,7 +265,7 @@ class BayesianIRL(Learner):
     def _likelihood(
         self, mdp: TabularMDP, counts: np.ndarray, weights: np.ndarray, gradient: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        q = optimal_q_values(mdp, mdp.features @ weights.T)  # (T, A, S, K)
+        q = self.q_values(mdp, mdp.features @ weights.T)  # (T, A, S, K)
         z = self.beta * q
         visits = counts.sum(axis=1)  # (T, S)
         normaliser, pi = _softmax(z)  # (T, S, K), (T, A, S, K)
@@ -245,12 +274,13 @@ class BayesianIRL(Learner):
             return value, None
         T, A, S, K = q.shape
         c = self.beta * (counts[..., None] - visits[:, None, :, None] * pi)
-        greedy = np.arange(A)[:, None, None] == q.argmax(axis=1)[:, None]  # (T, A, S, K)
+        # ∂V_t(s)/∂Q_t(s, a): the greedy action's indicator for Q*, the policy itself for the soft Q.
+        choice = pi if self.likelihood == "soft" else np.arange(A)[:, None, None] == q.argmax(axis=1)[:, None]
         flow = c[0]
         grad_r = flow.sum(axis=0)
         for t in range(1, T):
             inflow = mdp.discount * (mdp.inflow_by_action @ flow.reshape(A * S, K))  # (S, K)
-            flow = c[t] + greedy[t] * inflow
+            flow = c[t] + choice[t] * inflow
             grad_r += flow.sum(axis=0)
         return value, (mdp.features.T @ grad_r).T
 

@@ -4,6 +4,7 @@ defaults:
   - /schema/learner/bayesian@_here_
 
 beta: 1.0            # the demonstrator's rationality
+likelihood: optimal  # Boltzmann in Q* (Ramachandran & Amir); soft: in the soft Q (learner=bayesian_maxent)
 prior: gaussian      # or box (uniform on [-prior_scale, prior_scale]^d)
 prior_scale: 1.0
 sampler: hmc         # or mh (random-walk Metropolis-Hastings)
