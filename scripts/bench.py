@@ -775,8 +775,8 @@ def main() -> None:
         rows += bench_scaling([4, 6] if args.quick else args.sizes)
     if (args.sweep or args.quick) and "sweep" in only:
         for preset in ["smoke"] if args.quick else ["thesis_cliffworld", "thesis_fourrooms"]:
-            # The quick run checks the sweep, not its report (tests/test_report.py draws that).
-            quick = ("tracking.report=false",) if args.quick else ()
+            # The quick run checks the sweep (CliffWorld's 8 points), not its report (tests/test_report.py draws that).
+            quick = ("tracking.report=false", "env=cliffworld") if args.quick else ()
             rows += bench_sweep(preset, args.sweep_dir and args.sweep_dir / preset, quick)
     print_table(rows)
     out = args.out or ROOT / "docs" / "bench" / ("quick.json" if args.quick else "full.json")

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from advirl.mdp import TabularMDP
+from tests.shared import SHARED
 
 #: The `cluster` tests' tracking server and sweeps (each module that uses the server starts its own).
 pytest_plugins = ["tests.cluster.fixtures"]
@@ -40,16 +41,12 @@ def small_mdp(request) -> TabularMDP:
 
 
 def pytest_collection_modifyitems(items):
-    """Under pytest-xdist (``make test`` runs two workers, ``--dist loadgroup``): the tests of a
-    module that share a module-scoped fixture run on one worker, so that the fixture (a
-    server, a cluster, a built wheel) is made once; every other test goes wherever a worker
-    is free."""
+    """Under pytest-xdist (``make test`` runs four workers, ``--dist loadgroup``): the tests of a
+    module that use a :func:`tests.shared.shared` fixture (a server, a cluster, a built wheel)
+    run on one worker, so that it is made once, and they come first: each such group runs
+    serially, and started last it would be the suite's tail. Every other test goes wherever
+    a worker is free."""
     for item in items:
-        info = getattr(item, "_fixtureinfo", None)
-        shared = info is not None and any(
-            definition.scope in ("module", "package", "class")
-            for definitions in info.name2fixturedefs.values()
-            for definition in definitions
-        )
-        if shared:
+        if SHARED & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    items.sort(key=lambda item: item.get_closest_marker("xdist_group") is None)  # stable: each keeps its order

@@ -13,11 +13,12 @@ import pytest
 
 from tests.cluster import services
 from tests.cluster.fixtures import GRID, check_lost_then_resumed, check_sweep, sweep
+from tests.shared import shared
 
 pytestmark = pytest.mark.cluster
 
 
-@pytest.fixture(scope="module")
+@shared
 def ray_cluster(tracker):
     with services.ray_head() as (address, env):
         yield address, env | {k: tracker.env[k] for k in ("MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD")}

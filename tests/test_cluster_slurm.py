@@ -15,6 +15,7 @@ import pytest
 from tests.background import SAYS_DOWN, Sweep, summary
 from tests.cluster import services
 from tests.cluster.fixtures import GRID, check_lost_then_resumed, check_sweep, parents_and_children, sweep
+from tests.shared import shared
 
 pytestmark = pytest.mark.cluster
 
@@ -22,7 +23,7 @@ pytestmark = pytest.mark.cluster
 SMALL = ["delta=0,0.5", "seed=range(4)"]
 
 
-@pytest.fixture(scope="module")
+@shared
 def slurm(tracker):
     with services.slurm_cluster() as env:
         yield env | {k: tracker.env[k] for k in ("MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD")}

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.shared import shared
 from tests.test_app import runs
 
 REPO = Path(__file__).resolve().parents[1]
@@ -15,7 +16,7 @@ FAST = ["n_demos=40", "evaluator.n_eval=5", "figures=false", "tracking.report=fa
 RING = ["env=ring", "attacker=worst_mixture", "epsilon=2"]
 
 
-@pytest.fixture(scope="module")
+@shared
 def installed(tmp_path_factory):
     """examples/extension installed (not editable) into a folder of its own."""
     target = tmp_path_factory.mktemp("site")

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.shared import shared
+
 REPO = Path(__file__).resolve().parents[1]
 FAST = ["n_demos=30", "evaluator.n_eval=5", "figures=false", "tracking.report=false"]
 
@@ -24,7 +26,7 @@ def test_the_package_reaches_the_top_level_configs():
     assert {f"conf/{'*/' * k}*.yaml" for k in range(depth)} <= set(setuptools["package-data"]["advirl"])
 
 
-@pytest.fixture(scope="module")
+@shared
 def wheel_venv(tmp_path_factory):
     """A fresh venv with the built wheel installed (not editable). Its dependencies come from
     the project's environment through a path file, so the test needs no download: path

@@ -192,7 +192,9 @@ def test_metrics_do_not_depend_on_workers_launcher_or_blocks(tmp_path):
 
 @pytest.mark.slow
 def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_block_alone_or_cached(tmp_path):
-    grid = ["attacker=learner_aware", "seed=0,1", "delta=0.1,0.4", "epsilon=5"]
+    # One temperature, one start and one step: the subject is the blocks and the cache, not the attack's optimum.
+    short = ["attacker.temperatures=[0.1]", "attacker.starts=1", "attacker.steps=1", "attacker.line_search=2"]
+    grid = ["attacker=learner_aware", *short, "seed=0,1", "delta=0.1,0.4", "epsilon=5"]
     advirl(tmp_path, "--multirun", *FAST, *grid, "hydra.launcher.n_jobs=2", "tracking.experiment=blocks")
     advirl(
         tmp_path,
@@ -203,7 +205,7 @@ def test_an_attack_that_depends_on_delta_is_one_per_delta_and_the_same_in_a_bloc
         "cache.enabled=false",
         "tracking.experiment=alone",
     )
-    point = [*FAST, "attacker=learner_aware", "seed=1", "delta=0.4", "epsilon=5"]
+    point = [*FAST, "attacker=learner_aware", *short, "seed=1", "delta=0.4", "epsilon=5"]
     advirl(tmp_path, *point, "tracking.experiment=cached")  # the first sweep's disk cache holds its attack
     advirl(tmp_path, *point[:-2], "delta=0.25", "epsilon=5", "tracking.experiment=new_delta")
 

@@ -13,6 +13,7 @@ import pytest
 
 from advirl.report import write_report
 from advirl.report.runs import load_runs
+from tests.shared import shared
 from tests.test_app import advirl
 
 pytestmark = pytest.mark.slow
@@ -25,7 +26,7 @@ def _sweep(cwd, *overrides: str) -> subprocess.CompletedProcess:
     return advirl(cwd, "--multirun", *FAST, *overrides)
 
 
-@pytest.fixture(scope="module")
+@shared
 def store(tmp_path_factory):
     """72 MaxEnt points (three attackers, two defences, δ ∈ {0, 0.1, 0.5}, ε ∈ {1, 5}, two
     seeds) and 12 projection points, in one experiment."""
@@ -35,23 +36,22 @@ def store(tmp_path_factory):
     return cwd, f"sqlite:///{cwd / 'mlruns' / 'mlflow.db'}"
 
 
-@pytest.fixture(scope="module")
+@shared
 def runs(store):
     return load_runs(["subsets"], store[1])
 
 
-# (attackers, defences, learners, δ, ε, seeds): each a subset of the stored runs.
+# (attackers, defences, learners, δ, ε, seeds): each a subset of the stored runs. The complete
+# grids (a thesis grid, a defence grid, a transfer grid) are tests/test_report.py's and
+# tests/test_report_transfer.py's reports; here, the subsets that lack something.
 SUBSETS = [
     (["random"], ["trimmed_mean"], ["maxent"], [0.1, 0.5], [1, 5], [0, 1]),  # the issue's sweep: no QCLP, no baseline
     (["none"], ["none"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # clean data only
     (["qclp"], ["none"], ["maxent"], [0.1], [5], [0]),  # one point
     (["qclp", "random"], ["none"], ["maxent"], [0.1, 0.5], [1, 5], [0, 1]),  # no δ = 0 reference
-    (["qclp", "random"], ["none"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # a thesis grid
     (["qclp"], ["none", "trimmed_mean"], ["maxent"], [0.1, 0.5], [5], [0, 1]),  # defences without δ = 0
     (["qclp", "random", "none"], ["trimmed_mean"], ["maxent"], [0, 0.5], [1], [1]),
     (["none", "random"], ["none", "trimmed_mean"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # defences, no QCLP
-    (["qclp", "random", "none"], ["none", "trimmed_mean"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),
-    (["qclp", "random"], ["none"], ["maxent", "projection"], [0, 0.1, 0.5], [5], [0, 1]),  # transfer
     (["random"], ["none"], ["maxent", "projection"], [0.5], [5], [0]),  # transfer, no clean, no QCLP
     (["qclp", "random"], ["none"], ["maxent", "projection"], [0.1, 0.5], [5], [0, 1]),  # transfer, no clean
     (["qclp"], ["none"], ["projection"], [0, 0.1], [5], [0, 1]),

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.cluster.services import free_port, mlflow_server_env
+from tests.shared import shared
 from tests.test_app import advirl, runs
 
 #: The README's picture of a run's figure in the UI is this test's screenshot, saved where
@@ -46,7 +47,7 @@ def _require():
         pytest.skip(message)
 
 
-@pytest.fixture(scope="module")
+@shared
 def ui(tmp_path_factory):
     """A 4-point sweep's store, served by `mlflow ui` on the loopback; yields its URL and folder."""
     _require()
@@ -96,7 +97,7 @@ def ui(tmp_path_factory):
         server.wait(timeout=30)
 
 
-@pytest.fixture(scope="module")
+@shared
 def browser(tmp_path_factory):
     _require()
     from selenium import webdriver

@@ -12,18 +12,20 @@ import os
 import subprocess
 import sys
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
-
-import pytest
+from typing import TypeVar
 
 from tests.background import summary
 from tests.cluster import services
+from tests.shared import shared
 
 #: 8 CliffWorld points: 4 δ × 2 seeds, one task a seed.
 GRID = ["delta=0,0.1,0.25,0.5", "seed=0,1"]
+T = TypeVar("T")
 
 
-@pytest.fixture(scope="module")
+@shared
 def tracker():
     with services.tracking_server() as running:
         saved = {k: os.environ.get(k) for k in ("MLFLOW_TRACKING_USERNAME", "MLFLOW_TRACKING_PASSWORD")}
@@ -38,7 +40,7 @@ def tracker():
                     os.environ[key] = value
 
 
-@pytest.fixture(scope="module")
+@shared
 def server(tracker):
     return tracker.uri
 
@@ -99,10 +101,12 @@ def check_sweep(uri: str, experiment: str, points: int) -> None:
     assert f"delta: {run.data.params['delta']}" in text and f"seed: {run.data.params['seed']}" in text
 
 
-def check_lost_then_resumed(uri: str, experiment: str, first: subprocess.Popen, again, points: int, cause: str) -> None:
+def check_lost_then_resumed(
+    uri: str, experiment: str, first: subprocess.Popen, again: Callable[[], T], points: int, cause: str
+) -> T:
     """The first sweep ends FAILED (exit 4) with some points lost and the rest FINISHED, the
     same counts in its summary, the parent and the store; the same command then runs just
-    the lost ones, in the tasks that had them."""
+    the lost ones, in the tasks that had them. Returns what ``again`` (the re-run) returned."""
     out, _ = first.communicate(timeout=600)
     assert first.returncode == 4, out[-3000:]
     _, parents, children = parents_and_children(uri, experiment)
