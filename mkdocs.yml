@@ -51,6 +51,7 @@ nav:
   - Results:
       - The clean deployment: deployment/clean.md
       - Thesis claims: report/claims.md
+      - How the verdicts depend on the settings: sensitivity/sensitivity.md
       - Defences: defences/defences.md
       - Black-box adversary, CliffWorld: blackbox/cliffworld/blackbox.md
       - Black-box adversary, Four Rooms: blackbox/fourrooms/blackbox.md

@@ -15,7 +15,7 @@ one experiment per setting:
   ``--headline-seeds-fourrooms`` seeds (both settings the same seeds).
 
 ``report`` reads those runs back (:func:`advirl.report.runs.load_runs`), computes each
-setting's verdicts with the studies' own code, and writes ``README.md`` (claim × setting →
+setting's verdicts with the studies' own code, and writes ``sensitivity.md`` (claim × setting →
 verdict, and whether it survives every setting; :mod:`advirl.report.settings`), one
 ``claims.md`` per thesis setting with the paired intervals, and the headlines' tables.
 """
@@ -87,14 +87,24 @@ def sweeps(headline_seeds: int) -> dict[str, list[list[str]]]:
     }
 
 
-def run(what: list[str], headline_seeds: int) -> None:
-    for part in what:
-        for args in sweeps(headline_seeds)[part]:
-            start = time.perf_counter()
-            proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", *args], capture_output=True, text=True)
-            print(f"{' '.join(args)}: exit {proc.returncode}, {time.perf_counter() - start:.0f} s", flush=True)
-            if proc.returncode:
-                print(proc.stderr[-2000:], file=sys.stderr)
+def run(what: list[str], headline_seeds: int, only: list[str] | None = None) -> None:
+    """Run the sweeps of the parts ``what``; with ``only``, just those whose experiment is
+    named there, in that order."""
+    chosen = [args for part in what for args in sweeps(headline_seeds)[part]]
+    if only:
+        named = {
+            next(a for a in args if a.startswith("tracking.experiment=")).split("=", 1)[1]: args for args in chosen
+        }
+        unknown = sorted(set(only) - set(named))
+        if unknown:
+            raise SystemExit(f"--only: no sweep writes experiment {unknown}; the sweeps write {sorted(named)}")
+        chosen = [named[name] for name in only]
+    for args in chosen:
+        start = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "advirl", "--multirun", *args], capture_output=True, text=True)
+        print(f"{' '.join(args)}: exit {proc.returncode}, {time.perf_counter() - start:.0f} s", flush=True)
+        if proc.returncode:
+            print(proc.stderr[-2000:], file=sys.stderr)
 
 
 def thesis_part(uri: str, out: Path) -> list[str]:
@@ -153,19 +163,17 @@ def _headline_text(h: dict) -> str:
 def headline_part(uri: str) -> list[str]:
     """The learner-aware, transfer (MaxEnt row) and black-box headlines at each l2."""
     lines = ["## The headlines of the other studies", ""]
-    rows = []
+    rows, missing = [], []
     for w in WORLDS:
         for l2 in HEADLINE_L2:
             key = label(l2)
-            df = load_runs([experiment(w, l2, preset="learner_aware")], uri)
-            seeds = df.seed.nunique()
+            df = _runs(uri, experiment(w, l2, preset="learner_aware"), missing)
             for attacker, cells in learner_aware.HEADLINES.items():
-                for h in settings.headline_rows(df, "deploy", cells):
-                    rows.append(
-                        (f"learner-aware: 10% {attacker} vs 50% random", w, f"deploy={h['deploy']}", h, key, seeds)
-                    )
-            df = load_runs([experiment(w, l2, preset="transfer")], uri)
-            for h in settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
+                for h in [] if df is None else settings.headline_rows(df, "deploy", cells):
+                    name = f"learner-aware: 10% {attacker} vs 50% random"
+                    rows.append((name, w, f"deploy={h['deploy']}", h, key, df.seed.nunique()))
+            df = _runs(uri, experiment(w, l2, preset="transfer"), missing)
+            for h in [] if df is None else settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
                 rows.append(("transfer (maxent): 10% qclp vs 50% random", w, "", h, key, df.seed.nunique()))
     lines += [
         "Drops from the clean return (mean over seeds) at 10% poison against 50% random data, their paired "
@@ -188,13 +196,26 @@ def headline_part(uri: str) -> list[str]:
     ]
     for w in WORLDS:
         for l2 in HEADLINE_L2:
-            df = load_runs([experiment(w, l2, preset="blackbox")], uri)
+            df = _runs(uri, experiment(w, l2, preset="blackbox"), missing)
+            if df is None:
+                continue
             shares = blackbox.share_table(df)
             for metric in METRICS:
                 part = shares[shares.metric == metric].groupby("knowledge").share.median()
                 said = " | ".join(f"{part.get(level, np.nan):.2f}" for level in blackbox.LEVELS[1:])
                 lines.append(f"| {w} | `{metric}` | {label(l2)} | {df.seed.nunique()} | {said} |")
+    if missing:
+        lines += ["", "Not run (no FINISHED runs in the store): " + ", ".join(f"`{m}`" for m in missing) + "."]
     return lines
+
+
+def _runs(uri: str, name: str, missing: list[str]):
+    """The runs of experiment ``name``, or ``None`` with its name in ``missing`` where it holds none."""
+    try:
+        return load_runs([name], uri)
+    except ValueError:
+        missing.append(name)
+        return None
 
 
 def report(uri: str, out: Path, parts: list[str]) -> None:
@@ -204,8 +225,8 @@ def report(uri: str, out: Path, parts: list[str]) -> None:
         lines += thesis_part(uri, out)
     if "headlines" in parts:
         lines += headline_part(uri)
-    (out / "README.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'README.md'}")
+    (out / "sensitivity.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'sensitivity.md'}")
 
 
 def main() -> None:
@@ -213,11 +234,12 @@ def main() -> None:
     parser.add_argument("command", choices=["run", "report"])
     parser.add_argument("--what", nargs="+", choices=["thesis", "headlines"], default=["thesis", "headlines"])
     parser.add_argument("--headline-seeds-fourrooms", type=int, default=3)
+    parser.add_argument("--only", nargs="+", metavar="EXPERIMENT", help="run: just the sweeps into these experiments")
     parser.add_argument("--tracking-uri", default=f"sqlite:///{Path('mlruns/mlflow.db').resolve()}")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "sensitivity")
     args = parser.parse_args()
     if args.command == "run":
-        run(args.what, args.headline_seeds_fourrooms)
+        run(args.what, args.headline_seeds_fourrooms, args.only)
     else:
         report(args.tracking_uri, args.out, args.what)
 
