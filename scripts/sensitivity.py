@@ -10,8 +10,8 @@ one experiment per setting:
   :data:`L2` × ``n_demos`` in :data:`N_DEMOS`;
 * the learner-aware, transfer and black-box presets at ``learner.l2`` ∈ :data:`HEADLINE_L2`.
   The transfer preset's other learners have no ``l2``; at ``l2 > 0`` only its ``maxent`` row
-  is swept. The learner-aware and transfer presets run δ ∈ {0, 0.1, 0.5} alone, the cells
-  their headline reads. Four Rooms' presets take 33–53 min at 10 seeds, so they run
+  is swept (on Four Rooms at every ``l2``). The learner-aware and transfer presets run
+  δ ∈ {0, 0.1, 0.5} alone, the cells their headline reads. Four Rooms' presets take 33–53 min at 10 seeds, so they run
   ``--headline-seeds-fourrooms`` seeds (both settings the same seeds).
 
 ``report`` reads those runs back (:func:`advirl.report.runs.load_runs`), computes each
@@ -70,8 +70,9 @@ def sweeps(headline_seeds: int) -> dict[str, list[list[str]]]:
             # The headline reads δ = 0, 0.1 and 0.5 alone; the black box's medians every δ.
             deltas = [] if preset == "blackbox" else ["delta=0,0.1,0.5"]
             for l2 in HEADLINE_L2:
-                # The transfer preset's other learners have no l2: at l2 > 0 its MaxEnt row alone.
-                learner = ["learner=maxent", f"learner.l2={l2}"] if l2 else []
+                # The transfer preset's other learners have no l2: at l2 > 0 its MaxEnt row alone, and
+                # on Four Rooms (its Bayesian fits take 24 s each) at every l2.
+                learner = ["learner=maxent", f"learner.l2={l2}"] if l2 or w == "fourrooms" else []
                 headline_runs.append(
                     [
                         f"+experiment={preset}_{w}",
