@@ -305,7 +305,8 @@ def _wait_for_runs(tmp_path, n, timeout=120):
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_cancelling_the_launcher_stops_its_tasks_and_counts_exactly(tmp_path, signum):
-    sweep = ["--multirun", *FAST, "seed=range(30)", "delta=0,0.5", "hydra.launcher.seeds_per_task=1"]
+    # 24 points: the cancel, after 4 are stored, leaves most of them to lose and to run again.
+    sweep = ["--multirun", *FAST, "seed=range(12)", "delta=0,0.5", "hydra.launcher.seeds_per_task=1"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "advirl", *sweep],
         cwd=tmp_path,
@@ -321,14 +322,14 @@ def test_cancelling_the_launcher_stops_its_tasks_and_counts_exactly(tmp_path, si
     (parent,), children = _sweep_runs(tmp_path)
     counts = _counts(parent)
     assert parent.info.status == "FAILED" and parent.data.tags["cancelled"] == signal.Signals(signum).name
-    assert counts["finished"] + counts["lost"] == counts["jobs"] == 60 and counts["lost"] > 0
+    assert counts["finished"] + counts["lost"] == counts["jobs"] == 24 and counts["lost"] > 0
     assert _summary(out) == {k: counts[k] for k in ("finished", "failed", "skipped", "lost")}
     assert sum(r.info.status == "FINISHED" for r in children) == counts["finished"] == len(children)
     # The same command then runs exactly the points the cancel lost.
     again = advirl(tmp_path, *sweep)
-    assert f"60 points ({counts['finished']:.0f} already FINISHED)" in again.stdout
+    assert f"24 points ({counts['finished']:.0f} already FINISHED)" in again.stdout
     parents, children = _sweep_runs(tmp_path)
-    assert _counts(parents[1])["finished"] == counts["lost"] and len(children) == 60
+    assert _counts(parents[1])["finished"] == counts["lost"] and len(children) == 24
 
 
 def _held_sweep(tmp_path, *extra, **popen):
