@@ -6,7 +6,7 @@ For each world (CliffWorld, Four Rooms), each member (``learner=bayesian``: Bolt
 ``Q*``; ``learner=bayesian_maxent``: in the soft ``Q``) with its config's settings and each
 seed, it samples the posterior from ``--n-demos`` soft-expert demonstrations, and prints a
 Markdown row: the
-fit's seconds, the largest split-R̂ and the smallest ESS over the weights
+fit's CPU seconds, the largest split-R̂ and the smallest ESS over the weights
 (:mod:`advirl.learners.mcmc`), and the same two for the true return of the greedy policy
 each draw deploys (constant over every draw: "—", nothing to mix), against the issue's
 targets (split-R̂ ≤ 1.05, ESS ≥ 200, ≤ 60 s a fit).
@@ -41,9 +41,9 @@ def member(name: str, seed: int) -> BayesianIRL:
 def row(world: str, mdp, name: str, seed: int, n_demos: int) -> str:
     demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, n_demos, np.random.default_rng(seed))
     learner = member(name, seed)
-    start = time.perf_counter()
+    start = time.process_time()  # CPU seconds: what a fit costs on a core of its own, whatever else runs
     draws = learner.sample(mdp, demos).draws  # (chains, samples, d)
-    seconds = time.perf_counter() - start
+    seconds = time.process_time() - start
     returns = np.array([policy_return(mdp, deploy(mdp, mdp.features @ w)) for w in draws.reshape(-1, mdp.n_features)])
     returns = returns.reshape((*draws.shape[:2], 1))
     if np.ptp(returns) == 0:
@@ -64,7 +64,7 @@ def main() -> None:
     args = parser.parse_args()
     worlds = {"cliffworld": cliffworld(), "fourrooms": gridworld("fourrooms", horizon=50)}
     lines = [
-        "| world | learner | seed | seconds | max split-R̂ (weights) | min ESS (weights) "
+        "| world | learner | seed | CPU seconds | max split-R̂ (weights) | min ESS (weights) "
         "| deployed return: split-R̂ / ESS | mixed |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from advirl.report import clean, settings
 from advirl.report.runs import load_runs
@@ -113,7 +114,8 @@ def thesis_part(uri: str, out: Path) -> list[str]:
     by_setting, clean_lines, numbers = {}, [], {}
     for l2 in L2:
         for n in N_DEMOS:
-            df = load_runs([experiment(w, l2, n) for w in WORLDS], uri)
+            # Each world's runs apart: one code version within each (the report's rule), not across.
+            df = pd.concat([load_runs([experiment(w, l2, n)], uri) for w in WORLDS], ignore_index=True)
             cells, world = thesis.cell_stats(df), world_stats(df)
             claims = thesis.claims(df, cells, world) + thesis.theorem1_claim(df, world)
             key = label(l2, n)
