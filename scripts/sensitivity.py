@@ -160,35 +160,48 @@ def thesis_part(uri: str, out: Path) -> list[str]:
 def _headline_text(h: dict) -> str:
     if "malicious" not in h:
         return h["verdict"]
-    return f"{settings.verdict_word(h['verdict'])}: {h['malicious']:.2f} vs {h['random']:.2f}, diff {h['difference']}"
+    return f"{settings.short_verdict(h['verdict'])}: {h['malicious']:.2f} vs {h['random']:.2f}, {h['difference']}"
 
 
 def headline_part(uri: str) -> list[str]:
     """The learner-aware, transfer (MaxEnt row) and black-box headlines at each l2."""
     lines = ["## The headlines of the other studies", ""]
-    rows, missing = [], []
+    cells: dict[tuple, dict[str, str]] = {}  # (headline, world, deploy, metric, ε) → setting → verdict
+    seeds: dict[tuple[str, str], int] = {}
+    missing: list[str] = []
+
+    def add(name: str, world: str, deploy: str, h: dict, key: str) -> None:
+        cells.setdefault((name, world, deploy, h["metric"], h["epsilon"]), {})[key] = _headline_text(h)
+
     for w in WORLDS:
         for l2 in HEADLINE_L2:
             key = label(l2)
             df = _runs(uri, experiment(w, l2, preset="learner_aware"), missing)
-            for attacker, cells in learner_aware.HEADLINES.items():
-                for h in [] if df is None else settings.headline_rows(df, "deploy", cells):
-                    name = f"learner-aware: 10% {attacker} vs 50% random"
-                    rows.append((name, w, f"deploy={h['deploy']}", h, key, df.seed.nunique()))
+            if df is not None:
+                seeds[(w, key)] = df.seed.nunique()
+                for attacker, pair in learner_aware.HEADLINES.items():
+                    for h in settings.headline_rows(df, "deploy", pair):
+                        add(f"learner-aware study: 10% {attacker}", w, h["deploy"], h, key)
             df = _runs(uri, experiment(w, l2, preset="transfer"), missing)
-            for h in [] if df is None else settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
-                rows.append(("transfer (maxent): 10% qclp vs 50% random", w, "", h, key, df.seed.nunique()))
+            if df is not None:
+                for h in settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
+                    add("transfer study (maxent): 10% qclp", w, "greedy", h, key)
+    keys = [label(l2) for l2 in HEADLINE_L2]
     lines += [
-        "Drops from the clean return (mean over seeds) at 10% poison against 50% random data, their paired "
-        "difference with its 95% interval, and the verdict (the headline's rule: it holds when the first drop "
-        "is at least 90% of the second).",
+        "Each cell: the drops from the clean return (mean over seeds) at 10% poison and at 50% random data, "
+        "their paired difference with its 95% interval, and the verdict by the headline's rule (it holds when "
+        "the first drop is at least 90% of the second; *trivially* when 50% random data lower the return by "
+        "under 1% of the span). Seeds: " + "; ".join(f"{w} {key}: {n}" for (w, key), n in sorted(seeds.items())) + ".",
         "",
-        "| headline | world | | metric | ε | setting | seeds | verdict |",
-        "|---|---|---|---|---|---|---|---|",
+        "| headline | world | deploy | metric | ε | " + " | ".join(keys) + " | survives |",
+        "|---" * (len(keys) + 6) + "|",
     ]
-    for name, w, extra, h, key, seeds in rows:
-        cell = f"`{h['metric']}` | {h['epsilon']:g} | {key} | {seeds}"
-        lines.append(f"| {name} | {w} | {extra} | {cell} | {_headline_text(h)} |")
+    for (name, w, deploy, metric, epsilon), by_key in cells.items():
+        said = [by_key.get(k, "—") for k in keys]
+        survives = settings.survival([v for v in said if v != "—"])
+        lines.append(
+            f"| {name} | {w} | {deploy} | `{metric}` | {epsilon:g} | " + " | ".join(said) + f" | **{survives}** |"
+        )
     lines += [
         "",
         "The black-box adversary: median share of the white-box damage over the (n_observed, δ, ε) cells "

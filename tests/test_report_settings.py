@@ -5,7 +5,7 @@ import itertools
 import pandas as pd
 import pytest
 
-from advirl.report.settings import headline_rows, survival, verdict_table, verdict_word
+from advirl.report.settings import headline_rows, short_verdict, survival, verdict_table, verdict_word
 from advirl.report.stats import HEADLINE, Claim
 
 
@@ -22,6 +22,12 @@ from advirl.report.stats import HEADLINE, Claim
 )
 def test_a_verdict_compares_by_its_word_not_its_qualifier(verdict, word):
     assert verdict_word(verdict) == word
+
+
+def test_a_trivial_verdict_says_so_in_short():
+    assert short_verdict("holds (trivially: 50% random data lowers it by under 1% of the span)") == "holds trivially"
+    assert short_verdict("holds trivially (50% random data lowers it by under 1% of the span)") == "holds trivially"
+    assert short_verdict("partly") == "partly"
 
 
 def test_a_verdict_survives_only_where_every_measured_setting_agrees():

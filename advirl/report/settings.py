@@ -27,6 +27,13 @@ def verdict_word(verdict: str) -> str:
     return next((word for word in VERDICTS if verdict.startswith(word)), verdict)
 
 
+def short_verdict(verdict: str) -> str:
+    """The verdict's word, and ``trivially`` where its qualifier says so: ``"holds (trivially: …)"``
+    and ``"holds trivially (…)"`` → ``"holds trivially"``."""
+    word = verdict_word(verdict)
+    return f"{word} trivially" if "trivially" in verdict else word
+
+
 def verdict_table(by_setting: Mapping[str, Sequence[Claim]]) -> pd.DataFrame:
     """One row per claim (number, claim, world, metric), one column per setting holding its
     verdict, and ``survives``: the verdict's word where every measured setting agrees on it,
@@ -72,7 +79,7 @@ def markdown(table: pd.DataFrame, settings: Sequence[str]) -> list[str]:
         "|---" * (len(settings) + 5) + "|",
     ]
     for (number, claim, world, metric), row in table.iterrows():
-        verdicts = [verdict_word(row[s]) if isinstance(row[s], str) else "—" for s in settings]
+        verdicts = [short_verdict(row[s]) if isinstance(row[s], str) else "—" for s in settings]
         lines.append(
             f"| {number} | {claim} | {world} | `{metric}` | " + " | ".join(verdicts) + f" | **{row.survives}** |"
         )
