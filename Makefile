@@ -31,8 +31,8 @@ lint: $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
 # Four pytest workers on two cores: many tests wait on a server, a scheduler or a browser
 # (CI's suite 11:24-12:49 with four, 12:47 with three, nothing else running); tests that share
-# a server, a cluster or a built wheel run in one and first (tests/shared.py), so each cluster module
-# starts its own server; six workers were slower than four (10:46 against 10:09, nothing else running).
+# a server, a cluster or a built wheel run on one (tests/shared.py); six workers were slower than
+# four (10:46 against 10:09 of pytest, nothing else running).
 PYTEST_ARGS ?= -n 4 --dist loadgroup
 test: lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -93,20 +93,21 @@ def value_iteration(mdp: TabularMDP, reward: np.ndarray | None = None) -> Plan:
 def optimal_q_values(mdp: TabularMDP, rewards: np.ndarray) -> np.ndarray:
     """``Q*_t(s, a)`` of a batch of state rewards ``(S, K)``, shape ``(T, A, S, K)``
     (action-major, as :func:`_backward_induction` keeps policies)."""
-
-    def keep_q(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the "policy" slot stores Q itself
-        return q.max(axis=0), q
-
-    return _backward_induction(mdp, np.asarray(rewards, dtype=float)[None], keep_q, mdp.discount).policy
+    return _q_values(mdp, rewards, lambda q: q.max(axis=0))
 
 
 def soft_q_values(mdp: TabularMDP, rewards: np.ndarray, alpha: float = 1.0) -> np.ndarray:
     """The soft ``Q_t(s, a)`` at temperature ``α`` (:func:`soft_value_iteration`'s) of a batch of
     state rewards ``(S, K)``, shape ``(T, A, S, K)``, as :func:`optimal_q_values` gives ``Q*``."""
     soft = _soft_backup(alpha)
+    return _q_values(mdp, rewards, lambda q: soft(q.copy())[0])  # the backup works in place
+
+
+def _q_values(mdp: TabularMDP, rewards: np.ndarray, value: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """``Q_t`` of every step, with ``V_t = value(Q_t)`` (``Q_t`` of shape ``(A, S, K)``)."""
 
     def keep_q(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # the "policy" slot stores Q itself
-        return soft(q.copy())[0], q
+        return value(q), q
 
     return _backward_induction(mdp, np.asarray(rewards, dtype=float)[None], keep_q, mdp.discount).policy
 

@@ -41,7 +41,7 @@ def member(name: str, seed: int) -> BayesianIRL:
 def row(world: str, mdp, name: str, seed: int, n_demos: int) -> str:
     demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, n_demos, np.random.default_rng(seed))
     learner = member(name, seed)
-    start = time.process_time()  # CPU seconds: what a fit costs on a core of its own, whatever else runs
+    start = time.process_time()  # CPU seconds (every thread's): with one BLAS thread, a core's wall time
     draws = learner.sample(mdp, demos).draws  # (chains, samples, d)
     seconds = time.process_time() - start
     returns = np.array([policy_return(mdp, deploy(mdp, mdp.features @ w)) for w in draws.reshape(-1, mdp.n_features)])

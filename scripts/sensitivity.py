@@ -9,9 +9,9 @@ one experiment per setting:
 * the thesis grids (``+experiment=thesis_<world>``, every seed) at every ``learner.l2`` in
   :data:`L2` × ``n_demos`` in :data:`N_DEMOS`;
 * the learner-aware, transfer and black-box presets at ``learner.l2`` ∈ :data:`HEADLINE_L2`.
-  The transfer preset's other learners have no ``l2``; at ``l2 > 0`` only its ``maxent`` row
-  is swept (on Four Rooms at every ``l2``). The learner-aware and transfer presets run
-  δ ∈ {0, 0.1, 0.5} alone, the cells their headline reads. Four Rooms' presets take 33–53 min at 10 seeds, so they run
+  The transfer preset's MaxEnt row alone is swept (its other learners have no ``l2``). The
+  learner-aware and transfer presets run δ ∈ {0, 0.1, 0.5} alone, the cells their headline
+  reads. Four Rooms' presets take 33–53 min at 10 seeds, so they run
   ``--headline-seeds-fourrooms`` seeds (both settings the same seeds).
 
 ``report`` reads those runs back (:func:`advirl.report.runs.load_runs`), computes each
@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from advirl.report import clean, settings
-from advirl.report.runs import load_runs
+from advirl.report.runs import MixedRunsError, load_runs
 from advirl.report.stats import HEADLINE, METRICS, world_stats
 from advirl.report.studies import blackbox, learner_aware, thesis
 
@@ -71,9 +71,8 @@ def sweeps(headline_seeds: int) -> dict[str, list[list[str]]]:
             # The headline reads δ = 0, 0.1 and 0.5 alone; the black box's medians every δ.
             deltas = [] if preset == "blackbox" else ["delta=0,0.1,0.5"]
             for l2 in HEADLINE_L2:
-                # The transfer preset's other learners have no l2: at l2 > 0 its MaxEnt row alone, and
-                # on Four Rooms (its Bayesian fits take 24 s each) at every l2.
-                learner = ["learner=maxent", f"learner.l2={l2}"] if l2 or w == "fourrooms" else []
+                # The headline reads the transfer preset's MaxEnt row (its other learners have no l2).
+                learner = ["learner=maxent", f"learner.l2={l2}"]
                 headline_runs.append(
                     [
                         f"+experiment={preset}_{w}",
@@ -111,11 +110,14 @@ def run(what: list[str], headline_seeds: int, only: list[str] | None = None) -> 
 
 def thesis_part(uri: str, out: Path) -> list[str]:
     """The thesis claims at every (l2, n_demos): a summary table, then each setting's numbers."""
-    by_setting, clean_lines, numbers = {}, [], {}
+    by_setting, clean_lines, numbers, missing = {}, [], {}, []
     for l2 in L2:
         for n in N_DEMOS:
             # Each world's runs apart: one code version within each (the report's rule), not across.
-            df = pd.concat([load_runs([experiment(w, l2, n)], uri) for w in WORLDS], ignore_index=True)
+            found = [_runs(uri, experiment(w, l2, n), missing) for w in WORLDS]
+            if all(f is None for f in found):
+                continue
+            df = pd.concat([f for f in found if f is not None], ignore_index=True)
             cells, world = thesis.cell_stats(df), world_stats(df)
             claims = thesis.claims(df, cells, world) + thesis.theorem1_claim(df, world)
             key = label(l2, n)
@@ -142,6 +144,11 @@ def thesis_part(uri: str, out: Path) -> list[str]:
         "",
         *(f"- {line}" for line in clean_lines),
         "",
+        *(
+            ["Not run (no FINISHED runs in the store): " + ", ".join(f"`{m}`" for m in missing) + ".", ""]
+            if missing
+            else []
+        ),
         "### Each claim's numbers",
         "",
     ]
@@ -178,14 +185,15 @@ def headline_part(uri: str) -> list[str]:
             key = label(l2)
             df = _runs(uri, experiment(w, l2, preset="learner_aware"), missing)
             if df is not None:
-                seeds[(w, key)] = df.seed.nunique()
+                seeds[(w, f"{key}, learner-aware")] = df.seed.nunique()
                 for attacker, pair in learner_aware.HEADLINES.items():
                     for h in settings.headline_rows(df, "deploy", pair):
                         add(f"learner-aware study: 10% {attacker}", w, h["deploy"], h, key)
             df = _runs(uri, experiment(w, l2, preset="transfer"), missing)
             if df is not None:
-                for h in settings.headline_rows(df[df.learner == "maxent"], "learner", HEADLINE):
-                    add("transfer study (maxent): 10% qclp", w, "greedy", h, key)
+                seeds[(w, f"{key}, transfer")] = df.seed.nunique()
+                for h in settings.headline_rows(df[df.learner == "maxent"], "deploy", HEADLINE):
+                    add("transfer study (maxent): 10% qclp", w, h["deploy"], h, key)
     keys = [label(l2) for l2 in HEADLINE_L2]
     lines += [
         "Each cell: the drops from the clean return (mean over seeds) at 10% poison and at 50% random data, "
@@ -229,6 +237,8 @@ def _runs(uri: str, name: str, missing: list[str]):
     """The runs of experiment ``name``, or ``None`` with its name in ``missing`` where it holds none."""
     try:
         return load_runs([name], uri)
+    except MixedRunsError:  # runs the report refuses are an error, not an absence
+        raise
     except ValueError:
         missing.append(name)
         return None

@@ -43,10 +43,8 @@ def small_mdp(request) -> TabularMDP:
 def pytest_collection_modifyitems(items):
     """Under pytest-xdist (``make test`` runs four workers, ``--dist loadgroup``): the tests of a
     module that use a :func:`tests.shared.shared` fixture (a server, a cluster, a built wheel)
-    run on one worker, so that it is made once, and they come first: each such group runs
-    serially, and started last it would be the suite's tail. Every other test goes wherever
-    a worker is free."""
+    run on one worker, so that it is made once (xdist sends the largest groups out first).
+    Every other test goes wherever a worker is free."""
     for item in items:
         if SHARED & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-    items.sort(key=lambda item: item.get_closest_marker("xdist_group") is None)  # stable: each keeps its order

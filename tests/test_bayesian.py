@@ -54,8 +54,9 @@ def test_the_soft_policy_is_soft_value_iterations_at_temperature_one_over_beta()
 
 
 def test_the_soft_posteriors_mode_is_maxents_fit_with_l2_one_over_n_sigma_squared():
-    # A deterministic corridor with one start: there the soft log-likelihood is N (w·μ̂ − log Z(w)).
+    # A deterministic corridor with one start, γ = 1: there the soft log-likelihood is N (w·μ̂ − log Z(w)).
     mdp = gridworld("#######\n#S...G#\n#.#...#\n#######\n", horizon=6)
+    assert mdp.discount == 1.0 and (mdp.transitions.max(axis=1).toarray() == 1).all()
     demos = sample_trajectories(mdp, soft_value_iteration(mdp).policy, 40, np.random.default_rng(3))
     sigma = 0.7
     learner = BayesianIRL(likelihood="soft", prior_scale=sigma)

@@ -5,7 +5,7 @@ import itertools
 import pandas as pd
 import pytest
 
-from advirl.report.settings import headline_rows, short_verdict, survival, verdict_table, verdict_word
+from advirl.report.settings import headline_rows, markdown, short_verdict, survival, verdict_table, verdict_word
 from advirl.report.stats import HEADLINE, Claim
 
 
@@ -47,12 +47,13 @@ def test_the_table_has_a_row_per_claim_and_a_column_per_setting():
             "b": [claim(1, "w", "does not hold"), claim(3, "w", "partly"), claim(3, "v", "holds")],
         }
     )
-    assert list(table.columns) == ["a", "b", "survives"]
-    assert table.loc[(1, "claim 1", "w", "return_deployed")].tolist() == ["holds", "does not hold", "depends"]
-    assert table.loc[(3, "claim 3", "w", "return_deployed")].tolist() == ["partly", "partly", "partly"]
-    # Measured at one setting only: it survives the settings that measured it.
+    assert list(table.columns) == ["a", "b", "survives", "measured"]
+    assert table.loc[(1, "claim 1", "w", "return_deployed")].tolist() == ["holds", "does not hold", "depends", 2]
+    assert table.loc[(3, "claim 3", "w", "return_deployed")].tolist() == ["partly", "partly", "partly", 2]
+    # Measured at one setting only: it survives the settings that measured it, and says how many.
     row = table.loc[(3, "claim 3", "v", "return_deployed")]
-    assert pd.isna(row["a"]) and row["survives"] == "holds"
+    assert pd.isna(row["a"]) and row["survives"] == "holds" and row["measured"] == 1
+    assert any(line.endswith("| — | holds | **holds** (measured at 1 of 2) |") for line in markdown(table, ["a", "b"]))
 
 
 def test_the_headline_rows_are_the_drops_paired_by_seed():
@@ -77,3 +78,6 @@ def test_the_headline_rows_are_the_drops_paired_by_seed():
     assert deployed["metric"] == "return_deployed" and relearned["metric"] == "return_relearned"
     assert deployed["malicious"] == pytest.approx(3.0) and deployed["random"] == pytest.approx(0.5)
     assert deployed["verdict"] == "holds" and deployed["difference"].startswith("2.50 [")
+    # Without the random data: one row saying so, not a silent gap.
+    (alone, _) = headline_rows(pd.DataFrame(rows).query("attacker == 'qclp'"), "deploy", HEADLINE)
+    assert alone["verdict"] == "not measured"

@@ -41,17 +41,18 @@ def runs(store):
     return load_runs(["subsets"], store[1])
 
 
-# (attackers, defences, learners, δ, ε, seeds): each a subset of the stored runs. The complete
-# grids (a thesis grid, a defence grid, a transfer grid) are tests/test_report.py's and
-# tests/test_report_transfer.py's reports; here, the subsets that lack something.
+# (attackers, defences, learners, δ, ε, seeds): each a subset of the stored runs.
 SUBSETS = [
     (["random"], ["trimmed_mean"], ["maxent"], [0.1, 0.5], [1, 5], [0, 1]),  # the sweep: no QCLP, no baseline
     (["none"], ["none"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # clean data only
     (["qclp"], ["none"], ["maxent"], [0.1], [5], [0]),  # one point
     (["qclp", "random"], ["none"], ["maxent"], [0.1, 0.5], [1, 5], [0, 1]),  # no δ = 0 reference
+    (["qclp", "random"], ["none"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # a thesis grid
     (["qclp"], ["none", "trimmed_mean"], ["maxent"], [0.1, 0.5], [5], [0, 1]),  # defences without δ = 0
     (["qclp", "random", "none"], ["trimmed_mean"], ["maxent"], [0, 0.5], [1], [1]),
     (["none", "random"], ["none", "trimmed_mean"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),  # defences, no QCLP
+    (["qclp", "random", "none"], ["none", "trimmed_mean"], ["maxent"], [0, 0.1, 0.5], [1, 5], [0, 1]),
+    (["qclp", "random"], ["none"], ["maxent", "projection"], [0, 0.1, 0.5], [5], [0, 1]),  # transfer
     (["random"], ["none"], ["maxent", "projection"], [0.5], [5], [0]),  # transfer, no clean, no QCLP
     (["qclp", "random"], ["none"], ["maxent", "projection"], [0.1, 0.5], [5], [0, 1]),  # transfer, no clean
     (["qclp"], ["none"], ["projection"], [0, 0.1], [5], [0, 1]),

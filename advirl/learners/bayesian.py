@@ -12,11 +12,14 @@ with ``Q*`` from finite-horizon value iteration on ``φw`` under the known dynam
 ``likelihood="soft"`` (``learner=bayesian_maxent``) takes the demonstrator to be MaxEnt
 IRL's own model instead: the same formula with the *soft* values of temperature ``1/β``,
 ``Q_t(s,a) = r(s) + γ Σ_s' P(s'|s,a) V_{t+1}(s')``, ``V_t(s) = (1/β) log Σ_a exp(β Q_t(s,a))``,
-so that ``π^β`` is soft value iteration's policy at ``α = 1/β``. It is smooth in ``w``, and on
-deterministic worlds with one start state it is ``N (w·μ̂ − log Z(w))`` at ``β = 1``, MaxEnt's
-own (concave) objective: the posterior is log-concave, and its mode under the Gaussian prior
-is MaxEnt's fit with ``l2 = 1/(N σ²)``. ``Q*``'s likelihood is piecewise linear in ``w`` and
-its posterior can have many modes: on Four Rooms its chains do not mix (docs/guide/learners.md).
+so that ``π^β`` is soft value iteration's policy at ``α = 1/β``. It is smooth in ``w``. On a
+deterministic world (any ``γ ≤ 1``, start and ``β``) a trajectory's log-likelihood is
+``β [Σ_t r(s_t) − V_0(s_0) + (γ − 1) Σ_{t≥1} V_t(s_t)]`` with every ``V_t`` convex in ``w``: the
+posterior is log-concave. With ``γ = 1``, ``β = 1`` and one start state it is MaxEnt's own
+objective ``N (w·μ̂ − log Z(w))``, and the mode under the Gaussian prior is MaxEnt's fit with
+``l2 = 1/(N σ²)``. Under ``Q*``, which is piecewise linear in ``w``, the likelihood is
+log-concave only piece by piece, and its posterior can have many modes: on Four Rooms its
+chains do not mix (docs/guide/learners.md).
 
 Priors: ``gaussian`` (``w ~ N(0, σ²I)``) or ``box`` (``w`` uniform on ``[−σ, σ]^d``), with
 ``σ`` = ``prior_scale``. A constant added to every reward shifts ``Q*_t`` by the same amount
@@ -210,7 +213,7 @@ class BayesianIRL(Learner):
         start = time.perf_counter()
         mdp = mdp.without_reward()
         mu_hat = check_mu_hats(mdp, np.asarray(mu_hat, dtype=float)[None])[0]
-        chains = self.sample(mdp, demos)
+        chains = self._chains(mdp, action_counts(mdp, demos))
         draws = chains.draws
         w = draws.reshape(-1, mdp.n_features).mean(axis=0)
         policy = self.boltzmann_policy(mdp, w)
@@ -242,8 +245,10 @@ class BayesianIRL(Learner):
     def sample(self, mdp: TabularMDP, demos: Trajectories) -> Chains:
         """The chains of the posterior of ``w`` given ``demos`` (module docstring); ``fit``
         hands back their mean."""
-        counts = action_counts(mdp, demos)
-        return (self._hmc if self.sampler == "hmc" else self._mh)(mdp.without_reward(), counts)
+        return self._chains(mdp.without_reward(), action_counts(mdp, demos))
+
+    def _chains(self, mdp: TabularMDP, counts: np.ndarray) -> Chains:
+        return (self._hmc if self.sampler == "hmc" else self._mh)(mdp, counts)
 
     def boltzmann_policy(self, mdp: TabularMDP, w: np.ndarray) -> np.ndarray:
         """``π^β`` of ``w``, shape ``(T, S, A)``."""

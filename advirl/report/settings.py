@@ -18,7 +18,7 @@ import pandas as pd
 
 from advirl.report.stats import Claim, headline, per_group
 
-#: The words a verdict is compared by, longest first (``does not hold`` before ``holds``).
+#: The words a verdict is compared by (none is the start of another).
 VERDICTS = ("does not hold", "not measured", "exceeded", "partly", "holds")
 
 
@@ -36,8 +36,9 @@ def short_verdict(verdict: str) -> str:
 
 def verdict_table(by_setting: Mapping[str, Sequence[Claim]]) -> pd.DataFrame:
     """One row per claim (number, claim, world, metric), one column per setting holding its
-    verdict, and ``survives``: the verdict's word where every measured setting agrees on it,
-    ``depends`` where they differ (a setting that did not measure a claim is not counted)."""
+    verdict, ``survives``: the verdict's word where every measured setting agrees on it,
+    ``depends`` where they differ, and ``measured``: at how many settings it was measured
+    (a setting that did not measure a claim is not counted in ``survives``)."""
     rows: dict[tuple, dict[str, str]] = {}
     for setting, claims in by_setting.items():
         for c in claims:
@@ -45,6 +46,10 @@ def verdict_table(by_setting: Mapping[str, Sequence[Claim]]) -> pd.DataFrame:
     index = pd.MultiIndex.from_tuples(sorted(rows), names=["number", "claim", "world", "metric"])
     table = pd.DataFrame([rows[key] for key in index], index=index, columns=list(by_setting))
     table["survives"] = [survival(list(row.dropna())) for _, row in table.iterrows()]
+    measured = table[list(by_setting)].apply(
+        lambda row: sum(verdict_word(v) != "not measured" for v in row.dropna()), axis=1
+    )
+    table["measured"] = measured.astype(int)
     return table
 
 
@@ -59,11 +64,13 @@ def survival(verdicts: Sequence[str]) -> str:
 
 def headline_rows(df: pd.DataFrame, group: str, cells: tuple) -> list[dict]:
     """The headline (:func:`advirl.report.stats.headline`) of ``cells`` per (world, value of
-    ``group``, metric, ε): the two drops, their paired difference and the verdict."""
+    ``group``, metric, ε): the two drops, their paired difference and the verdict; one row
+    ``not measured`` (ε NaN) for a group that lacks one of the two attackers."""
     rows = []
+    attackers = {attacker for attacker, _ in cells}
     for env, key, span, metric, seeds in per_group(df, group):
-        attackers = {attacker for attacker, _ in cells}
         if not attackers <= set(seeds):
+            rows.append({"env": env, group: key, "metric": metric, "epsilon": float("nan"), "verdict": "not measured"})
             continue
         poisoned = seeds[seeds.index.get_level_values("delta") > 0]
         for epsilon in sorted(poisoned.index.get_level_values("epsilon").unique()):
@@ -80,7 +87,8 @@ def markdown(table: pd.DataFrame, settings: Sequence[str]) -> list[str]:
     ]
     for (number, claim, world, metric), row in table.iterrows():
         verdicts = [short_verdict(row[s]) if isinstance(row[s], str) else "—" for s in settings]
+        where = "" if row.measured == len(settings) else f" (measured at {row.measured} of {len(settings)})"
         lines.append(
-            f"| {number} | {claim} | {world} | `{metric}` | " + " | ".join(verdicts) + f" | **{row.survives}** |"
+            f"| {number} | {claim} | {world} | `{metric}` | " + " | ".join(verdicts) + f" | **{row.survives}**{where} |"
         )
     return lines
