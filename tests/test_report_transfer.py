@@ -90,7 +90,7 @@ def test_without_the_headlines_cells_it_says_so():
     assert verdicts(df).iloc[0]["eps1_verdict"].startswith("not measured")
 
 
-def test_a_samplers_seeds_whose_chains_did_not_mix_are_left_out_whole_and_counted():
+def test_a_samplers_unmixed_fits_are_left_out_and_counted_with_the_seeds_whose_clean_fit_did_not_mix():
     df = _frame({"maxent": {("qclp", 0.1): [1.0] * 3}, "bayesian": {("qclp", 0.1): [5.0, 6.0, 7.0]}})
     sampled = df.learner == "bayesian"
     df["learner_rhat"] = np.where(sampled, 1.0, np.nan)
@@ -99,15 +99,25 @@ def test_a_samplers_seeds_whose_chains_did_not_mix_are_left_out_whole_and_counte
     df.loc[unmixed, ["learner_rhat", "learner_converged"]] = [3.8, 0.0]  # one poisoned fit of seed 2
     left_out: list[str] = []
     kept = mixed_only(df, left_out)
-    assert len(kept) == len(df) - 3  # all of seed 2's Bayesian points: its clean ones too
-    assert not ((kept.learner == "bayesian") & (kept.seed == 2)).any() and (kept.learner == "maxent").sum() == 9
+    assert len(kept) == len(df) - 1  # that point alone: seed 2's clean fit mixed
     assert left_out == [
-        "w, learner=bayesian: 1 of 3 seeds with a fit whose chains did not mix (split-R̂ > 1.05 or ESS < 200 "
-        "in some weight) are left out of the tables, figures and verdicts"
+        "w, learner=bayesian: 1 of 9 points left out of the tables, figures and verdicts: their chains did not "
+        "mix (split-R̂ > 1.05 or ESS < 200 in some weight)"
     ]
     cells = drop_table(kept)
     row = cells[(cells.learner == "bayesian") & (cells.metric == "return_deployed")].iloc[0]
     assert (row.mean_drop, row.seeds) == pytest.approx((5.5, 2))  # seeds 0 and 1, each against its clean point
+    # A clean fit that did not mix takes its seed's points of that learner with it.
+    clean = sampled & (df.seed == 1) & (df.delta == 0)
+    df.loc[clean, ["learner_rhat", "learner_converged"]] = [2.0, 0.0]
+    left_out = []
+    kept = mixed_only(df, left_out)
+    assert not ((kept.learner == "bayesian") & (kept.seed == 1)).any() and (kept.learner == "maxent").sum() == 9
+    assert len(kept) == len(df) - 1 - ((df.learner == "bayesian") & (df.seed == 1)).sum()
+    assert left_out[0].endswith("; every point of the 1 seed(s) whose clean fit did not mix")
+    cells = drop_table(kept)
+    row = cells[(cells.learner == "bayesian") & (cells.metric == "return_deployed")].iloc[0]
+    assert (row.mean_drop, row.seeds) == pytest.approx((5.0, 1))  # seed 0 alone
     plain = df[~sampled].drop(columns="learner_rhat")
     assert mixed_only(plain, left_out).equals(plain) and len(left_out) == 1  # no sampler: nothing left out
 

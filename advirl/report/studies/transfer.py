@@ -197,24 +197,29 @@ def transfer_report(df: pd.DataFrame, out: Path, left_out: list[str]) -> list[Pa
 
 
 def mixed_only(df: pd.DataFrame, left_out: list[str]) -> pd.DataFrame:
-    """``df`` less every point of a (world, sampling learner, seed) with a fit whose chains did
-    not mix (``learner_converged = 0`` where ``learner_rhat`` is logged:
-    :func:`advirl.learners.mcmc.mixed`): its estimate is not the posterior's, and a seed is
-    left out whole, so that every drop kept has its own clean baseline. One line in
-    ``left_out`` per (world, learner) that lost any seed."""
+    """``df`` less every point of a sampling learner whose chains did not mix
+    (``learner_converged = 0`` where ``learner_rhat`` is logged:
+    :func:`advirl.learners.mcmc.mixed`): its estimate is not the posterior's. A seed whose clean
+    (δ = 0) fit did not mix loses all its points of that learner, so that every drop kept has
+    its own clean baseline; a poisoned point that did not mix goes alone (its pairs are then
+    missing, and every interval is over the seeds that hold both). One line in ``left_out``
+    per (world, learner) that lost any point."""
     if "learner_rhat" not in df:
         return df
-    sampled = df.learner_rhat.notna()
-    unmixed = df[sampled & (df.learner_converged == 0)][["env", "learner", "seed"]].drop_duplicates()
-    for (env, learner), part in unmixed.groupby(["env", "learner"]):
-        seeds = df[(df.env == env) & (df.learner == learner)].seed.nunique()
+    unmixed = df.learner_rhat.notna() & (df.learner_converged == 0)
+    keys = ["env", "learner", "seed"]
+    bad_clean = df[unmixed & (df.delta == 0)][keys].drop_duplicates()
+    of_bad_seed = (df.merge(bad_clean, on=keys, how="left", indicator=True)._merge == "both").to_numpy()
+    dropped = unmixed.to_numpy() | of_bad_seed
+    for (env, learner), part in df[dropped].groupby(["env", "learner"]):
+        total = ((df.env == env) & (df.learner == learner)).sum()
+        seeds = bad_clean[(bad_clean.env == env) & (bad_clean.learner == learner)].seed.nunique()
+        whole = f"; every point of the {seeds} seed(s) whose clean fit did not mix" if seeds else ""
         left_out.append(
-            f"{env}, learner={learner}: {len(part)} of {seeds} seeds with a fit whose chains did not mix "
-            f"(split-R̂ > {RHAT_MAX:g} or ESS < {ESS_MIN:g} in some weight) are left out of the tables, "
-            "figures and verdicts"
+            f"{env}, learner={learner}: {len(part)} of {total} points left out of the tables, figures and "
+            f"verdicts: their chains did not mix (split-R̂ > {RHAT_MAX:g} or ESS < {ESS_MIN:g} in some weight){whole}"
         )
-    dropped = df.merge(unmixed, on=["env", "learner", "seed"], how="left", indicator=True)._merge == "both"
-    return df[~dropped.to_numpy()]
+    return df[~dropped]
 
 
 #: Runs of more than one learner.
