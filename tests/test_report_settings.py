@@ -2,11 +2,12 @@
 
 import itertools
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from advirl.report.settings import headline_rows, markdown, short_verdict, survival, verdict_table, verdict_word
-from advirl.report.stats import HEADLINE, Claim
+from advirl.report.stats import HEADLINE, Claim, headline
 
 
 @pytest.mark.parametrize(
@@ -81,3 +82,11 @@ def test_the_headline_rows_are_the_drops_paired_by_seed():
     # Without the random data: one row saying so, not a silent gap.
     (alone, _) = headline_rows(pd.DataFrame(rows).query("attacker == 'qclp'"), "deploy", HEADLINE)
     assert alone["verdict"] == "not measured"
+
+
+def test_a_headline_whose_cell_lost_every_point_is_not_measured():
+    # The transfer report leaves unmixed fits out: here every 50%-random point of the cell.
+    index = pd.MultiIndex.from_product([[0.1, 0.5], [5.0], [0, 1]], names=["delta", "epsilon", "seed"])
+    seeds = pd.DataFrame({"qclp": [7.0, 9.0, 8.0, 8.0], "random": [9.0, 9.0, np.nan, np.nan]}, index=index)
+    seeds["clean"] = [10.0, 12.0, 10.0, 12.0]
+    assert headline(seeds, 5.0, 20.0, "")["verdict"].startswith("not measured")

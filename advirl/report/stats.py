@@ -221,6 +221,8 @@ def headline(seeds: pd.DataFrame, epsilon: float, span: float, prefix: str, cell
     mal_drop = at[mal_delta]["clean"] - at[mal_delta][mal]
     rnd_drop = at[rnd_delta]["clean"] - at[rnd_delta][rnd]
     m, r = float(mal_drop.mean()), float(rnd_drop.mean())
+    if np.isnan(m) or np.isnan(r):  # every point of a cell left out (a sampler's unmixed fits)
+        return {prefix + "verdict": "not measured (no point of a headline cell is left)"}
     verdict = "holds" if m >= ABOUT * r else "does not hold"
     if m >= ABOUT * r and r < MIN_DROP * span:
         verdict += f" trivially (50% random data lowers it by under {MIN_DROP:.0%} of the span)"

@@ -153,7 +153,8 @@ def write_markdown(cells: pd.DataFrame, verdict: pd.DataFrame, fits: pd.DataFram
                         f"{values[key + 'random']:.2f}, {values[key + 'difference']}"
                     )
                 else:
-                    heads.append(str(values.get(key + "verdict", "not measured")))
+                    said = values.get(key + "verdict")
+                    heads.append("not measured" if pd.isna(said) else str(said))
             lines.append(
                 f"| {row.learner} | {row.malicious_worse}/{row.cells} | {row.random_worse}/{row.cells} | "
                 + " | ".join(heads)
