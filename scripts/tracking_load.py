@@ -37,8 +37,10 @@ def _write(uri: str, experiment_id: str, load_id: str, writer: int, runs: int, c
     out = RunStore(uri)
     out.direct = out.direct and not client
     written, errors = [], []
+    scratch = tempfile.TemporaryDirectory(prefix="advirl-load-")  # the store copies each run's artifacts
     for i in range(runs):
-        folder = Path(tempfile.mkdtemp(prefix="advirl-load-"))
+        folder = Path(scratch.name, str(i))
+        folder.mkdir()
         (folder / "config.yaml").write_text(f"writer: {writer}\nrun: {i}\n")
         now = int(time.time() * 1000)
         record = RunRecord(
@@ -57,6 +59,7 @@ def _write(uri: str, experiment_id: str, load_id: str, writer: int, runs: int, c
             written.append(record.tags["point"])
         except Exception as err:  # counted, and the writer goes on
             errors.append(f"{type(err).__name__}: {str(err)[:200]}")
+    scratch.cleanup()
     return {"written": written, "errors": errors, "retries": tracking.RETRIES["locked"]}
 
 
