@@ -128,7 +128,7 @@ def thesis_part(uri: str, out: Path) -> list[str]:
             clean_lines += [f"{key}: {line}" for line in clean.summary(clean.clean_seeds(df))]
             for c in claims:
                 numbers.setdefault((c.number, c.claim, c.world, c.metric), []).append((key, c.numbers, c.verdict))
-    order = [THESIS] + [s for s in by_setting if s != THESIS]
+    order = sorted(by_setting, key=lambda s: s != THESIS)  # the thesis's setting first, where it ran
     table = settings.verdict_table({s: by_setting[s] for s in order})
     lines = [
         "## The thesis claims",
